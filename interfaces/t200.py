@@ -63,10 +63,10 @@ class T200Curve:
 
     def pwm_to_force(self, pwm: Vec | float) -> Vec:
         """Thrust in N for pulse widths in us; clamped to the 1100-1900 us table."""
-        return np.interp(pwm, self.pwm, self.force)
+        return np.asarray(np.interp(pwm, self.pwm, self.force), dtype=np.float64)
 
     def force_to_pwm(self, force: Vec | float) -> Vec:
-        """Pulse width in us that gives ``force`` N; 1500 us inside the dead band, clamped to limits.
+        """Pulse width (us) giving ``force`` N; 1500 us for exactly 0 N, clamped to the limits.
 
         Forces between 0 and the first non-zero table entry map to the dead band's edge, so
         any non-zero request leaves the dead band in the right direction.
@@ -95,8 +95,8 @@ def t200_curve(voltage: float = 16.0) -> T200Curve:
     hi = _DEADBAND_12V[1] + s * (_DEADBAND_16V[1] - _DEADBAND_12V[1])
     # Stretch the 16 V PWM axis so its dead band edges land on this voltage's, keeping 1100/1900.
     pwm = _PWM_16V.copy()
-    low = _PWM_16V <= _DEADBAND_16V[0]
-    high = _PWM_16V >= _DEADBAND_16V[1]
+    low = np.less_equal(_PWM_16V, _DEADBAND_16V[0])
+    high = np.greater_equal(_PWM_16V, _DEADBAND_16V[1])
     pwm[low] = 1100.0 + (_PWM_16V[low] - 1100.0) * (lo - 1100.0) / (_DEADBAND_16V[0] - 1100.0)
     pwm[high] = 1900.0 - (1900.0 - _PWM_16V[high]) * (1900.0 - hi) / (1900.0 - _DEADBAND_16V[1])
     pwm[~low & ~high] = PWM_NEUTRAL

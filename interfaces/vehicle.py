@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -25,6 +26,7 @@ __all__ = [
     "BUILTIN_VEHICLES",
     "Thruster",
     "VehicleParams",
+    "configuration_matrix",
     "load_vehicle",
     "vehicle_path",
 ]
@@ -170,8 +172,8 @@ class VehicleParams:
             voltage = th.number("voltage", default=16.0, positive=True)
             try:
                 curve = t200_curve(voltage)
-            except ConfigError as e:
-                msg = f"{path}: [thrusters] voltage: {e}"
+            except ConfigError as err:
+                msg = f"{path}: [thrusters] voltage: {err}"
                 raise ConfigError(msg) from None
             units = th.get("unit", [])
             if not isinstance(units, list) or not units:
@@ -214,6 +216,19 @@ def load_vehicle(name_or_path: str | Path = "bluerov2_heavy") -> VehicleParams:
     return VehicleParams.from_toml(vehicle_path(name_or_path))
 
 
+def configuration_matrix(thrusters: Sequence[Thruster]) -> npt.NDArray[np.float64]:
+    """Thrust configuration matrix B (6 x n): tau = B f for thruster forces f (n,), N.
+
+    Column i is [e_i; r_i x e_i] (Fossen 2021, Sec. 11.2): the body-frame force (N) and moment
+    about the CO (N m) of a unit force along the thruster's direction e_i applied at r_i. Returns a
+    new (6, 0) array for no thrusters.
+    """
+    if not thrusters:
+        return np.zeros((6, 0))
+    return np.array([np.concatenate([t.direction, np.cross(t.position, t.direction)])
+                     for t in thrusters]).T  # fmt: skip
+
+
 def _actuation(thrusters: tuple[Thruster, ...], where: str) -> tuple[Any, Vec6, Vec6]:
     """Configuration matrix B (6 x n, columns [e_i; r_i x e_i]) and per-axis wrench limits.
 
@@ -224,8 +239,7 @@ def _actuation(thrusters: tuple[Thruster, ...], where: str) -> tuple[Any, Vec6, 
     if not thrusters:
         B = np.zeros((6, 0))
         return B, np.full(6, -np.inf), np.full(6, np.inf)
-    B = np.array([np.concatenate([t.direction, np.cross(t.position, t.direction)])
-                  for t in thrusters]).T  # fmt: skip
+    B = configuration_matrix(thrusters)
     rank = int(np.linalg.matrix_rank(B, tol=1e-6))
     if rank < 6:
         msg = (f"{where}: [thrusters] the configuration matrix has rank {rank}; expected 6 "

@@ -1,0 +1,74 @@
+"""dp-service command line: ``dp-service --config bluerov2_heavy --connect ...``."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Sequence
+
+from dp_service.configs import load_controller_config
+from dp_service.loop import LoopSettings
+from dp_service.service import DpService, DpServiceConfig
+from interfaces.cli import setup_logging, stop_on_signals
+from interfaces.errors import ConfigError
+from interfaces.keys import Keys
+from interfaces.scenario import load_scenario
+from interfaces.session import add_zenoh_arguments, settings_from_args, zenoh_config
+
+log = logging.getLogger("dp-service")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="dp-service",
+        description="Adaptive backstepping quaternion DP controller: answers each nav_msgs/Odometry "
+        "on {ns}/state with a geometry_msgs/WrenchStamped on {ns}/wrench.",
+    )
+    p.add_argument("--config", help="controller config name or .toml (default: the scenario's, else bluerov2_heavy)")
+    p.add_argument("--scenario", help="scenario name or .toml: its controller config and setpoint schedule")
+    p.add_argument("--rate", type=float, help="nominal state rate, Hz, for the first dt and the dt clamp (default: scenario's, else 100)")
+    p.add_argument("--status-every", type=int, default=1, metavar="N", help="publish the status every N states (default 1)")
+    p.add_argument("-n", "--namespace", default="hil/bluerov2", help="key-expression namespace (default hil/bluerov2)")
+    p.add_argument("-v", "--verbose", action="store_true")
+    add_zenoh_arguments(p)
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> DpServiceConfig:
+    sc = load_scenario(args.scenario) if args.scenario else None
+    ctrl = load_controller_config(args.config or (sc.controller if sc else "bluerov2_heavy"))
+    rate = args.rate if args.rate is not None else (sc.rate_hz if sc else 100.0)
+    if not 0 < rate <= 2000:
+        msg = f"--rate: expected 0 < rate <= 2000 Hz, got {rate}"
+        raise ConfigError(msg)
+    if args.status_every < 1:
+        msg = f"--status-every: expected >= 1, got {args.status_every}"
+        raise ConfigError(msg)
+    loop = LoopSettings(rate_hz=rate, schedule=sc.setpoints if sc else ())
+    return DpServiceConfig(controller=ctrl, loop=loop, keys=Keys(args.namespace),
+                           status_every=args.status_every)  # fmt: skip
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    setup_logging("dp-service", args.verbose)
+    try:
+        cfg = config_from_args(args)
+        conf = zenoh_config(settings_from_args(args))
+    except (ConfigError, ValueError, FileNotFoundError) as e:
+        print(f"dp-service: {e}", file=sys.stderr)
+        return 2
+    stop = stop_on_signals()
+    import zenoh
+
+    with zenoh.open(conf) as session:
+        svc = DpService(cfg, session)
+        log.info("controller up on %s (%d scheduled setpoints)", cfg.keys.namespace, len(cfg.loop.schedule))
+        stop.wait()
+        log.info("stopping after %d steps, %d rejected inputs", svc.steps, svc.rejects.total)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,111 @@
+"""dp-service: the controller on the Zenoh contract, a thin shell over ``ControllerLoop``.
+
+It answers each ``{ns}/state`` with one ``{ns}/wrench`` stamped with that state's stamp and
+publishes ``{ns}/controller/status``. ``{ns}/controller/reset`` (a put, or a query that gets a
+reply) zeroes the adaptive estimates.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from dp_service.controller import ControllerConfig
+from dp_service.loop import ControllerLoop, LoopSettings
+from interfaces.errors import EncodingError
+from interfaces.keys import Keys, Role
+from interfaces.messages import Setpoint, VehicleState
+
+__all__ = ["DpService", "DpServiceConfig"]
+
+log = logging.getLogger("dp-service")
+
+
+@dataclass(frozen=True, slots=True)
+class DpServiceConfig:
+    """Everything dp-service needs: the controller, the loop settings, keys, status rate."""
+
+    controller: ControllerConfig
+    loop: LoopSettings = field(default_factory=LoopSettings)
+    keys: Keys = field(default_factory=Keys)
+    status_every: int = 1
+
+
+class DpService:
+    """Zenoh callbacks in, wrench and status out. All work happens on Zenoh's callback thread."""
+
+    def __init__(self, config: DpServiceConfig, session: Any) -> None:
+        import zenoh
+
+        self.cfg = config
+        self.loop = ControllerLoop(config.controller, config.loop)
+        self._lock = threading.Lock()
+        keys = config.keys
+        reliable = {"congestion_control": zenoh.CongestionControl.BLOCK,
+                    "reliability": zenoh.Reliability.RELIABLE}  # fmt: skip
+        self._wrench_pub = session.declare_publisher(keys.wrench, express=True, **reliable)
+        self._status_pub = session.declare_publisher(keys.controller_status, **reliable)
+        self._subs = [
+            session.declare_subscriber(keys.state, self._on_state),
+            session.declare_subscriber(keys.setpoint, self._on_setpoint),
+            session.declare_subscriber(keys.reset, lambda s: self.reset(f"put on {s.key_expr}")),
+            session.liveliness().declare_subscriber(keys.alive_any, self._on_peer, history=True),
+        ]
+        self._queryable = session.declare_queryable(keys.reset, self._on_reset_query)
+        # Declared last: once peers see the token, the subscriptions above are in place.
+        self._token = session.liveliness().declare_token(keys.alive(Role.CONTROLLER))
+
+    @property
+    def steps(self) -> int:
+        return self.loop.steps
+
+    @property
+    def rejects(self) -> Any:
+        return self.loop.rejects
+
+    def reset(self, why: str) -> None:
+        with self._lock:
+            self.loop.reset()
+        log.info("adaptive estimates reset (%s)", why)
+
+    def _on_reset_query(self, query: Any) -> None:
+        self.reset(f"query on {query.key_expr}")
+        query.reply(self.cfg.keys.reset, b"reset")
+
+    def _on_peer(self, sample: Any) -> None:
+        import zenoh
+
+        joined = sample.kind == zenoh.SampleKind.PUT
+        log.info("peer %s %s", "joined:" if joined else "left:", sample.key_expr)
+
+    def _on_setpoint(self, sample: Any) -> None:
+        try:
+            sp = Setpoint.from_bytes(bytes(sample.payload))
+        except EncodingError as e:
+            with self._lock:
+                self.loop.rejects.add(e.reason)
+            log.warning("rejected setpoint: %s", e)
+            return
+        with self._lock:
+            self.loop.on_setpoint(sp)
+
+    def _on_state(self, sample: Any) -> None:
+        t_start = time.perf_counter_ns()
+        try:
+            st = VehicleState.from_bytes(bytes(sample.payload))
+        except EncodingError as e:
+            with self._lock:
+                self.loop.rejects.add(e.reason)
+            log.warning("rejected state: %s", e)
+            return
+        with self._lock:
+            out = self.loop.on_state(st)
+            if out is None:
+                return
+            self._wrench_pub.put(out.wrench.to_bytes())
+            if out.diagnostics is not None and self.loop.steps % self.cfg.status_every == 0:
+                status = self.loop.status(st.stamp_ns, out.diagnostics, time.perf_counter_ns() - t_start)
+                self._status_pub.put(status.to_bytes())

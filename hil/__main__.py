@@ -1,0 +1,213 @@
+"""The ``hil`` command: run scenarios in process or as separate processes over Zenoh."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import sys
+from collections.abc import Sequence
+
+from pathlib import Path
+
+from interfaces.errors import ConfigError
+from interfaces.scenario import Scenario
+from interfaces.session import add_zenoh_arguments
+
+__all__ = ["main"]
+
+
+def _fmt_s(v: float | None) -> str:
+    return "never" if v is None else f"{v:.2f} s"
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    """In-process closed loop of a scenario; prints the summary."""
+    from interfaces.scenario import load_scenario
+    from hil.sim import simulate
+
+    sc = load_scenario(args.scenario)
+    if args.duration is not None:
+        sc = _with_duration(sc, args.duration)
+    print(f"scenario {sc.name}: {sc.description}")
+    print(f"  plant {sc.vehicle}, controller {sc.controller}, {sc.duration:g} s at "
+          f"{sc.rate_hz:g} Hz, plant step {sc.plant_step * 1e3:g} ms, in process")  # fmt: skip
+    res = simulate(sc)
+    m = res.metrics()
+    n_sing = int(res.singular.sum())
+    print(f"  simulated {sc.duration:g} s ({sc.steps} control steps) in {res.wall_time_s:.2f} s wall")
+    print(f"  final position error  {m.final_position_error_m * 100:8.3f} cm   "
+          f"settled (< {sc.position_tol_m * 100:g} cm) after {_fmt_s(m.position_settling_s)}")  # fmt: skip
+    print(f"  final attitude error  {m.final_attitude_error_deg:8.4f} deg  "
+          f"settled (< {sc.attitude_tol_deg:g} deg) after {_fmt_s(m.attitude_settling_s)}")  # fmt: skip
+    print(f"  max errors {m.max_position_error_m:.3f} m, {m.max_attitude_error_deg:.1f} deg; "
+          f"thrust saturated {res.saturated.mean() * 100:.1f} % of steps; "
+          f"singularity bound used in {n_sing} steps; all finite: {m.finite}")  # fmt: skip
+    ok = m.finite and m.position_settling_s is not None and m.attitude_settling_s is not None
+    return 0 if ok else 1
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """Separate-process run over Zenoh; prints progress and the summary."""
+    from hil.run import EXIT_NOT_SETTLED, EXIT_PROCESS_DIED, RunFailed, RunOptions, run_scenario
+    from interfaces.scenario import Mode, load_scenario
+
+    sc = load_scenario(args.scenario)
+    if args.duration is not None:
+        sc = _with_duration(sc, args.duration)
+    if args.mode:
+        sc = dataclasses.replace(sc, mode=Mode(args.mode))
+    if args.rate:
+        sc = dataclasses.replace(sc, rate_hz=args.rate)
+    print(f"scenario {sc.name}: {sc.description}")
+    print(f"  plant {sc.vehicle}, controller {sc.controller}, {sc.duration:g} s at {sc.rate_hz:g} Hz, "
+          f"{sc.mode.value}, as separate processes over Zenoh")  # fmt: skip
+    opts = RunOptions(port=args.port, namespace=args.namespace, log_dir=Path(args.log_dir),
+                      progress=sys.stderr)  # fmt: skip
+    try:
+        res = run_scenario(sc, opts)
+    except RunFailed as e:
+        print(f"hil run: FAILED: {e}", file=sys.stderr)
+        return EXIT_PROCESS_DIED
+    m = res.metrics()
+    ps = res.plant_summary
+    st = res.controller_status
+    steps = len(res.t)
+    print(f"  {steps} states in {res.wall_time_s:.2f} s wall"
+          + (f"; loop {ps['rate_hz']:.0f} steps/s" if ps.get("rate_hz") else ""))  # fmt: skip
+    print(f"  final position error  {m.final_position_error_m * 100:8.3f} cm   "
+          f"settled (< {sc.position_tol_m * 100:g} cm) after {_fmt_s(m.position_settling_s)}")  # fmt: skip
+    print(f"  final attitude error  {m.final_attitude_error_deg:8.4f} deg  "
+          f"settled (< {sc.attitude_tol_deg:g} deg) after {_fmt_s(m.attitude_settling_s)}")  # fmt: skip
+    if ps.get("latency_us_p50") is not None:
+        print(f"  state-to-wrench latency p50 {ps['latency_us_p50']:.0f} us, p99 {ps['latency_us_p99']:.0f} us; "
+              f"late periods {ps.get('late_periods', 0)}, zero-thrust periods {ps.get('zero_thrust_periods', 0)}")  # fmt: skip
+    rej_c = st.rejected_total if st else 0
+    print(f"  rejected messages: controller {rej_c}, plant {ps.get('rejected_total', 0)}")
+    print(f"  logs: {', '.join(str(p) for p in res.logs.values())}")
+    ok = m.finite and m.position_settling_s is not None and m.attitude_settling_s is not None
+    if not ok:
+        print("  the errors did not settle inside the scenario's bands", file=sys.stderr)
+    return 0 if ok else EXIT_NOT_SETTLED
+
+
+def cmd_setpoint(args: argparse.Namespace) -> int:
+    """Publish one setpoint into a running system."""
+    import math
+
+    import zenoh
+
+    from interfaces.keys import Keys
+    from interfaces.messages import Setpoint
+    from interfaces.quaternion import quat_from_euler
+    from interfaces.session import settings_from_args, zenoh_config
+
+    keys = Keys(args.namespace)
+    q = quat_from_euler(*(math.radians(a) for a in (args.roll, args.pitch, args.yaw)))
+    eta_d = [args.x, args.y, args.z, *q.tolist()]
+    msg = Setpoint(stamp_ns=0, eta_d=eta_d)
+    settings = settings_from_args(args)
+    with zenoh.open(zenoh_config(settings)) as session:
+        if not _wait_controller(session, keys, args.wait):
+            print(f"hil setpoint: no controller alive on {keys.namespace} within {args.wait:g} s "
+                  f"(connect with --connect tcp/HOST:PORT)", file=sys.stderr)  # fmt: skip
+            return 1
+        session.put(keys.setpoint, msg.to_bytes(), congestion_control=zenoh.CongestionControl.BLOCK)
+    print(f"setpoint sent to {keys.setpoint}: position {args.x:g} {args.y:g} {args.z:g} m (NED), "
+          f"roll {args.roll:g} pitch {args.pitch:g} yaw {args.yaw:g} deg")  # fmt: skip
+    return 0
+
+
+def _wait_controller(session: object, keys: object, timeout: float) -> bool:
+    import time
+
+    from interfaces.keys import Role
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        replies = list(session.liveliness().get(keys.alive(Role.CONTROLLER), timeout=0.5))  # type: ignore[attr-defined]
+        if any(r.ok is not None for r in replies):
+            return True
+    return False
+
+
+def _with_duration(sc: Scenario, duration: float) -> Scenario:
+    return dataclasses.replace(sc, duration=duration)
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    """List built-in scenarios with their descriptions."""
+    from interfaces.scenario import builtin_scenarios, load_scenario
+
+    for name in builtin_scenarios():
+        sc = load_scenario(name)
+        print(f"{name:24s} {sc.duration:6g} s  {sc.mode.value:9s} {sc.description}")
+    return 0
+
+
+def _add_run_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--duration", type=float, help="override the scenario's duration, s")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), help="override the scenario's mode")
+    p.add_argument("--rate", type=float, help="override the scenario's state rate, Hz")
+    p.add_argument("--port", type=int, default=7447,
+                   help="loopback port the run listens on; `hil setpoint --connect tcp/127.0.0.1:PORT` "
+                   "reaches it (default 7447; 0 picks a free one)")  # fmt: skip
+    p.add_argument("-n", "--namespace", default="hil/bluerov2", help="key-expression namespace")
+    p.add_argument("--log-dir", default="recordings/logs", help="where the services' logs go")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``hil`` (also used to render --help in the README)."""
+    p = argparse.ArgumentParser(
+        prog="hil",
+        description="dp-hil: run the adaptive backstepping DP controller against a simulated "
+        "BlueROV2 Heavy (in process, or as separate processes over Zenoh).",
+    )
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    d = sub.add_parser("demo", help="the headline case: 90 deg pitch hold from level, as separate "
+                       "processes over Zenoh (same as: hil run pitch90)")
+    _add_run_flags(d)
+    d.set_defaults(func=cmd_run, scenario="pitch90")
+
+    r = sub.add_parser("run", help="run a scenario as separate processes (plant-service, dp-service) over Zenoh")
+    r.add_argument("scenario", help="built-in scenario name (see `hil scenarios`) or path to a .toml")
+    _add_run_flags(r)
+    r.set_defaults(func=cmd_run)
+
+    sp = sub.add_parser("setpoint", help="publish a setpoint into a running system")
+    for name, unit in (("x", "m, north"), ("y", "m, east"), ("z", "m, down"), ("roll", "deg"),
+                       ("pitch", "deg"), ("yaw", "deg")):  # fmt: skip
+        sp.add_argument(name, type=float, help=unit)
+    sp.add_argument("-n", "--namespace", default="hil/bluerov2")
+    sp.add_argument("--wait", type=float, default=5.0, help="how long to wait for the controller, s")
+    add_zenoh_arguments(sp)
+    sp.set_defaults(func=cmd_setpoint)
+
+    ls = sub.add_parser("scenarios", help="list the built-in scenarios")
+    ls.set_defaults(func=cmd_scenarios)
+
+    s = sub.add_parser("sim", help="run a scenario in one process (no network)")
+    s.add_argument("scenario", help="built-in scenario name (e.g. pitch90) or path to a .toml")
+    s.add_argument("--duration", type=float, help="override the scenario's duration, s")
+    s.set_defaults(func=cmd_sim)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``hil`` console script."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s: %(message)s")  # fmt: skip
+    try:
+        return int(args.func(args))
+    except ConfigError as e:
+        print(f"hil: configuration error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

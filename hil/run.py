@@ -1,0 +1,285 @@
+"""``hil run``: a scenario as separate OS processes over Zenoh, watched from here.
+
+The launcher listens on one loopback port (the run's rendezvous); plant-service and dp-service
+connect to it and find each other by gossip. It waits for both liveliness tokens, shows progress
+from the state stream, stops everything cleanly, and prints a summary. A process that dies makes
+it stop the others and exit non-zero naming it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from hil.metrics import RunMetrics
+from interfaces.errors import EncodingError
+from interfaces.keys import Keys, Role
+from interfaces.messages import ControllerStatus, VehicleState
+from interfaces.scenario import Mode, Scenario
+from interfaces.session import SessionSettings, free_tcp_port, zenoh_config
+
+__all__ = ["RunFailed", "RunOptions", "RunResult", "run_scenario"]
+
+log = logging.getLogger("hil")
+
+EXIT_PROCESS_DIED = 3
+EXIT_NOT_SETTLED = 1
+
+
+class RunFailed(RuntimeError):
+    """A service died or never came up; the message names it."""
+
+
+@dataclass(frozen=True, slots=True)
+class RunOptions:
+    """How to launch a run.
+
+    Attributes:
+        port: loopback TCP port the launcher listens on (0: pick a free one).
+        namespace: key-expression namespace of the run.
+        log_dir: where each service's log goes (``<run_id>-<service>.log``).
+        startup_timeout: how long to wait for both services to be live, s.
+        progress: write a progress line to this stream (None: quiet).
+        extra_args: extra command-line flags per service name ("plant", "controller").
+    """
+
+    port: int = 0
+    namespace: str = "hil/bluerov2"
+    log_dir: Path = Path("recordings/logs")
+    startup_timeout: float = 30.0
+    progress: TextIO | None = None
+    extra_args: dict[str, list[str]] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class RunResult:
+    """What a run produced: the state stream as the launcher saw it, and each service's figures."""
+
+    scenario: Scenario
+    t: np.ndarray
+    stamps_ns: np.ndarray
+    eta: np.ndarray
+    nu: np.ndarray
+    eta_d: np.ndarray
+    plant_summary: dict[str, Any]
+    controller_status: ControllerStatus | None
+    wall_time_s: float
+    run_id: str
+    logs: dict[str, Path]
+
+    def metrics(self) -> RunMetrics:
+        sc = self.scenario
+        return RunMetrics.compute(self.t, self.eta, self.eta_d, t_from=sc.setpoints[-1].t,
+                                  position_tol=sc.position_tol_m,
+                                  attitude_tol_deg=sc.attitude_tol_deg)  # fmt: skip
+
+
+class _Child:
+    def __init__(self, name: str, cmd: list[str], log_path: Path) -> None:
+        self.name = name
+        self.log_path = log_path
+        self._log = log_path.open("w")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, env=env)  # fmt: skip
+
+    def tail(self, n: int = 15) -> str:
+        self._log.flush()
+        lines = self.log_path.read_text(errors="replace").splitlines()
+        return "\n".join("    " + s for s in lines[-n:])
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGINT, then SIGKILL after ``timeout``; returns the exit code."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(2)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                log.error("%s did not stop within %.0f s: killing it", self.name, timeout)
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+        return int(self.proc.returncode)
+
+
+class _Watcher:
+    """The launcher's own subscriptions: liveliness, the state stream, the controller status."""
+
+    def __init__(self, session: Any, keys: Keys, n_expected: int) -> None:
+        import zenoh
+
+        self.alive: set[str] = set()
+        self.alive_changed = threading.Condition()
+        self.stamps = np.zeros(n_expected + 16, dtype=np.int64)
+        self.states = np.zeros((n_expected + 16, 13))
+        self.n = 0
+        self.status: ControllerStatus | None = None
+        self._lock = threading.Lock()
+        self._subs = [
+            session.liveliness().declare_subscriber(keys.alive_any, self._on_alive, history=True),
+            session.declare_subscriber(keys.state, self._on_state),
+            session.declare_subscriber(keys.controller_status, self._on_status,),
+        ]
+        self._zenoh = zenoh
+
+    def _on_alive(self, sample: Any) -> None:
+        role = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self.alive_changed:
+            if sample.kind == self._zenoh.SampleKind.PUT:
+                self.alive.add(role)
+            else:
+                self.alive.discard(role)
+            self.alive_changed.notify_all()
+
+    def _on_state(self, sample: Any) -> None:
+        try:
+            st = VehicleState.from_bytes(bytes(sample.payload))
+        except EncodingError:
+            return
+        with self._lock:
+            if self.n and st.stamp_ns == self.stamps[self.n - 1]:
+                return  # a lockstep re-send
+            if self.n == len(self.stamps):
+                self.stamps = np.concatenate([self.stamps, np.zeros_like(self.stamps)])
+                self.states = np.concatenate([self.states, np.zeros_like(self.states)])
+            self.stamps[self.n] = st.stamp_ns
+            self.states[self.n, :7] = st.eta
+            self.states[self.n, 7:] = st.nu
+            self.n += 1
+
+    def _on_status(self, sample: Any) -> None:
+        try:
+            self.status = ControllerStatus.from_bytes(bytes(sample.payload))
+        except EncodingError:
+            return
+
+    def wait_alive(self, roles: set[str], timeout: float, check: Callable[[], None]) -> None:
+        deadline = time.monotonic() + timeout
+        with self.alive_changed:
+            while not roles <= self.alive:
+                check()
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    missing = ", ".join(sorted(roles - self.alive))
+                    msg = f"no liveliness token from {missing} within {timeout:.0f} s"
+                    raise RunFailed(msg)
+                self.alive_changed.wait(min(left, 0.2))
+
+    def snapshot(self) -> tuple[np.ndarray, np.ndarray]:
+        with self._lock:
+            return self.stamps[: self.n].copy(), self.states[: self.n].copy()
+
+
+def _service_cmd(module: str, scenario: Scenario, keys: Keys, port: int, extra: list[str]) -> list[str]:
+    return [sys.executable, "-m", module, "--scenario", scenario.path or scenario.name,
+            "--namespace", keys.namespace, "--connect", f"tcp/127.0.0.1:{port}", *extra]  # fmt: skip
+
+
+def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunResult:
+    """Launch, run and stop one scenario; raises RunFailed naming a service that died."""
+    import zenoh
+
+    opts = options or RunOptions()
+    keys = Keys(opts.namespace)
+    port = opts.port or free_tcp_port()
+    run_id = time.strftime("%Y%m%d-%H%M%S") + f"-{scenario.name}"
+    opts.log_dir.mkdir(parents=True, exist_ok=True)
+    summary_path = opts.log_dir / f"{run_id}-plant-summary.json"
+    settings = SessionSettings(listen=(f"tcp/127.0.0.1:{port}",))
+    children: list[_Child] = []
+    t_wall = time.monotonic()
+    with zenoh.open(zenoh_config(settings)) as session:
+        watcher = _Watcher(session, keys, scenario.steps + 1)
+
+        def check() -> None:
+            for c in children:
+                code = c.proc.poll()
+                if code is not None:
+                    msg = f"{c.name} exited with code {code} before the run ended; its log ({c.log_path}):\n{c.tail()}"
+                    raise RunFailed(msg)
+
+        try:
+            ctrl = _Child("dp-service", _service_cmd("dp_service", scenario, keys, port,
+                          opts.extra_args.get("controller", [])),
+                          opts.log_dir / f"{run_id}-dp-service.log")  # fmt: skip
+            children.append(ctrl)
+            plant = _Child("plant-service", _service_cmd("plant_service", scenario, keys, port,
+                           ["--summary", str(summary_path), *opts.extra_args.get("plant", [])]),
+                           opts.log_dir / f"{run_id}-plant-service.log")  # fmt: skip
+            children.append(plant)
+            watcher.wait_alive({Role.CONTROLLER.value, Role.PLANT.value}, opts.startup_timeout, check)
+            log.info("both services live on %s (rendezvous tcp/127.0.0.1:%d)", keys.namespace, port)
+            _follow(scenario, watcher, plant, ctrl, opts.progress)
+            code = plant.proc.wait()
+            if code != 0:
+                msg = f"plant-service exited with code {code}; its log ({plant.log_path}):\n{plant.tail()}"
+                raise RunFailed(msg)
+            if ctrl.proc.poll() is not None:
+                check()
+        finally:
+            codes = {c.name: c.stop() for c in children}
+        bad = {n: c for n, c in codes.items() if c not in (0, -2)}
+        if bad:
+            msg = ", ".join(f"{n} exited with code {c}" for n, c in bad.items())
+            raise RunFailed(msg)
+        stamps, states = watcher.snapshot()
+        status = watcher.status
+    wall = time.monotonic() - t_wall
+    plant_summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+    t0 = stamps[0] if len(stamps) else 0
+    t = (stamps - t0) / 1e9
+    eta_d = np.array([scenario.setpoint_at(float(tk)) for tk in t]).reshape(-1, 7)
+    return RunResult(
+        scenario=scenario, t=t, stamps_ns=stamps, eta=states[:, :7], nu=states[:, 7:],
+        eta_d=eta_d, plant_summary=plant_summary, controller_status=status,
+        wall_time_s=wall, run_id=run_id, logs={c.name: c.log_path for c in children},
+    )  # fmt: skip
+
+
+def _follow(scenario: Scenario, watcher: _Watcher, plant: _Child, ctrl: _Child,
+            out: TextIO | None) -> None:  # fmt: skip
+    """Wait for the plant to finish, showing progress, and fail fast if the controller dies."""
+    tty = out is not None and out.isatty()
+    last_print = 0.0
+    t_start = time.monotonic()
+    while plant.proc.poll() is None:
+        if ctrl.proc.poll() is not None:
+            plant.stop()
+            msg = (f"dp-service exited with code {ctrl.proc.returncode} during the run; "
+                   f"its log ({ctrl.log_path}):\n{ctrl.tail()}")  # fmt: skip
+            raise RunFailed(msg)
+        try:
+            plant.proc.wait(0.1)
+        except subprocess.TimeoutExpired:
+            pass
+        now = time.monotonic()
+        if out is not None and now - last_print >= (0.5 if tty else 5.0):
+            last_print = now
+            with watcher._lock:
+                n = watcher.n
+                st = watcher.states[n - 1].copy() if n else None
+                stamp0 = watcher.stamps[0] if n else 0
+                stamp = watcher.stamps[n - 1] if n else 0
+            if st is None:
+                continue
+            t_sim = (stamp - stamp0) / 1e9
+            eta_d = scenario.setpoint_at(t_sim)
+            e_p = float(np.linalg.norm(st[:3] - eta_d[:3]))
+            e_q = float(np.degrees(2 * np.arccos(min(1.0, abs(float(st[3:7] @ eta_d[3:]))))))
+            line = (f"  [{t_sim:6.1f}/{scenario.duration:g} s] position error {e_p:7.3f} m, "
+                    f"attitude error {e_q:6.2f} deg, {n} states, {n / (now - t_start):6.0f} states/s")  # fmt: skip
+            out.write(("\r" + line) if tty else (line + "\n"))
+            out.flush()
+    if tty and out is not None:
+        out.write("\n")

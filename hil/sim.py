@@ -1,0 +1,93 @@
+"""The in-process closed loop: controller and plant in one Python process, no network.
+
+This is the reference the separate-process run is checked against, and the fastest way to try
+gains. The plant holds each wrench over one control period (zero-order hold) and applies only what
+the thrusters can give (the vehicle's per-axis wrench limits).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from dp_service.controller import ControllerConfig, Estimates, step
+from dp_service.configs import load_controller_config
+from hil.metrics import RunMetrics
+from interfaces.scenario import Scenario
+from interfaces.vehicle import VehicleParams, load_vehicle
+from plant_service.integrate import integrate
+
+__all__ = ["SimResult", "simulate"]
+
+
+@dataclass(frozen=True, slots=True)
+class SimResult:
+    """Time series of one run, sampled at the control rate (row k is the state the controller saw).
+
+    t (N,) s; eta (N, 7); nu (N, 6); eta_d (N, 7); tau (N, 6) applied body wrench N, N m;
+    theta_hat (N, 12); tau_d_hat (N, 6); singular (N,) bool; saturated (N,) bool (any axis).
+    """
+
+    scenario: Scenario
+    t: npt.NDArray[np.float64]
+    eta: npt.NDArray[np.float64]
+    nu: npt.NDArray[np.float64]
+    eta_d: npt.NDArray[np.float64]
+    tau: npt.NDArray[np.float64]
+    theta_hat: npt.NDArray[np.float64]
+    tau_d_hat: npt.NDArray[np.float64]
+    singular: npt.NDArray[np.bool_]
+    saturated: npt.NDArray[np.bool_]
+    wall_time_s: float
+
+    def metrics(self) -> RunMetrics:
+        """Errors and settling times after the last setpoint change."""
+        sc = self.scenario
+        return RunMetrics.compute(
+            self.t, self.eta, self.eta_d, t_from=sc.setpoints[-1].t,
+            position_tol=sc.position_tol_m, attitude_tol_deg=sc.attitude_tol_deg,
+        )  # fmt: skip
+
+
+def simulate(
+    scenario: Scenario,
+    *,
+    controller: ControllerConfig | None = None,
+    plant: VehicleParams | None = None,
+) -> SimResult:
+    """Run ``scenario`` in process; ``controller``/``plant`` override the scenario's files."""
+    cfg = controller or load_controller_config(scenario.controller)
+    veh = plant or load_vehicle(scenario.vehicle)
+    n = scenario.steps + 1
+    dt = 1.0 / scenario.rate_hz
+    t = np.arange(n) * dt
+    eta = np.empty((n, 7))
+    nu = np.empty((n, 6))
+    eta_d = np.empty((n, 7))
+    tau = np.zeros((n, 6))
+    theta_hat = np.empty((n, 12))
+    tau_d_hat = np.empty((n, 6))
+    singular = np.zeros(n, dtype=bool)
+    saturated = np.zeros(n, dtype=bool)
+    x = np.concatenate([scenario.eta0, scenario.nu0])
+    est = Estimates.zero()
+    t0 = time.perf_counter()
+    for k in range(n):
+        eta[k], nu[k] = x[:7], x[7:]
+        eta_d[k] = scenario.setpoint_at(t[k])
+        theta_hat[k], tau_d_hat[k] = est.theta_hat, est.tau_d_hat
+        tau_k, est, diag = step(cfg, est, x[:7], x[7:], eta_d[k], dt)
+        tau_applied = np.clip(tau_k, veh.tau_min, veh.tau_max)
+        tau[k] = tau_applied
+        singular[k] = diag.singular
+        saturated[k] = bool(np.any(diag.saturated)) or not np.array_equal(tau_applied, tau_k)
+        if k + 1 < n:
+            x = integrate(x, tau_applied, veh, scenario.current, dt, h=scenario.plant_step)
+    return SimResult(
+        scenario=scenario, t=t, eta=eta, nu=nu, eta_d=eta_d, tau=tau, theta_hat=theta_hat,
+        tau_d_hat=tau_d_hat, singular=singular, saturated=saturated,
+        wall_time_s=time.perf_counter() - t0,
+    )  # fmt: skip

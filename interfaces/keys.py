@@ -1,0 +1,130 @@
+"""Zenoh key expressions of one vehicle's run, all under a namespace (default ``hil/bluerov2``).
+
+| property | key | payload |
+|---|---|---|
+| state | {ns}/state | VehicleState (nav_msgs/msg/Odometry) |
+| wrench | {ns}/wrench | Wrench (geometry_msgs/msg/WrenchStamped) |
+| setpoint | {ns}/setpoint | Setpoint (geometry_msgs/msg/PoseStamped) |
+| controller_status | {ns}/controller/status | ControllerStatus |
+| thrusters | {ns}/thrusters | ThrusterCommand |
+| reset | {ns}/controller/reset | (a request to reset the controller's estimates) |
+| alive(role) | {ns}/alive/{role} | liveliness token of a plant, controller, bridge or recorder |
+| alive_any | {ns}/alive/* | every liveliness token of the namespace |
+| all | {ns}/** | everything of the namespace (what the recorder subscribes to) |
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from enum import StrEnum
+from typing import Final
+
+__all__ = ["DEFAULT_NAMESPACE", "Keys", "Role"]
+
+DEFAULT_NAMESPACE: Final = "hil/bluerov2"
+
+_ALLOWED: Final = re.compile(r"[A-Za-z0-9_/-]+")
+
+
+class Role(StrEnum):
+    """A process that announces itself with a liveliness token."""
+
+    PLANT = "plant"
+    CONTROLLER = "controller"
+    BRIDGE = "bridge"
+    RECORDER = "recorder"
+
+
+def _check_namespace(ns: object) -> str:
+    """Return ``ns`` if it is a plain key-expression prefix, else raise ValueError saying why."""
+    if not isinstance(ns, str):
+        msg = f"namespace: expected a str such as {DEFAULT_NAMESPACE!r}, got {type(ns).__name__}"
+        raise ValueError(msg)
+    problem = None
+    if not ns:
+        problem = "it is empty"
+    elif "*" in ns or "$" in ns:
+        problem = "it holds a wildcard ('*' or '$')"
+    elif ns.startswith("/") or ns.endswith("/"):
+        problem = "it starts or ends with '/'"
+    elif "//" in ns:
+        problem = "it holds an empty chunk ('//')"
+    elif _ALLOWED.fullmatch(ns) is None:
+        bad = sorted({c for c in ns if _ALLOWED.fullmatch(c) is None})
+        problem = f"it holds {''.join(bad)!r} (only A-Z a-z 0-9 _ - and '/' between chunks)"
+    if problem is not None:
+        msg = (
+            f"namespace: expected chunks of [A-Za-z0-9_-] joined by '/', such as "
+            f"{DEFAULT_NAMESPACE!r}, got {ns!r}: {problem}"
+        )
+        raise ValueError(msg)
+    return ns
+
+
+@dataclass(frozen=True, slots=True)
+class Keys:
+    """The key expressions of one namespace; ``Keys()`` is the default vehicle's.
+
+    Raises:
+        ValueError: if ``namespace`` is empty, holds a wildcard, starts or ends with '/', has an
+            empty chunk or a character outside [A-Za-z0-9_/-].
+    """
+
+    namespace: str = DEFAULT_NAMESPACE
+
+    def __post_init__(self) -> None:
+        _check_namespace(self.namespace)
+
+    @property
+    def state(self) -> str:
+        """Vehicle state, published by the plant or the bridge."""
+        return f"{self.namespace}/state"
+
+    @property
+    def wrench(self) -> str:
+        """Commanded wrench, published by the controller."""
+        return f"{self.namespace}/wrench"
+
+    @property
+    def setpoint(self) -> str:
+        """Desired pose, published by the hil CLI or a scenario."""
+        return f"{self.namespace}/setpoint"
+
+    @property
+    def controller_status(self) -> str:
+        """Controller internals, published by the controller."""
+        return f"{self.namespace}/controller/status"
+
+    @property
+    def thrusters(self) -> str:
+        """Per-thruster commands, published by the MAVLink bridge."""
+        return f"{self.namespace}/thrusters"
+
+    @property
+    def reset(self) -> str:
+        """Request to reset the controller's adaptive estimates."""
+        return f"{self.namespace}/controller/reset"
+
+    def alive(self, role: Role | str) -> str:
+        """Liveliness token key of ``role`` (a Role or its value, e.g. "plant").
+
+        Raises:
+            ValueError: naming the roles if ``role`` is not one of them.
+        """
+        try:
+            r = Role(role)
+        except ValueError:
+            msg = f"role: expected one of {[m.value for m in Role]}, got {role!r}"
+            raise ValueError(msg) from None
+        return f"{self.namespace}/alive/{r.value}"
+
+    @property
+    def alive_any(self) -> str:
+        """Every liveliness token of the namespace (for a liveliness subscriber)."""
+        return f"{self.namespace}/alive/*"
+
+    @property
+    def all(self) -> str:
+        """Everything under the namespace."""
+        return f"{self.namespace}/**"

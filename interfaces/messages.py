@@ -1,0 +1,911 @@
+"""The domain messages every dp-hil process exchanges, each a ROS 2 message in CDR.
+
+| class | ROS 2 type | key (see interfaces.keys) |
+|---|---|---|
+| VehicleState | nav_msgs/msg/Odometry | {ns}/state |
+| Wrench | geometry_msgs/msg/WrenchStamped | {ns}/wrench |
+| Setpoint | geometry_msgs/msg/PoseStamped | {ns}/setpoint |
+| ControllerStatus | dp_hil_msgs/msg/ControllerStatus | {ns}/controller/status |
+| ThrusterCommand | dp_hil_msgs/msg/ThrusterCommand | {ns}/thrusters |
+
+Each is a frozen, slotted dataclass with keyword-only fields, validated on construction (ValueError
+naming the field), with ``to_bytes()`` and ``from_bytes(data)``; ``from_bytes`` raises
+:class:`interfaces.errors.EncodingError` with a :class:`interfaces.errors.RejectReason`. The class
+variables ``ros_type`` and ``schema_text`` are the MCAP schema name and its ``ros2msg`` text (the
+top-level definition, then each dependency after a line of 80 '=' and ``MSG: pkg/Type``, as
+rosbag2 writes it). Arrays are float64, read-only and owned by the message; equality compares
+values (messages are not hashable).
+
+Conventions: eta = [x, y, z, qw, qx, qy, qz] (NED position m; body->NED unit quaternion scalar
+first); on the wire the quaternion is ROS order x, y, z, w. nu = [u, v, w, p, q, r] and
+tau = [X, Y, Z, K, M, N] are body frame (m/s, rad/s; N, N m). Stamps are integer ns >= 0.
+
+RejectCounter and RejectReason (from interfaces.errors) are re-exported for the services.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+import struct
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar, Final, Self
+
+import numpy as np
+
+from interfaces.arrays import Vec, Vec6, as_vector
+from interfaces.cdr import (
+    MAX_STAMP_NS,
+    MAX_UINT64,
+    CdrReader,
+    CdrWriter,
+    FlatCodec,
+    block_struct,
+    check_bools,
+    check_finite,
+    encode_string,
+)
+from interfaces.errors import EncodingError, RejectCounter, RejectReason
+from interfaces.quaternion import QUAT_NORM_TOLERANCE
+
+__all__ = [
+    "BODY_FRAME",
+    "CONTROLLER_STATUS_MSG",
+    "CONTROLLER_STATUS_SCHEMA",
+    "MESSAGE_TYPES",
+    "ODOMETRY_SCHEMA",
+    "POSE_STAMPED_SCHEMA",
+    "THRUSTER_COMMAND_MSG",
+    "THRUSTER_COMMAND_SCHEMA",
+    "WORLD_FRAME",
+    "WRENCH_STAMPED_SCHEMA",
+    "ControllerStatus",
+    "Message",
+    "RejectCounter",
+    "RejectReason",
+    "Setpoint",
+    "ThrusterCommand",
+    "VehicleState",
+    "Wrench",
+    "message_type",
+]
+
+WORLD_FRAME: Final = "ned"
+"""frame_id of the NED world frame."""
+BODY_FRAME: Final = "base_link_frd"
+"""frame_id of the body frame (x forward, y starboard, z down) at the CO."""
+
+# --- schema text -------------------------------------------------------------------------------
+
+_STANDARD_DEFINITIONS: Final[Mapping[str, str]] = {
+    "builtin_interfaces/Time": "int32 sec\nuint32 nanosec\n",
+    "std_msgs/Header": "builtin_interfaces/Time stamp\nstring frame_id\n",
+    "geometry_msgs/Point": "float64 x\nfloat64 y\nfloat64 z\n",
+    "geometry_msgs/Quaternion": "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n",
+    "geometry_msgs/Vector3": "float64 x\nfloat64 y\nfloat64 z\n",
+    "geometry_msgs/Pose": "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n",
+    "geometry_msgs/PoseWithCovariance": "geometry_msgs/Pose pose\nfloat64[36] covariance\n",
+    "geometry_msgs/Twist": "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular\n",
+    "geometry_msgs/TwistWithCovariance": "geometry_msgs/Twist twist\nfloat64[36] covariance\n",
+    "geometry_msgs/Wrench": "geometry_msgs/Vector3 force\ngeometry_msgs/Vector3 torque\n",
+    "geometry_msgs/PoseStamped": "std_msgs/Header header\ngeometry_msgs/Pose pose\n",
+    "geometry_msgs/WrenchStamped": "std_msgs/Header header\ngeometry_msgs/Wrench wrench\n",
+    "nav_msgs/Odometry": (
+        "std_msgs/Header header\n"
+        "string child_frame_id\n"
+        "geometry_msgs/PoseWithCovariance pose\n"
+        "geometry_msgs/TwistWithCovariance twist\n"
+    ),
+}
+
+CONTROLLER_STATUS_MSG: Final = """\
+# dp-hil: the internals of one step of the adaptive backstepping quaternion DP controller.
+# Published on {ns}/controller/status once per answered state. Symbols follow the seed and
+# Fossen (2021). Frames: NED world, body x forward / y starboard / z down.
+
+# Definition version; bumped on any change to the fields below.
+uint8 VERSION = 1
+
+# stamp: the stamp of the state this step answered (as the wrench's); frame_id: empty.
+std_msgs/Header header
+
+# Backstepping errors. z1 = [p - p_d (NED, m); 2 eps_e (rad, small-angle rotation vector)],
+# z2 = nu - alpha (body frame; m/s, rad/s).
+float64[6] z1
+float64[6] z2
+# Compound Lyapunov function V = V1 + V2 + V_theta + V_d (mixed units).
+float64 lyapunov_v
+# Scalar part of the error quaternion dq = q_d* x q, sign chosen so that eta_e >= 0; det J_e.
+float64 eta_e
+
+# Adaptive estimates: damping Theta_hat, interleaved [d_lin_1, d_quad_1, ..., d_lin_6, d_quad_6]
+# (N s/m, N s^2/m^2; N m s/rad, N m s^2/rad^2), and the disturbance tau_d_hat (body; N, N m).
+float64[12] theta_hat
+float64[6] tau_d_hat
+
+# The law's wrench before saturation to the vehicle's per-axis limits (body; N, N m).
+float64[6] tau_unsaturated
+# Per axis [X Y Z K M N]: the wrench was clipped to its limit.
+bool[6] saturated
+# Theta_hat was projected back into its admissible set this step.
+bool projected
+# Per axis: adaptation held (not integrated) this step, e.g. because that axis saturated.
+bool[6] adaptation_frozen
+# J_e was (near) singular (eta_e close to 0, a 180 deg attitude error) and the step was guarded.
+bool singular
+
+# Wall time the pure step took, ns; steps computed since start.
+uint64 compute_time_ns
+uint64 steps
+
+# Payloads rejected since start: total, and per reason (parallel arrays, sorted by reason).
+uint64 rejected_total
+string[] reject_reasons
+uint64[] reject_counts
+
+# A setpoint has been received (false: holding the pose at start-up).
+bool has_setpoint
+"""
+"""Text of interfaces/msg/ControllerStatus.msg (dp_hil_msgs/msg/ControllerStatus)."""
+
+THRUSTER_COMMAND_MSG: Final = """\
+# dp-hil: what the MAVLink bridge made of one wrench: per-thruster forces and ESC commands.
+# Published on {ns}/thrusters once per wrench. Body frame x forward / y starboard / z down.
+
+# Definition version; bumped on any change to the fields below.
+uint8 VERSION = 1
+
+# stamp: the stamp of the wrench it realises; frame_id: the body frame.
+std_msgs/Header header
+
+# Per thruster i, in vehicle-file order (force, pwm and saturated have the same length):
+# force along its direction e_i (N) and ESC pulse width (us).
+float64[] force
+float64[] pwm
+
+# Wrench asked for, and the wrench the clipped forces give, B_config force ([X Y Z K M N]; N, N m).
+float64[6] tau_requested
+float64[6] tau_achieved
+
+# Per thruster: the force was clipped to the thruster's limits.
+bool[] saturated
+
+# true: computed and published only; nothing was sent to the autopilot.
+bool dry_run
+"""
+"""Text of interfaces/msg/ThrusterCommand.msg (dp_hil_msgs/msg/ThrusterCommand)."""
+
+_SEPARATOR: Final = "=" * 80
+
+
+def _dependencies(text: str) -> Iterator[str]:
+    """Fully qualified message types used by the fields of one .msg text, in order."""
+    for line in text.splitlines():
+        tokens = line.split("#", 1)[0].split()
+        if len(tokens) < 2 or "=" in line.split("#", 1)[0]:
+            continue  # blank, comment or constant
+        base = tokens[0].split("[", 1)[0]
+        if "/" in base:
+            yield base
+
+
+def _schema_text(root_text: str) -> str:
+    """ros2msg schema: the root text, then every dependency depth-first in order of use, once."""
+    parts = [root_text]
+    seen: set[str] = set()
+
+    def visit(text: str) -> None:
+        for dep in _dependencies(text):
+            if dep not in seen:
+                seen.add(dep)
+                parts.append(f"{_SEPARATOR}\nMSG: {dep}\n{_STANDARD_DEFINITIONS[dep]}")
+                visit(_STANDARD_DEFINITIONS[dep])
+
+    visit(root_text)
+    return "".join(parts)
+
+
+ODOMETRY_SCHEMA: Final = _schema_text(_STANDARD_DEFINITIONS["nav_msgs/Odometry"])
+WRENCH_STAMPED_SCHEMA: Final = _schema_text(_STANDARD_DEFINITIONS["geometry_msgs/WrenchStamped"])
+POSE_STAMPED_SCHEMA: Final = _schema_text(_STANDARD_DEFINITIONS["geometry_msgs/PoseStamped"])
+CONTROLLER_STATUS_SCHEMA: Final = _schema_text(CONTROLLER_STATUS_MSG)
+THRUSTER_COMMAND_SCHEMA: Final = _schema_text(THRUSTER_COMMAND_MSG)
+
+# --- array helpers -----------------------------------------------------------------------------
+
+_UNIT_EPS: Final = 4e-15
+"""|q.q - 1| below this is unit to machine precision and left as is (exact round trips)."""
+
+
+def _array(values: Sequence[float]) -> Vec:
+    """A new, aligned, read-only float64 array of ``values``.
+
+    np.frombuffer of natively packed bytes: cheaper than np.array(...) plus clearing the
+    writeable flag (0.3 us against 0.7 us for six values).
+    """
+    return np.frombuffer(struct.pack(f"={len(values)}d", *values))
+
+
+def _read_only(a: Vec) -> Vec:
+    a.flags.writeable = False
+    return a
+
+
+_ZERO36: Final = _read_only(np.zeros(36))
+_ZERO36_LIST: Final = [0.0] * 36
+
+
+def _zero_covariance() -> Vec:
+    return _ZERO36  # shared, read-only
+
+
+def _covariance(values: tuple[float, ...]) -> Vec:
+    return _array(values) if any(values) else _ZERO36
+
+
+# --- validation helpers (construction: ValueError naming the field) ----------------------------
+
+
+def _floats(x: object, n: int, name: str) -> list[float]:
+    """``x`` as n finite Python floats; ValueError naming ``name`` otherwise."""
+    if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (n,):
+        values: list[float] = x.tolist()  # the common case, without a conversion
+    else:
+        values = as_vector(x, n, name, finite=False).tolist()
+    total = sum(values)
+    if total - total != 0.0 and not all(map(math.isfinite, values)):  # see FlatCodec.decode
+        msg = f"{name}: expected finite numbers, got {values}"
+        raise ValueError(msg)
+    return values
+
+
+def _vector(x: object, n: int, name: str) -> Vec:
+    return _array(_floats(x, n, name))
+
+
+def _sequence(x: object, name: str) -> Vec:
+    try:
+        n = len(x)  # type: ignore[arg-type]
+    except TypeError:
+        msg = f"{name}: expected a 1-D sequence of numbers, got {type(x).__name__}"
+        raise ValueError(msg) from None
+    return _vector(x, n, name)
+
+
+def _integer(x: object, name: str, what: str) -> int:
+    if type(x) is int:
+        return x
+    if isinstance(x, bool | np.bool_):
+        msg = f"{name}: expected an int{what}, got bool {x!r}"
+        raise ValueError(msg)
+    try:
+        return operator.index(x)  # type: ignore[arg-type]
+    except TypeError:
+        msg = f"{name}: expected an int{what}, got {type(x).__name__} {x!r:.40}"
+        raise ValueError(msg) from None
+
+
+def _stamp(x: object, name: str) -> int:
+    v = _integer(x, name, " of ns")
+    if not 0 <= v <= MAX_STAMP_NS:
+        msg = f"{name}: expected 0..{MAX_STAMP_NS} ns (builtin_interfaces/Time), got {v}"
+        raise ValueError(msg)
+    return v
+
+
+def _uint64(x: object, name: str) -> int:
+    v = _integer(x, name, "")
+    if not 0 <= v <= MAX_UINT64:
+        msg = f"{name}: expected 0..2**64-1 (uint64), got {v}"
+        raise ValueError(msg)
+    return v
+
+
+def _finite(x: object, name: str) -> float:
+    if type(x) is not float:
+        if isinstance(x, bool | np.bool_):
+            msg = f"{name}: expected a number, got bool {x!r}"
+            raise ValueError(msg)
+        try:
+            x = float(x)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            msg = f"{name}: expected a number, got {type(x).__name__} {x!r:.40}"
+            raise ValueError(msg) from None
+    if not math.isfinite(x):
+        msg = f"{name}: expected a finite number, got {x}"
+        raise ValueError(msg)
+    return x
+
+
+def _flag(x: object, name: str) -> bool:
+    if type(x) is bool:
+        return x
+    if not isinstance(x, np.bool_):
+        msg = f"{name}: expected a bool, got {type(x).__name__} {x!r:.40}"
+        raise ValueError(msg)
+    return bool(x)
+
+
+def _flags(x: object, n: int | None, name: str) -> tuple[bool, ...]:
+    if type(x) is tuple and (n is None or len(x) == n) and all(type(v) is bool for v in x):
+        return x
+    try:
+        items = list(x)  # type: ignore[call-overload]
+    except TypeError:
+        msg = f"{name}: expected a sequence of bool, got {type(x).__name__}"
+        raise ValueError(msg) from None
+    if n is not None and len(items) != n:
+        msg = f"{name}: expected {n} bools, got {len(items)}"
+        raise ValueError(msg)
+    return tuple(_flag(v, f"{name}[{i}]") for i, v in enumerate(items))
+
+
+def _frame(x: object, name: str) -> str:
+    if type(x) is str and x.isascii() and "\x00" not in x:
+        return x
+    encode_string(x, name)  # type: ignore[arg-type]  # raises ValueError naming the field
+    return str(x)
+
+
+def _raw(s: str) -> bytes:
+    """Wire bytes of an already validated string."""
+    return s.encode("utf-8") + b"\x00"
+
+
+def _pose7(x: object, name: str) -> Vec:
+    """[x, y, z, qw, qx, qy, qz] checked, quaternion normalised unless unit, read-only."""
+    v = _floats(x, 7, name)
+    w, qx, qy, qz = v[3], v[4], v[5], v[6]
+    n2 = w * w + qx * qx + qy * qy + qz * qz
+    if abs(n2 - 1.0) > _UNIT_EPS:
+        n = math.sqrt(n2)
+        if abs(n - 1.0) > QUAT_NORM_TOLERANCE:
+            msg = (
+                f"{name}[3:7] (quaternion): expected a unit quaternion [w, x, y, z] (norm within "
+                f"{QUAT_NORM_TOLERANCE} of 1), got norm {n:.6g}"
+            )
+            raise ValueError(msg)
+        v[3:] = [w / n, qx / n, qy / n, qz / n]
+    return _array(v)
+
+
+# --- decoding helpers (EncodingError with a reason) --------------------------------------------
+
+
+def _wire_quaternion(
+    x: float, y: float, z: float, w: float, type_name: str, field_name: str
+) -> tuple[float, float, float, float]:
+    """Scalar-first (w, x, y, z) of a wire quaternion, normalised as in _pose7."""
+    n2 = x * x + y * y + z * z + w * w
+    if abs(n2 - 1.0) <= _UNIT_EPS:
+        return w, x, y, z
+    n = math.sqrt(n2)
+    if abs(n - 1.0) > QUAT_NORM_TOLERANCE:
+        msg = (
+            f"{type_name}: {field_name}: expected a unit quaternion (norm within "
+            f"{QUAT_NORM_TOLERANCE} of 1), got norm {n:.6g} from (x, y, z, w) = "
+            f"({x}, {y}, {z}, {w})"
+        )
+        raise EncodingError(msg, reason=RejectReason.BAD_QUATERNION)
+    return w / n, x / n, y / n, z / n
+
+
+def _float_names(prefix: str, names: str) -> tuple[str, ...]:
+    return tuple(f"{prefix}.{n}" for n in names.split())
+
+
+def _indexed(name: str, n: int) -> tuple[str, ...]:
+    return tuple(f"{name}[{i}]" for i in range(n))
+
+
+_ODOMETRY_CODEC: Final = FlatCodec(
+    "nav_msgs/msg/Odometry",
+    ("header.frame_id", "child_frame_id"),
+    _float_names("pose.pose.position", "x y z")
+    + _float_names("pose.pose.orientation", "x y z w")
+    + _indexed("pose.covariance", 36)
+    + _float_names("twist.twist.linear", "x y z")
+    + _float_names("twist.twist.angular", "x y z")
+    + _indexed("twist.covariance", 36),
+)
+_WRENCH_CODEC: Final = FlatCodec(
+    "geometry_msgs/msg/WrenchStamped",
+    ("header.frame_id",),
+    _float_names("wrench.force", "x y z") + _float_names("wrench.torque", "x y z"),
+)
+_POSE_CODEC: Final = FlatCodec(
+    "geometry_msgs/msg/PoseStamped",
+    ("header.frame_id",),
+    _float_names("pose.position", "x y z") + _float_names("pose.orientation", "x y z w"),
+)
+
+
+# --- messages ----------------------------------------------------------------------------------
+
+
+class Message:
+    """Base of the dp-hil messages: value equality, the strict ``from_bytes`` entry point."""
+
+    __slots__ = ()
+
+    ros_type: ClassVar[str]
+    """ROS 2 type and MCAP schema name, e.g. ``nav_msgs/msg/Odometry``."""
+    schema_text: ClassVar[str]
+    """Full ``ros2msg`` schema text for MCAP (schema encoding ``ros2msg``, messages ``cdr``)."""
+
+    __hash__ = None  # type: ignore[assignment]  # holds arrays; equality is by value
+
+    def to_bytes(self) -> bytes:
+        """The CDR payload (header ``00 01 00 00``, no trailing padding)."""
+        raise NotImplementedError
+
+    @classmethod
+    def _decode(cls, data: bytes) -> Self:
+        raise NotImplementedError
+
+    @classmethod
+    def from_bytes(cls, data: bytes | bytearray | memoryview) -> Self:
+        """Decode a CDR payload strictly.
+
+        Raises:
+            EncodingError: with ``reason`` TRUNCATED, TOO_LONG, BAD_PADDING, BAD_HEADER,
+                WRONG_TYPE (the bytes are a valid message of another dp-hil type), BAD_STRING,
+                NON_FINITE, BAD_QUATERNION or BAD_VALUE, and a message naming the type and field.
+        """
+        if type(data) is not bytes:
+            data = bytes(data)
+        try:
+            return cls._decode(data)
+        except EncodingError as err:
+            if err.reason is RejectReason.BAD_HEADER:
+                raise
+            other = _identify(data, exclude=cls)
+            if other is None:
+                raise
+            as_this = str(err).removeprefix(f"{cls.ros_type}: ")
+            msg = (
+                f"{cls.ros_type}: wrong type: expected a {cls.ros_type} payload, got {len(data)} "
+                f"bytes that decode as a valid {other.ros_type} (read as {cls.ros_type}: "
+                f"{as_this})"
+            )
+            raise EncodingError(msg, reason=RejectReason.WRONG_TYPE) from err
+
+    @classmethod
+    def _trusted(cls, *values: Any) -> Self:
+        """An instance from checked, owned, read-only values in field order (decoders' path)."""
+        obj = object.__new__(cls)
+        # The slots' own descriptors: the cheapest way past the frozen __setattr__.
+        for set_slot, value in zip(_SLOT_SETTERS[cls], values, strict=True):
+            set_slot(obj, value)
+        return obj
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        for f in fields(self):  # type: ignore[arg-type]
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if isinstance(a, np.ndarray):
+                if not np.array_equal(a, b):
+                    return False
+            elif a != b:
+                return False
+        return True
+
+
+def _identify(data: bytes, exclude: type[Message]) -> type[Message] | None:
+    """The other message type ``data`` decodes as, completely and validly, if any."""
+    for cls in MESSAGE_TYPES:
+        if cls is exclude:
+            continue
+        try:
+            cls._decode(data)
+        except EncodingError:
+            continue
+        return cls
+    return None
+
+
+def _set(obj: object, name: str, value: object) -> None:
+    object.__setattr__(obj, name, value)
+
+
+@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
+class VehicleState(Message):
+    """The vehicle's pose and velocity at one instant, as ``nav_msgs/msg/Odometry``.
+
+    Attributes:
+        stamp_ns: time of the state, ns (>= 0); header.stamp.
+        eta: (7,) [x, y, z, qw, qx, qy, qz]: NED position, m, and the body->NED unit quaternion
+            scalar first (normalised on construction; norm must be within QUAT_NORM_TOLERANCE).
+        nu: (6,) [u, v, w, p, q, r], body frame, m/s and rad/s; twist.twist.
+        frame_id: header.frame_id, the NED world frame.
+        child_frame_id: the body frame (x forward, y starboard, z down).
+        pose_covariance: (36,) row-major 6x6, ROS convention; zeros unless carried through.
+        twist_covariance: (36,) row-major 6x6, ROS convention; zeros unless carried through.
+    """
+
+    ros_type: ClassVar[str] = "nav_msgs/msg/Odometry"
+    schema_text: ClassVar[str] = ODOMETRY_SCHEMA
+
+    stamp_ns: int
+    eta: Vec
+    nu: Vec6
+    frame_id: str = WORLD_FRAME
+    child_frame_id: str = BODY_FRAME
+    pose_covariance: Vec = field(default_factory=_zero_covariance)
+    twist_covariance: Vec = field(default_factory=_zero_covariance)
+
+    def __post_init__(self) -> None:
+        _set(self, "stamp_ns", _stamp(self.stamp_ns, "VehicleState.stamp_ns"))
+        _set(self, "eta", _pose7(self.eta, "VehicleState.eta"))
+        _set(self, "nu", _vector(self.nu, 6, "VehicleState.nu"))
+        _set(self, "frame_id", _frame(self.frame_id, "VehicleState.frame_id"))
+        _set(self, "child_frame_id", _frame(self.child_frame_id, "VehicleState.child_frame_id"))
+        for name in ("pose_covariance", "twist_covariance"):
+            value = getattr(self, name)
+            if value is not _ZERO36:
+                _set(self, name, _vector(value, 36, f"VehicleState.{name}"))
+
+    def to_bytes(self) -> bytes:
+        """nav_msgs/msg/Odometry in CDR."""
+        e = self.eta.tolist()
+        pc = _ZERO36_LIST if self.pose_covariance is _ZERO36 else self.pose_covariance.tolist()
+        tc = _ZERO36_LIST if self.twist_covariance is _ZERO36 else self.twist_covariance.tolist()
+        values = [e[0], e[1], e[2], e[4], e[5], e[6], e[3], *pc, *self.nu.tolist(), *tc]
+        strings = (_raw(self.frame_id), _raw(self.child_frame_id))
+        return _ODOMETRY_CODEC.encode(self.stamp_ns, strings, values)
+
+    @classmethod
+    def _decode(cls, data: bytes) -> Self:
+        stamp_ns, (frame_id, child_frame_id), v = _ODOMETRY_CODEC.decode(data)
+        w, x, y, z = _wire_quaternion(v[3], v[4], v[5], v[6], cls.ros_type, "pose.pose.orientation")
+        return cls._trusted(
+            stamp_ns,
+            _array((v[0], v[1], v[2], w, x, y, z)),  # eta
+            _array(v[43:49]),  # nu
+            frame_id,
+            child_frame_id,
+            _covariance(v[7:43]),
+            _covariance(v[49:85]),
+        )
+
+
+@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
+class Wrench(Message):
+    """The controller's commanded wrench, as ``geometry_msgs/msg/WrenchStamped``.
+
+    Attributes:
+        stamp_ns: the stamp of the VehicleState it answers, ns (>= 0); header.stamp.
+        tau: (6,) [X, Y, Z, K, M, N], body frame, N and N m; wrench.force and wrench.torque.
+        frame_id: header.frame_id, the body frame.
+    """
+
+    ros_type: ClassVar[str] = "geometry_msgs/msg/WrenchStamped"
+    schema_text: ClassVar[str] = WRENCH_STAMPED_SCHEMA
+
+    stamp_ns: int
+    tau: Vec6
+    frame_id: str = BODY_FRAME
+
+    def __post_init__(self) -> None:
+        _set(self, "stamp_ns", _stamp(self.stamp_ns, "Wrench.stamp_ns"))
+        _set(self, "tau", _vector(self.tau, 6, "Wrench.tau"))
+        _set(self, "frame_id", _frame(self.frame_id, "Wrench.frame_id"))
+
+    def to_bytes(self) -> bytes:
+        """geometry_msgs/msg/WrenchStamped in CDR."""
+        return _WRENCH_CODEC.encode(self.stamp_ns, (_raw(self.frame_id),), self.tau.tolist())
+
+    @classmethod
+    def _decode(cls, data: bytes) -> Self:
+        stamp_ns, (frame_id,), v = _WRENCH_CODEC.decode(data)
+        return cls._trusted(stamp_ns, _array(v), frame_id)
+
+
+@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
+class Setpoint(Message):
+    """The desired pose, as ``geometry_msgs/msg/PoseStamped``.
+
+    Attributes:
+        stamp_ns: when it was issued, ns (>= 0); header.stamp.
+        eta_d: (7,) [x, y, z, qw, qx, qy, qz] like VehicleState.eta: NED position, m, and the
+            desired body->NED unit quaternion scalar first (normalised on construction).
+        frame_id: header.frame_id, the NED world frame.
+    """
+
+    ros_type: ClassVar[str] = "geometry_msgs/msg/PoseStamped"
+    schema_text: ClassVar[str] = POSE_STAMPED_SCHEMA
+
+    stamp_ns: int
+    eta_d: Vec
+    frame_id: str = WORLD_FRAME
+
+    def __post_init__(self) -> None:
+        _set(self, "stamp_ns", _stamp(self.stamp_ns, "Setpoint.stamp_ns"))
+        _set(self, "eta_d", _pose7(self.eta_d, "Setpoint.eta_d"))
+        _set(self, "frame_id", _frame(self.frame_id, "Setpoint.frame_id"))
+
+    def to_bytes(self) -> bytes:
+        """geometry_msgs/msg/PoseStamped in CDR."""
+        e = self.eta_d.tolist()
+        values = [e[0], e[1], e[2], e[4], e[5], e[6], e[3]]
+        return _POSE_CODEC.encode(self.stamp_ns, (_raw(self.frame_id),), values)
+
+    @classmethod
+    def _decode(cls, data: bytes) -> Self:
+        stamp_ns, (frame_id,), v = _POSE_CODEC.decode(data)
+        w, x, y, z = _wire_quaternion(v[3], v[4], v[5], v[6], cls.ros_type, "pose.orientation")
+        return cls._trusted(stamp_ns, _array((v[0], v[1], v[2], w, x, y, z)), frame_id)
+
+
+_NO_FLAGS6: Final = (False,) * 6
+
+# Everything from z1 to rejected_total is fixed-size: one struct for 55 fields.
+_STATUS_BLOCK: Final = block_struct(("d", 38), ("B", 14), ("Q", 3))
+_STATUS_FLOAT_NAMES: Final = (
+    _indexed("z1", 6)
+    + _indexed("z2", 6)
+    + ("lyapunov_v", "eta_e")
+    + _indexed("theta_hat", 12)
+    + _indexed("tau_d_hat", 6)
+    + _indexed("tau_unsaturated", 6)
+)
+_STATUS_BOOL_NAMES: Final = (
+    *_indexed("saturated", 6),
+    "projected",
+    *_indexed("adaptation_frozen", 6),
+    "singular",
+)
+
+
+@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
+class ControllerStatus(Message):
+    """The internals of one controller step, as ``dp_hil_msgs/msg/ControllerStatus``.
+
+    See interfaces/msg/ControllerStatus.msg (CONTROLLER_STATUS_MSG) for each field's meaning,
+    unit and frame. Arrays: z1, z2, tau_d_hat, tau_unsaturated (6,); theta_hat (12,);
+    saturated, adaptation_frozen 6 bools. reject_reasons and reject_counts are parallel (same
+    length), e.g. from RejectCounter.as_lists().
+    """
+
+    ros_type: ClassVar[str] = "dp_hil_msgs/msg/ControllerStatus"
+    schema_text: ClassVar[str] = CONTROLLER_STATUS_SCHEMA
+    version: ClassVar[int] = 1
+    """The definition's VERSION constant."""
+
+    stamp_ns: int
+    z1: Vec6
+    z2: Vec6
+    lyapunov_v: float
+    eta_e: float
+    theta_hat: Vec
+    tau_d_hat: Vec6
+    tau_unsaturated: Vec6
+    saturated: tuple[bool, ...] = _NO_FLAGS6
+    projected: bool = False
+    adaptation_frozen: tuple[bool, ...] = _NO_FLAGS6
+    singular: bool = False
+    compute_time_ns: int = 0
+    steps: int = 0
+    rejected_total: int = 0
+    reject_reasons: tuple[str, ...] = ()
+    reject_counts: tuple[int, ...] = ()
+    has_setpoint: bool = False
+    frame_id: str = ""
+
+    def __post_init__(self) -> None:
+        p = "ControllerStatus."
+        _set(self, "stamp_ns", _stamp(self.stamp_ns, p + "stamp_ns"))
+        for name in ("z1", "z2", "tau_d_hat", "tau_unsaturated"):
+            _set(self, name, _vector(getattr(self, name), 6, p + name))
+        _set(self, "theta_hat", _vector(self.theta_hat, 12, p + "theta_hat"))
+        for name in ("lyapunov_v", "eta_e"):
+            _set(self, name, _finite(getattr(self, name), p + name))
+        for name in ("saturated", "adaptation_frozen"):
+            _set(self, name, _flags(getattr(self, name), 6, p + name))
+        for name in ("projected", "singular", "has_setpoint"):
+            _set(self, name, _flag(getattr(self, name), p + name))
+        for name in ("compute_time_ns", "steps", "rejected_total"):
+            _set(self, name, _uint64(getattr(self, name), p + name))
+        reasons = tuple(self.reject_reasons)
+        counts = tuple(self.reject_counts)
+        if len(reasons) != len(counts):
+            msg = (
+                f"{p}reject_counts: expected as many counts as reject_reasons "
+                f"({len(reasons)}), got {len(counts)}"
+            )
+            raise ValueError(msg)
+        _set(self, "reject_reasons", tuple(str(_frame(r, f"{p}reject_reasons")) for r in reasons))
+        _set(
+            self,
+            "reject_counts",
+            tuple(_uint64(c, f"{p}reject_counts[{i}]") for i, c in enumerate(counts)),
+        )
+        _set(self, "frame_id", _frame(self.frame_id, p + "frame_id"))
+
+    def to_bytes(self) -> bytes:
+        """dp_hil_msgs/msg/ControllerStatus in CDR."""
+        w = CdrWriter()
+        w.header(self.stamp_ns, _raw(self.frame_id))
+        w.block(
+            _STATUS_BLOCK,
+            [
+                *self.z1.tolist(),
+                *self.z2.tolist(),
+                self.lyapunov_v,
+                self.eta_e,
+                *self.theta_hat.tolist(),
+                *self.tau_d_hat.tolist(),
+                *self.tau_unsaturated.tolist(),
+                *self.saturated,
+                self.projected,
+                *self.adaptation_frozen,
+                self.singular,
+                self.compute_time_ns,
+                self.steps,
+                self.rejected_total,
+            ],
+        )
+        w.string_sequence([_raw(r) for r in self.reject_reasons])
+        w.uint64_sequence(list(self.reject_counts))
+        w.boolean(self.has_setpoint)
+        return w.to_bytes()
+
+    @classmethod
+    def _decode(cls, data: bytes) -> Self:
+        r = CdrReader(data, cls.ros_type)
+        stamp_ns, frame_id = r.header()
+        v = r.block(_STATUS_BLOCK, "z1 .. rejected_total")
+        reasons = r.string_sequence("reject_reasons")
+        counts = r.uint64_sequence("reject_counts")
+        has_setpoint = r.boolean("has_setpoint")
+        r.finish()
+        floats, flags = v[:38], v[38:52]
+        total = sum(floats)
+        if total - total != 0.0:
+            check_finite(floats, _STATUS_FLOAT_NAMES, cls.ros_type)
+        if max(flags) > 1:
+            check_bools(flags, _STATUS_BOOL_NAMES, cls.ros_type)
+        if len(reasons) != len(counts):
+            msg = (
+                f"{cls.ros_type}: reject_counts: expected as many counts as reject_reasons "
+                f"({len(reasons)}), got {len(counts)}"
+            )
+            raise EncodingError(msg, reason=RejectReason.BAD_VALUE)
+        b = [x == 1 for x in flags]
+        return cls._trusted(
+            stamp_ns,
+            _array(floats[0:6]),  # z1
+            _array(floats[6:12]),  # z2
+            floats[12],  # lyapunov_v
+            floats[13],  # eta_e
+            _array(floats[14:26]),  # theta_hat
+            _array(floats[26:32]),  # tau_d_hat
+            _array(floats[32:38]),  # tau_unsaturated
+            tuple(b[0:6]),  # saturated
+            b[6],  # projected
+            tuple(b[7:13]),  # adaptation_frozen
+            b[13],  # singular
+            v[52],  # compute_time_ns
+            v[53],  # steps
+            v[54],  # rejected_total
+            reasons,
+            counts,
+            has_setpoint,
+            frame_id,
+        )
+
+
+@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
+class ThrusterCommand(Message):
+    """What the bridge made of one wrench, as ``dp_hil_msgs/msg/ThrusterCommand``.
+
+    Attributes:
+        stamp_ns: the stamp of the Wrench it realises, ns (>= 0); header.stamp.
+        force: (n,) per thruster along its direction e_i, N, vehicle-file order.
+        pwm: (n,) ESC pulse width per thruster, us.
+        tau_requested: (6,) the wrench asked for, body frame, N and N m.
+        tau_achieved: (6,) B_config @ force, body frame, N and N m.
+        saturated: n bools: that thruster's force was clipped to its limits.
+        dry_run: computed and published only; nothing was sent to the autopilot.
+        frame_id: header.frame_id, the body frame.
+    """
+
+    ros_type: ClassVar[str] = "dp_hil_msgs/msg/ThrusterCommand"
+    schema_text: ClassVar[str] = THRUSTER_COMMAND_SCHEMA
+    version: ClassVar[int] = 1
+    """The definition's VERSION constant."""
+
+    stamp_ns: int
+    force: Vec
+    pwm: Vec
+    tau_requested: Vec6
+    tau_achieved: Vec6
+    saturated: tuple[bool, ...]
+    dry_run: bool = False
+    frame_id: str = BODY_FRAME
+
+    def __post_init__(self) -> None:
+        p = "ThrusterCommand."
+        _set(self, "stamp_ns", _stamp(self.stamp_ns, p + "stamp_ns"))
+        force = _sequence(self.force, p + "force")
+        _set(self, "force", force)
+        n = force.shape[0]
+        _set(self, "pwm", _vector(self.pwm, n, p + "pwm (one per force)"))
+        _set(self, "tau_requested", _vector(self.tau_requested, 6, p + "tau_requested"))
+        _set(self, "tau_achieved", _vector(self.tau_achieved, 6, p + "tau_achieved"))
+        _set(self, "saturated", _flags(self.saturated, n, p + "saturated (one per force)"))
+        _set(self, "dry_run", _flag(self.dry_run, p + "dry_run"))
+        _set(self, "frame_id", _frame(self.frame_id, p + "frame_id"))
+
+    def to_bytes(self) -> bytes:
+        """dp_hil_msgs/msg/ThrusterCommand in CDR."""
+        w = CdrWriter()
+        w.header(self.stamp_ns, _raw(self.frame_id))
+        w.float64_sequence(self.force.tolist())
+        w.float64_sequence(self.pwm.tolist())
+        w.float64_array(self.tau_requested.tolist())
+        w.float64_array(self.tau_achieved.tolist())
+        w.boolean_sequence(self.saturated)
+        w.boolean(self.dry_run)
+        return w.to_bytes()
+
+    @classmethod
+    def _decode(cls, data: bytes) -> Self:
+        r = CdrReader(data, cls.ros_type)
+        stamp_ns, frame_id = r.header()
+        force = r.float64_sequence("force")
+        pwm = r.float64_sequence("pwm")
+        tau_requested = r.float64_array(6, "tau_requested")
+        tau_achieved = r.float64_array(6, "tau_achieved")
+        saturated = r.boolean_sequence("saturated")
+        dry_run = r.boolean("dry_run")
+        r.finish()
+        for name, n in (("pwm", len(pwm)), ("saturated", len(saturated))):
+            if n != len(force):
+                msg = (
+                    f"{cls.ros_type}: {name}: expected one per thruster ({len(force)}, as "
+                    f"force), got {n}"
+                )
+                raise EncodingError(msg, reason=RejectReason.BAD_VALUE)
+        return cls._trusted(
+            stamp_ns,
+            _array(force),
+            _array(pwm),
+            _array(tau_requested),
+            _array(tau_achieved),
+            saturated,
+            dry_run,
+            frame_id,
+        )
+
+
+MESSAGE_TYPES: Final[tuple[type[Message], ...]] = (
+    VehicleState,
+    Wrench,
+    Setpoint,
+    ControllerStatus,
+    ThrusterCommand,
+)
+"""Every dp-hil message type (what a wrong-type payload is identified against)."""
+
+_SLOT_SETTERS: Final[Mapping[type[Message], tuple[Any, ...]]] = {
+    cls: tuple(cls.__dict__[f.name].__set__ for f in fields(cls))  # type: ignore[arg-type]
+    for cls in MESSAGE_TYPES
+}
+
+_BY_ROS_TYPE: Final[Mapping[str, type[Message]]] = {cls.ros_type: cls for cls in MESSAGE_TYPES}
+
+
+def message_type(ros_type: str) -> type[Message]:
+    """The message class for a ROS 2 type / MCAP schema name (e.g. when reading a recording).
+
+    Raises:
+        KeyError: naming the known types if ``ros_type`` is not one of them.
+    """
+    try:
+        return _BY_ROS_TYPE[ros_type]
+    except KeyError:
+        msg = f"ros_type: expected one of {sorted(_BY_ROS_TYPE)}, got {ros_type!r}"
+        raise KeyError(msg) from None

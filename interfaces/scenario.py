@@ -1,0 +1,212 @@
+"""Scenario files: what a run does (initial state, setpoint schedule, current, mismatch, mode).
+
+A scenario is TOML; see ``interfaces/scenarios/pitch90.toml`` for an annotated example. Names of the
+built-in scenarios resolve to that folder, so ``hil run pitch90`` works from anywhere.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from enum import Enum
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from interfaces.arrays import Vec
+from interfaces.errors import ConfigError
+from interfaces.quaternion import quat_from_euler
+
+__all__ = ["Mode", "Scenario", "SetpointStep", "builtin_scenarios", "load_scenario", "scenario_path"]
+
+
+class Mode(Enum):
+    """How the plant keeps time: lockstep (deterministic, as fast as possible) or realtime."""
+
+    LOCKSTEP = "lockstep"
+    REALTIME = "realtime"
+
+
+@dataclass(frozen=True, slots=True)
+class SetpointStep:
+    """From time ``t`` (s after start) on, hold pose ``eta_d`` = [x, y, z, qw, qx, qy, qz] (NED)."""
+
+    t: float
+    eta_d: Vec
+
+
+@dataclass(frozen=True, slots=True)
+class Scenario:
+    """One run. Times in s, rates in Hz, positions NED m, velocities body frame.
+
+    Attributes:
+        name: short name (file stem by default).
+        description: one line for humans.
+        duration: simulated time, s.
+        mode: lockstep or realtime.
+        rate_hz: state (and so control) rate.
+        plant_step: the plant integrator's internal step, s.
+        vehicle: the plant's vehicle file (built-in name or path).
+        controller: the controller config (built-in name or path).
+        current: constant irrotational current, NED, m/s.
+        eta0, nu0: initial state.
+        setpoints: the schedule, sorted by time; the first applies from t = 0.
+        attitude_tol_deg, position_tol_m: the bands used for settling times in the summary.
+        wrench_timeout: realtime mode: a wrench older than this means zero thrust, s.
+        path: the file it came from ("" for one built in code).
+    """
+
+    name: str
+    description: str
+    duration: float
+    mode: Mode
+    rate_hz: float
+    plant_step: float
+    vehicle: str
+    controller: str
+    current: Vec
+    eta0: Vec
+    nu0: Vec
+    setpoints: tuple[SetpointStep, ...]
+    attitude_tol_deg: float = 0.5
+    position_tol_m: float = 0.01
+    wrench_timeout: float = 0.1
+    path: str = ""
+
+    def setpoint_at(self, t: float) -> Vec:
+        """eta_d in force at time t (s)."""
+        eta_d = self.setpoints[0].eta_d
+        for sp in self.setpoints:
+            if sp.t <= t + 1e-12:
+                eta_d = sp.eta_d
+            else:
+                break
+        return eta_d
+
+    @property
+    def steps(self) -> int:
+        """Number of control periods in the run."""
+        return int(round(self.duration * self.rate_hz))
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Scenario:
+        """Load and validate a scenario file; ConfigError names the file and the field."""
+        p = Path(path)
+        try:
+            with p.open("rb") as f:
+                data = tomllib.load(f)
+        except FileNotFoundError:
+            msg = f"{p}: scenario file not found (built-in scenarios: {', '.join(builtin_scenarios())})"
+            raise ConfigError(msg) from None
+        except tomllib.TOMLDecodeError as e:
+            msg = f"{p}: not valid TOML: {e}"
+            raise ConfigError(msg) from None
+        return cls.from_dict(data, path=str(p))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], *, path: str = "<dict>") -> Scenario:
+        """Build from the TOML layout; relative vehicle/controller paths resolve next to ``path``."""
+
+        def err(field: str, expected: str, got: object) -> ConfigError:
+            return ConfigError(f"{path}: {field}: expected {expected}, got {got!r}")
+
+        def num(d: dict[str, Any], key: str, default: float | None, field: str,
+                lo: float = -math.inf, lo_open: bool = False) -> float:  # fmt: skip
+            v = d.get(key, default)
+            if v is None:
+                msg = f"{path}: {field}: missing (expected a number)"
+                raise ConfigError(msg)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise err(field, "a finite number", v)
+            if v < lo or (lo_open and v == lo):
+                raise err(field, f"a number {'>' if lo_open else '>='} {lo}", v)
+            return float(v)
+
+        def vec(d: dict[str, Any], key: str, n: int, default: list[float], field: str) -> Vec:
+            v = d.get(key, default)
+            if (not isinstance(v, list) or len(v) != n
+                    or not all(isinstance(x, int | float) and not isinstance(x, bool)
+                               and math.isfinite(x) for x in v)):  # fmt: skip
+                raise err(field, f"a list of {n} finite numbers", v)
+            return np.array(v, dtype=np.float64)
+
+        def pose(d: dict[str, Any], field: str) -> Vec:
+            if not isinstance(d, dict):
+                raise err(field, "a table", d)
+            p_n = vec(d, "position", 3, [0.0, 0.0, 0.0], f"{field}.position")
+            rpy = vec(d, "rpy_deg", 3, [0.0, 0.0, 0.0], f"{field}.rpy_deg")
+            q = quat_from_euler(*np.radians(rpy))
+            return np.concatenate([p_n, q])
+
+        base = Path(path).parent if path != "<dict>" else Path.cwd()
+
+        def ref(key: str, default: str) -> str:
+            v = data.get(key, default)
+            if not isinstance(v, str) or not v:
+                raise err(key, "a name or a path", v)
+            if v.endswith(".toml") and not Path(v).is_absolute():
+                return str(base / v)
+            return v
+
+        mode_s = data.get("mode", "lockstep")
+        try:
+            mode = Mode(mode_s)
+        except ValueError:
+            raise err("mode", "'lockstep' or 'realtime'", mode_s) from None
+        rate = num(data, "rate_hz", 100.0, "rate_hz", 0.0, lo_open=True)
+        if rate > 2000.0:
+            raise err("rate_hz", "at most 2000 Hz", rate)
+        plant_step = num(data, "plant_step", 0.001, "plant_step", 0.0, lo_open=True)
+        if plant_step > 0.005:
+            raise err("plant_step", "at most 0.005 s (RK4 accuracy)", plant_step)
+        initial = data.get("initial", {})
+        eta0 = pose(initial, "initial")
+        nu0 = vec(initial if isinstance(initial, dict) else {}, "nu", 6, [0.0] * 6, "initial.nu")
+        raw_sps = data.get("setpoints")
+        if not isinstance(raw_sps, list) or not raw_sps:
+            raise err("setpoints", "at least one [[setpoints]] table", raw_sps)
+        sps = []
+        for i, sp in enumerate(raw_sps):
+            field = f"setpoints[{i}]"
+            t = num(sp, "t", 0.0 if i == 0 else None, f"{field}.t", 0.0)
+            sps.append(SetpointStep(t=t, eta_d=pose(sp, field)))
+        sps.sort(key=lambda s: s.t)
+        if sps[0].t != 0.0:
+            raise err("setpoints[0].t", "the first setpoint at t = 0", sps[0].t)
+        crit = data.get("criteria", {})
+        return cls(
+            name=str(data.get("name", Path(path).stem)),
+            description=str(data.get("description", "")),
+            duration=num(data, "duration", None, "duration", 0.0, lo_open=True),
+            mode=mode, rate_hz=rate, plant_step=plant_step,
+            vehicle=ref("vehicle", "bluerov2_heavy"),
+            controller=ref("controller", "bluerov2_heavy"),
+            current=vec(data, "current", 3, [0.0, 0.0, 0.0], "current"),
+            eta0=eta0, nu0=nu0, setpoints=tuple(sps),
+            attitude_tol_deg=num(crit, "attitude_deg", 0.5, "criteria.attitude_deg", 0.0, True),
+            position_tol_m=num(crit, "position_m", 0.01, "criteria.position_m", 0.0, True),
+            wrench_timeout=num(data, "wrench_timeout", 0.1, "wrench_timeout", 0.0, True),
+            path=path,
+        )  # fmt: skip
+
+
+def builtin_scenarios() -> list[str]:
+    """Names of the scenarios shipped in ``interfaces/scenarios/``."""
+    folder = resources.files("interfaces") / "scenarios"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def scenario_path(name_or_path: str | Path) -> Path:
+    """Resolve a built-in scenario name or a path."""
+    s = str(name_or_path)
+    if not s.endswith(".toml") and s in builtin_scenarios():
+        return Path(str(resources.files("interfaces") / "scenarios" / f"{s}.toml"))
+    return Path(s)
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a built-in scenario by name or a scenario file by path."""
+    return Scenario.from_toml(scenario_path(name_or_path))

@@ -1,0 +1,189 @@
+"""Fixed-step integration of the plant model: classical RK4, q renormalised after every step.
+
+The model (plant_service.model) only returns x_dot; stepping lives here so the model can be
+tested, linearised or handed to another integrator. The wrench is zero-order held over a call.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Callable
+
+import numpy as np
+import numpy.typing as npt
+
+from interfaces.arrays import Vec, as_vector
+from interfaces.quaternion import check_unit_quaternion
+from interfaces.vehicle import VehicleParams
+from plant_service.model import STATE_SIZE, PlantModel, Q, plant_model
+
+__all__ = ["DEFAULT_STEP", "MAX_STEP", "integrate", "rk4_step", "step_count"]
+
+DEFAULT_STEP = 0.001
+"""Default internal step h, s."""
+MAX_STEP = 0.005
+"""Largest h ``integrate`` accepts unless told otherwise (``h_max``), s."""
+
+_REMAINDER_TOLERANCE = 1e-6
+"""A remainder shorter than this fraction of h is folded into the last step, not stepped alone."""
+
+_Fast = Callable[[list[float], tuple[float, ...], tuple[float, ...]], list[float]]
+
+
+def rk4_step(f: Callable[[Vec, Vec], Vec], x: npt.ArrayLike, u: npt.ArrayLike, h: float) -> Vec:
+    """One classical fourth-order Runge-Kutta step of x_dot = f(x, u), u held over the step.
+
+    Generic: no quaternion normalisation (``integrate`` does that for the plant).
+
+    Args:
+        f: x_dot = f(x, u), an array shaped like x; it is handed read-only arrays.
+        x: state (n,); not mutated.
+        u: input, held constant over the step; not mutated.
+        h: step, s, finite and > 0.
+
+    Returns:
+        A new (n,) array x(t + h).
+
+    Raises:
+        ValueError: naming ``x`` (not a finite 1-D array) or ``h`` (not finite and > 0).
+    """
+    hh = _positive(h, "h")
+    x0 = np.array(x, dtype=np.float64)
+    if x0.ndim != 1 or not np.isfinite(x0).all():
+        msg = f"x: expected a finite 1-D array, got shape {x0.shape}"
+        raise ValueError(msg)
+    u0 = np.array(u, dtype=np.float64)
+    x0.setflags(write=False)
+    u0.setflags(write=False)
+    k1 = f(x0, u0)
+    k2 = f(x0 + (0.5 * hh) * k1, u0)
+    k3 = f(x0 + (0.5 * hh) * k2, u0)
+    k4 = f(x0 + hh * k3, u0)
+    return x0 + (hh / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+
+
+def step_count(duration: float, h: float) -> tuple[int, float]:
+    """(n, h_last): ``duration`` s covered by n - 1 steps of h and a last one of h_last in (0, h].
+
+    A remainder shorter than 1e-6 h is folded into the last step (so h_last may exceed h by
+    that much) rather than taken as a needless tiny step. duration 0 gives (0, 0.0).
+    """
+    d = _nonnegative(duration, "duration")
+    hh = _positive(h, "h")
+    if d == 0.0:
+        return 0, 0.0
+    n = max(1, math.ceil(d / hh - _REMAINDER_TOLERANCE))
+    return n, d - (n - 1) * hh
+
+
+def integrate(
+    x: npt.ArrayLike,
+    tau: npt.ArrayLike,
+    params: VehicleParams | PlantModel,
+    current: npt.ArrayLike,
+    duration: float,
+    *,
+    h: float = DEFAULT_STEP,
+    h_max: float = MAX_STEP,
+) -> Vec:
+    """Advance the plant by ``duration`` s with tau held, in fixed RK4 steps of ``h``.
+
+    Args:
+        x: state [p_n (NED, m), q (unit, body to NED), nu (body, m/s, rad/s)], (13,).
+        tau: body-frame wrench, N and N m, (6,), zero-order held over the whole call.
+        params: the vehicle (VehicleParams, its PlantModel cached) or a PlantModel.
+        current: constant irrotational ocean current v_c^n, NED, m/s, (3,).
+        duration: time to advance, s, >= 0; need not be a multiple of h (the last step is
+            shortened to land on it).
+        h: internal step, s, 0 < h <= h_max.
+        h_max: largest accepted h, s (a guard against accidentally coarse steps).
+
+    Returns:
+        A new (13,) state at t + duration; q is renormalised after every step (and on entry).
+
+    Raises:
+        ValueError: naming ``x``, ``tau``, ``current``, ``params``, ``duration``, ``h`` or
+            ``h_max`` on a wrong shape or type, a non-finite value, a quaternion x[3:7] far from
+            unit norm, a negative duration, or h outside (0, h_max].
+    """
+    s0 = as_vector(x, STATE_SIZE, "x")
+    s0[Q] = check_unit_quaternion(s0[Q], "x[3:7] (q)")
+    t = as_vector(tau, 6, "tau")
+    c = as_vector(current, 3, "current")
+    limit = _positive(h_max, "h_max")
+    hh = _positive(h, "h")
+    if hh > limit:
+        msg = f"h: expected a step of at most h_max = {limit} s, got {hh} s"
+        raise ValueError(msg)
+    n, h_last = step_count(duration, hh)
+    model = plant_model(params)
+    out = _integrate_unchecked(
+        model.derivative_unchecked, s0.tolist(), tuple(t.tolist()), tuple(c.tolist()), n, hh, h_last
+    )
+    return np.array(out)
+
+
+def _integrate_unchecked(
+    f: _Fast,
+    s: list[float],
+    tau: tuple[float, ...],
+    v_c_n: tuple[float, ...],
+    n: int,
+    h: float,
+    h_last: float,
+) -> list[float]:
+    """n RK4 steps on plain floats: n - 1 of h, then one of h_last. Returns a new list."""
+    if n == 0:
+        return list(s)
+    for _ in range(n - 1):
+        s = _rk4_plant_step(f, s, tau, v_c_n, h)
+    return _rk4_plant_step(f, s, tau, v_c_n, h_last)
+
+
+def _rk4_plant_step(
+    f: _Fast, s: list[float], tau: tuple[float, ...], v_c_n: tuple[float, ...], h: float
+) -> list[float]:
+    """One RK4 step of the 13-state plant on plain floats, then q /= |q|. Returns a new list."""
+    hh = 0.5 * h
+    k1 = f(s, tau, v_c_n)
+    k2 = f([a + hh * b for a, b in zip(s, k1, strict=True)], tau, v_c_n)
+    k3 = f([a + hh * b for a, b in zip(s, k2, strict=True)], tau, v_c_n)
+    k4 = f([a + h * b for a, b in zip(s, k3, strict=True)], tau, v_c_n)
+    h6 = h / 6.0
+    out = [
+        a + h6 * (b1 + 2.0 * (b2 + b3) + b4)
+        for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=True)
+    ]
+    # RK4 keeps |q| = 1 only to O(h^5) per step; project back onto the unit sphere.
+    eta, e1, e2, e3 = out[3], out[4], out[5], out[6]
+    inv = 1.0 / math.sqrt(eta * eta + e1 * e1 + e2 * e2 + e3 * e3)
+    out[3], out[4], out[5], out[6] = eta * inv, e1 * inv, e2 * inv, e3 * inv
+    return out
+
+
+def _positive(value: float, name: str) -> float:
+    v = _number(value, name)
+    if not v > 0.0:
+        msg = f"{name}: expected a finite number > 0, got {value!r}"
+        raise ValueError(msg)
+    return v
+
+
+def _nonnegative(value: float, name: str) -> float:
+    v = _number(value, name)
+    if v < 0.0:
+        msg = f"{name}: expected a finite number >= 0, got {value!r}"
+        raise ValueError(msg)
+    return v
+
+
+def _number(value: object, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        msg = f"{name}: expected a finite number, got {type(value).__name__} {value!r:.40}"
+        raise ValueError(msg)
+    v = float(value)
+    if not math.isfinite(v):
+        msg = f"{name}: expected a finite number, got {value!r}"
+        raise ValueError(msg)
+    return v

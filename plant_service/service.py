@@ -1,0 +1,249 @@
+"""plant-service: the simulated vehicle on the Zenoh contract. A thin shell over model + integrator.
+
+It is the clock of a simulated run. It publishes ``{ns}/state`` at a fixed rate and applies each
+``{ns}/wrench`` with a zero-order hold, clipped to what the thrusters can give.
+
+- lockstep: publish state k, wait for the wrench stamped k, integrate one period, publish k+1.
+  Deterministic; runs as fast as the loop allows. Stamps are simulated time (k * period).
+- realtime: integrate on the monotonic clock; stamps are the clock's ns. A wrench older than
+  ``wrench_timeout`` means zero thrust.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from interfaces.arrays import Vec
+from interfaces.clock import Clock, MonotonicClock
+from interfaces.errors import EncodingError
+from interfaces.keys import Keys, Role
+from interfaces.messages import RejectCounter, VehicleState, Wrench
+from interfaces.scenario import Mode
+from interfaces.vehicle import VehicleParams
+from plant_service.integrate import integrate
+
+__all__ = ["PlantConfig", "PlantService", "PlantStats"]
+
+log = logging.getLogger("plant-service")
+
+
+@dataclass(frozen=True, slots=True)
+class PlantConfig:
+    """Everything plant-service needs; built by ``__main__`` from a scenario and flags.
+
+    Attributes:
+        vehicle: the simulated vehicle.
+        mode: lockstep or realtime.
+        rate_hz: state publication rate, Hz.
+        plant_step: RK4 internal step, s.
+        current: constant current, NED, m/s (3,).
+        eta0, nu0: initial state (7,), (6,).
+        steps: number of periods to run (None: until stopped).
+        wrench_timeout: realtime: a wrench older than this is replaced by zero thrust, s.
+        resend_after: lockstep: re-publish the state if no wrench came for this long, s.
+        keys: the key expressions of this vehicle's namespace.
+    """
+
+    vehicle: VehicleParams
+    mode: Mode
+    rate_hz: float
+    plant_step: float
+    current: Vec
+    eta0: Vec
+    nu0: Vec
+    steps: int | None
+    wrench_timeout: float = 0.1
+    resend_after: float = 1.0
+    keys: Keys = field(default_factory=Keys)
+
+    @property
+    def period_ns(self) -> int:
+        """State period, ns."""
+        return int(round(1e9 / self.rate_hz))
+
+
+@dataclass(slots=True)
+class PlantStats:
+    """What happened in a run; written as JSON at exit when asked (``--summary``)."""
+
+    steps: int = 0
+    wrenches: int = 0
+    stale_wrenches: int = 0
+    late_periods: int = 0
+    zero_thrust_periods: int = 0
+    latencies_ns: list[int] = field(default_factory=list)
+    resends: int = 0
+    wall_time_s: float = 0.0
+
+    def as_dict(self, rejects: RejectCounter) -> dict[str, Any]:
+        lat = np.array(self.latencies_ns, dtype=np.float64) / 1e3
+        pct = (lambda p: float(np.percentile(lat, p)) if len(lat) else None)  # noqa: E731
+        return {
+            "steps": self.steps, "wrenches": self.wrenches, "stale_wrenches": self.stale_wrenches,
+            "late_periods": self.late_periods, "zero_thrust_periods": self.zero_thrust_periods,
+            "latency_us_p50": pct(50), "latency_us_p99": pct(99), "latency_us_max": pct(100),
+            "resends": self.resends, "wall_time_s": self.wall_time_s,
+            "rate_hz": self.steps / self.wall_time_s if self.wall_time_s > 0 else None,
+            "rejected_total": rejects.total, "rejected": dict(zip(*rejects.as_lists(), strict=True)),
+        }  # fmt: skip
+
+
+class PlantService:
+    """The simulated vehicle. ``run()`` blocks until the run ends or ``stop`` is set."""
+
+    def __init__(self, config: PlantConfig, session: Any, *, clock: Clock | None = None) -> None:
+        import zenoh
+
+        self.cfg = config
+        self.clock: Clock = clock or MonotonicClock()
+        self.stats = PlantStats()
+        self.rejects = RejectCounter()
+        self._cond = threading.Condition()
+        self._wrench: Wrench | None = None
+        self._wrench_rx_ns = 0
+        self._pub_ns: dict[int, int] = {}  # state stamp -> publish time, for latency
+        self._controller_alive = threading.Event()
+        keys = config.keys
+        self._pub = session.declare_publisher(
+            keys.state, congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE, express=True,
+        )  # fmt: skip
+        self._sub = session.declare_subscriber(keys.wrench, self._on_wrench)
+        self._alive_sub = session.liveliness().declare_subscriber(
+            keys.alive(Role.CONTROLLER), self._on_controller, history=True
+        )
+        self._token = session.liveliness().declare_token(keys.alive(Role.PLANT))
+
+    # --- Zenoh callbacks (Zenoh's threads) -------------------------------------------------
+    def _on_wrench(self, sample: Any) -> None:
+        rx = self.clock.now_ns()
+        try:
+            w = Wrench.from_bytes(bytes(sample.payload))
+        except EncodingError as e:
+            self.rejects.add(e.reason)
+            log.warning("rejected wrench: %s", e)
+            return
+        with self._cond:
+            pub = self._pub_ns.pop(w.stamp_ns, None)
+            if pub is None:
+                self.stats.stale_wrenches += 1
+                return
+            self._wrench = w
+            self._wrench_rx_ns = rx
+            self.stats.wrenches += 1
+            self.stats.latencies_ns.append(rx - pub)
+            self._cond.notify_all()
+
+    def _on_controller(self, sample: Any) -> None:
+        import zenoh
+
+        if sample.kind == zenoh.SampleKind.PUT:
+            log.info("controller joined (%s)", sample.key_expr)
+            self._controller_alive.set()
+        else:
+            log.warning("controller left (%s)", sample.key_expr)
+            self._controller_alive.clear()
+
+    # --- the loop ----------------------------------------------------------------------------
+    def _publish(self, stamp_ns: int, x: Vec) -> None:
+        msg = VehicleState(stamp_ns=stamp_ns, eta=x[:7], nu=x[7:])
+        with self._cond:
+            self._pub_ns[stamp_ns] = self.clock.now_ns()
+            if len(self._pub_ns) > 64:  # answers that never came: forget the oldest
+                for s in sorted(self._pub_ns)[:-64]:
+                    del self._pub_ns[s]
+        self._pub.put(msg.to_bytes())
+
+    def _apply(self, tau: Vec) -> Vec:
+        veh = self.cfg.vehicle
+        return np.clip(tau, veh.tau_min, veh.tau_max)
+
+    def run(self, stop: threading.Event) -> int:
+        """Run the loop; returns a process exit code (0 on a clean end or stop)."""
+        cfg = self.cfg
+        x = np.concatenate([cfg.eta0, cfg.nu0])
+        t0 = self.clock.now_ns()
+        if cfg.mode is Mode.LOCKSTEP:
+            log.info("lockstep: waiting for the controller (%s)", cfg.keys.alive(Role.CONTROLLER))
+            while not self._controller_alive.wait(0.5):
+                if stop.is_set():
+                    return 0
+            t0 = self.clock.now_ns()
+            self._run_lockstep(x, stop)
+        else:
+            self._run_realtime(x, stop)
+        self.stats.wall_time_s = (self.clock.now_ns() - t0) / 1e9
+        log.info("plant done: %d steps in %.2f s", self.stats.steps, self.stats.wall_time_s)
+        return 0
+
+    def _run_lockstep(self, x: Vec, stop: threading.Event) -> None:
+        cfg = self.cfg
+        period = cfg.period_ns
+        dt = period / 1e9
+        k = 0
+        while not stop.is_set():
+            stamp = k * period
+            self._publish(stamp, x)
+            self.stats.steps = k + 1
+            if cfg.steps is not None and k >= cfg.steps:
+                return
+            with self._cond:
+                while self._wrench is None or self._wrench.stamp_ns != stamp:
+                    if stop.is_set():
+                        return
+                    if not self._cond.wait(cfg.resend_after):
+                        break
+                w = self._wrench
+            if w is None or w.stamp_ns != stamp:
+                self.stats.resends += 1
+                if not self._controller_alive.is_set():
+                    log.warning("lockstep: no controller; holding at step %d", k)
+                continue  # re-publish the same state (same stamp)
+            x = integrate(x, self._apply(w.tau), cfg.vehicle, cfg.current, dt, h=cfg.plant_step)
+            k += 1
+
+    def _run_realtime(self, x: Vec, stop: threading.Event) -> None:
+        cfg = self.cfg
+        period = cfg.period_ns
+        dt = period / 1e9
+        timeout_ns = int(cfg.wrench_timeout * 1e9)
+        zero = np.zeros(6)
+        start = self.clock.now_ns()
+        zeroed = False
+        k = 0
+        while not stop.is_set():
+            stamp = self.clock.now_ns()
+            self._publish(stamp, x)
+            self.stats.steps = k + 1
+            if cfg.steps is not None and k >= cfg.steps:
+                return
+            if self.clock.sleep_until(start + (k + 1) * period, stop):
+                return
+            now = self.clock.now_ns()
+            with self._cond:
+                w, rx = self._wrench, self._wrench_rx_ns
+            if w is None or w.stamp_ns < stamp:
+                self.stats.late_periods += 1
+            fresh = w is not None and now - rx <= timeout_ns
+            if not fresh:
+                self.stats.zero_thrust_periods += 1
+                if not zeroed and w is not None:
+                    log.warning("no wrench for %.0f ms: zero thrust", (now - rx) / 1e6)
+                zeroed = True
+            elif zeroed:
+                log.info("wrench stream back: thrust resumed")
+                zeroed = False
+            tau = self._apply(w.tau) if (fresh and w is not None) else zero
+            x = integrate(x, tau, cfg.vehicle, cfg.current, dt, h=cfg.plant_step)
+            k += 1
+
+    def write_summary(self, path: str | Path) -> None:
+        """Write the run's figures as JSON (hil run reads it)."""
+        Path(path).write_text(json.dumps(self.stats.as_dict(self.rejects), indent=2))
