@@ -28,7 +28,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="controller config name or .toml (default: the scenario's, else bluerov2_heavy)")
     p.add_argument("--scenario", help="scenario name or .toml: its controller config and setpoint schedule")
     p.add_argument("--rate", type=float, help="nominal state rate, Hz, for the first dt and the dt clamp (default: scenario's, else 100)")
-    p.add_argument("--status-every", type=int, default=1, metavar="N", help="publish the status every N states (default 1)")
+    p.add_argument("--status-rate", type=float, default=50.0, metavar="HZ",
+                   help="publish {ns}/controller/status at about this rate (every round(rate/HZ)-th "
+                   "state; default 50 Hz; 0: every state)")
     p.add_argument("-n", "--namespace", default="hil/bluerov2", help="key-expression namespace (default hil/bluerov2)")
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_arguments(p)
@@ -42,12 +44,13 @@ def config_from_args(args: argparse.Namespace) -> DpServiceConfig:
     if not 0 < rate <= 2000:
         msg = f"--rate: expected 0 < rate <= 2000 Hz, got {rate}"
         raise ConfigError(msg)
-    if args.status_every < 1:
-        msg = f"--status-every: expected >= 1, got {args.status_every}"
+    if args.status_rate < 0:
+        msg = f"--status-rate: expected >= 0 Hz, got {args.status_rate}"
         raise ConfigError(msg)
+    status_every = max(1, round(rate / args.status_rate)) if args.status_rate > 0 else 1
     loop = LoopSettings(rate_hz=rate, schedule=sc.setpoints if sc else ())
     return DpServiceConfig(controller=ctrl, loop=loop, keys=Keys(args.namespace),
-                           status_every=args.status_every)  # fmt: skip
+                           status_every=status_every)  # fmt: skip
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -8,6 +8,7 @@ it stop the others and exit non-zero naming it.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -196,6 +197,11 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
     run_id = time.strftime("%Y%m%d-%H%M%S") + f"-{scenario.name}"
     opts.log_dir.mkdir(parents=True, exist_ok=True)
     summary_path = opts.log_dir / f"{run_id}-plant-summary.json"
+    # The services read the effective scenario (overrides included) from one file; it also
+    # documents the run next to its logs.
+    scenario_file = opts.log_dir / f"{run_id}-scenario.toml"
+    scenario_file.write_text(scenario.to_toml())
+    scenario = dataclasses.replace(scenario, path=str(scenario_file))
     settings = SessionSettings(listen=(f"tcp/127.0.0.1:{port}",))
     children: list[_Child] = []
     t_wall = time.monotonic()

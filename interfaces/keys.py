@@ -102,6 +102,12 @@ class Keys:
         return f"{self.namespace}/thrusters"
 
     @property
+    def applied_wrench(self) -> str:
+        """The wrench the simulated plant actually applied (after thruster limits and the wrench
+        timeout), published by plant-service with the stamp of the state it started from."""
+        return f"{self.namespace}/plant/applied_wrench"
+
+    @property
     def reset(self) -> str:
         """Request to reset the controller's adaptive estimates."""
         return f"{self.namespace}/controller/reset"

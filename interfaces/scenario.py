@@ -18,7 +18,7 @@ import numpy as np
 
 from interfaces.arrays import Vec
 from interfaces.errors import ConfigError
-from interfaces.quaternion import quat_from_euler
+from interfaces.quaternion import check_unit_quaternion, quat_from_euler
 
 __all__ = ["Mode", "Scenario", "SetpointStep", "builtin_scenarios", "load_scenario", "scenario_path"]
 
@@ -91,6 +91,37 @@ class Scenario:
         """Number of control periods in the run."""
         return int(round(self.duration * self.rate_hz))
 
+    def to_toml(self) -> str:
+        """The scenario as TOML that ``from_toml`` reads back to an equal scenario (floats exact).
+
+        Poses are written as position + quaternion, so nothing is lost to Euler angles.
+        """
+
+        def f(x: float) -> str:
+            return repr(float(x))
+
+        def lst(a: Vec) -> str:
+            return "[" + ", ".join(f(x) for x in a) + "]"
+
+        def q(text: str) -> str:
+            return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+        lines = [
+            f"name = {q(self.name)}", f"description = {q(self.description)}",
+            f"duration = {f(self.duration)}", f"mode = {q(self.mode.value)}",
+            f"rate_hz = {f(self.rate_hz)}", f"plant_step = {f(self.plant_step)}",
+            f"vehicle = {q(self.vehicle)}", f"controller = {q(self.controller)}",
+            f"current = {lst(self.current)}", f"wrench_timeout = {f(self.wrench_timeout)}", "",
+            "[initial]", f"position = {lst(self.eta0[:3])}", f"quaternion = {lst(self.eta0[3:])}",
+            f"nu = {lst(self.nu0)}", "",
+        ]  # fmt: skip
+        for sp in self.setpoints:
+            lines += ["[[setpoints]]", f"t = {f(sp.t)}", f"position = {lst(sp.eta_d[:3])}",
+                      f"quaternion = {lst(sp.eta_d[3:])}", ""]  # fmt: skip
+        lines += ["[criteria]", f"attitude_deg = {f(self.attitude_tol_deg)}",
+                  f"position_m = {f(self.position_tol_m)}", ""]  # fmt: skip
+        return "\n".join(lines)
+
     @classmethod
     def from_toml(cls, path: str | Path) -> Scenario:
         """Load and validate a scenario file; ConfigError names the file and the field."""
@@ -137,8 +168,18 @@ class Scenario:
             if not isinstance(d, dict):
                 raise err(field, "a table", d)
             p_n = vec(d, "position", 3, [0.0, 0.0, 0.0], f"{field}.position")
-            rpy = vec(d, "rpy_deg", 3, [0.0, 0.0, 0.0], f"{field}.rpy_deg")
-            q = quat_from_euler(*np.radians(rpy))
+            if "quaternion" in d:
+                if "rpy_deg" in d:
+                    raise err(field, "either rpy_deg or quaternion, not both", sorted(d))
+                q = vec(d, "quaternion", 4, [1.0, 0.0, 0.0, 0.0], f"{field}.quaternion")
+                try:
+                    q = check_unit_quaternion(q, f"{field}.quaternion")
+                except ValueError as e:
+                    msg = f"{path}: {e}"
+                    raise ConfigError(msg) from None
+            else:
+                rpy = vec(d, "rpy_deg", 3, [0.0, 0.0, 0.0], f"{field}.rpy_deg")
+                q = quat_from_euler(*np.radians(rpy))
             return np.concatenate([p_n, q])
 
         base = Path(path).parent if path != "<dict>" else Path.cwd()

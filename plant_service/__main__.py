@@ -33,6 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plant-step", type=float, help="RK4 internal step, s (default 0.001, at most 0.005)")
     p.add_argument("--steps", type=int, help="stop after this many periods (default: scenario duration; none: run until stopped)")
     p.add_argument("--wrench-timeout", type=float, help="realtime: zero thrust when the last wrench is older than this, s (default 0.1)")
+    p.add_argument("--no-wait", action="store_true",
+                   help="realtime: start at once instead of waiting for the controller's liveliness token")
     p.add_argument("-n", "--namespace", default="hil/bluerov2", help="key-expression namespace (default hil/bluerov2)")
     p.add_argument("--summary", metavar="FILE.json", help="write the run's figures (steps, latency, late periods) here at exit")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -60,7 +62,7 @@ def config_from_args(args: argparse.Namespace) -> PlantConfig:
         vehicle=vehicle, mode=mode, rate_hz=rate, plant_step=h,
         current=sc.current if sc else np.zeros(3), eta0=eta0,
         nu0=sc.nu0 if sc else np.zeros(6), steps=steps, wrench_timeout=timeout,
-        keys=Keys(args.namespace),
+        keys=Keys(args.namespace), wait_for_controller=not args.no_wait,
     )  # fmt: skip
 
 

@@ -18,7 +18,7 @@ from interfaces.quaternion import check_unit_quaternion
 from interfaces.vehicle import VehicleParams
 from plant_service.model import STATE_SIZE, PlantModel, Q, plant_model
 
-__all__ = ["DEFAULT_STEP", "MAX_STEP", "integrate", "rk4_step", "step_count"]
+__all__ = ["DEFAULT_STEP", "MAX_STEP", "PeriodStepper", "integrate", "rk4_step", "step_count"]
 
 DEFAULT_STEP = 0.001
 """Default internal step h, s."""
@@ -122,6 +122,33 @@ def integrate(
         model.derivative_unchecked, s0.tolist(), tuple(t.tolist()), tuple(c.tolist()), n, hh, h_last
     )
     return np.array(out)
+
+
+class PeriodStepper:
+    """``integrate`` for a service loop: checked once at construction, plain floats per call.
+
+    Advances the plant by one fixed ``period`` (s) per :meth:`advance` with the same RK4 steps
+    as ``integrate(x, tau, params, current, period, h=h)``, bit for bit.
+    """
+
+    __slots__ = ("_c", "_f", "_h", "_h_last", "_n")
+
+    def __init__(self, params: VehicleParams | PlantModel, current: npt.ArrayLike, period: float,
+                 *, h: float = DEFAULT_STEP, h_max: float = MAX_STEP) -> None:  # fmt: skip
+        c = as_vector(current, 3, "current")
+        hh = _positive(h, "h")
+        if hh > _positive(h_max, "h_max"):
+            msg = f"h: expected a step of at most h_max = {h_max} s, got {hh} s"
+            raise ValueError(msg)
+        self._n, self._h_last = step_count(period, hh)
+        self._h = hh
+        self._c = tuple(c.tolist())
+        self._f = plant_model(params).derivative_unchecked
+
+    def advance(self, x: list[float], tau: tuple[float, ...]) -> list[float]:
+        """The state one period later. ``x`` (13 floats, |q| = 1) and ``tau`` (6 finite floats,
+        body frame N and N m) are trusted: the caller checked them (decoders do)."""
+        return _integrate_unchecked(self._f, x, tau, self._c, self._n, self._h, self._h_last)
 
 
 def _integrate_unchecked(

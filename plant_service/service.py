@@ -27,7 +27,7 @@ from interfaces.keys import Keys, Role
 from interfaces.messages import RejectCounter, VehicleState, Wrench
 from interfaces.scenario import Mode
 from interfaces.vehicle import VehicleParams
-from plant_service.integrate import integrate
+from plant_service.integrate import PeriodStepper
 
 __all__ = ["PlantConfig", "PlantService", "PlantStats"]
 
@@ -48,6 +48,8 @@ class PlantConfig:
         steps: number of periods to run (None: until stopped).
         wrench_timeout: realtime: a wrench older than this is replaced by zero thrust, s.
         resend_after: lockstep: re-publish the state if no wrench came for this long, s.
+        wait_for_controller: realtime: start the clock only once the controller is live
+            (lockstep always waits).
         keys: the key expressions of this vehicle's namespace.
     """
 
@@ -61,6 +63,7 @@ class PlantConfig:
     steps: int | None
     wrench_timeout: float = 0.1
     resend_after: float = 1.0
+    wait_for_controller: bool = True
     keys: Keys = field(default_factory=Keys)
 
     @property
@@ -96,7 +99,11 @@ class PlantStats:
 
 
 class PlantService:
-    """The simulated vehicle. ``run()`` blocks until the run ends or ``stop`` is set."""
+    """The simulated vehicle. ``run()`` blocks until the run ends or ``stop`` is set.
+
+    In lockstep the whole step happens in the wrench callback (integrate, publish the next
+    state): a hand-off to another thread would cost more than the step itself.
+    """
 
     def __init__(self, config: PlantConfig, session: Any, *, clock: Clock | None = None) -> None:
         import zenoh
@@ -106,20 +113,34 @@ class PlantService:
         self.stats = PlantStats()
         self.rejects = RejectCounter()
         self._cond = threading.Condition()
+        self._stepper = PeriodStepper(config.vehicle, config.current, config.period_ns / 1e9,
+                                      h=config.plant_step)  # fmt: skip
+        self._tau_min = config.vehicle.tau_min.tolist()
+        self._tau_max = config.vehicle.tau_max.tolist()
+        self._x: list[float] = [*config.eta0.tolist(), *config.nu0.tolist()]
+        self._k = 0
+        self._lockstep = config.mode is Mode.LOCKSTEP
+        self._done = threading.Event()
         self._wrench: Wrench | None = None
         self._wrench_rx_ns = 0
         self._pub_ns: dict[int, int] = {}  # state stamp -> publish time, for latency
         self._controller_alive = threading.Event()
         keys = config.keys
-        self._pub = session.declare_publisher(
-            keys.state, congestion_control=zenoh.CongestionControl.BLOCK,
-            reliability=zenoh.Reliability.RELIABLE, express=True,
-        )  # fmt: skip
+        reliable = {"congestion_control": zenoh.CongestionControl.BLOCK,
+                    "reliability": zenoh.Reliability.RELIABLE}  # fmt: skip
+        self._pub = session.declare_publisher(keys.state, express=True, **reliable)
+        self._applied_pub = session.declare_publisher(keys.applied_wrench, **reliable)
         self._sub = session.declare_subscriber(keys.wrench, self._on_wrench)
         self._alive_sub = session.liveliness().declare_subscriber(
             keys.alive(Role.CONTROLLER), self._on_controller, history=True
         )
         self._token = session.liveliness().declare_token(keys.alive(Role.PLANT))
+
+    @property
+    def state(self) -> Vec:
+        """The current state x = [p_n, q, nu] (13,)."""
+        with self._cond:
+            return np.array(self._x)
 
     # --- Zenoh callbacks (Zenoh's threads) -------------------------------------------------
     def _on_wrench(self, sample: Any) -> None:
@@ -127,7 +148,8 @@ class PlantService:
         try:
             w = Wrench.from_bytes(bytes(sample.payload))
         except EncodingError as e:
-            self.rejects.add(e.reason)
+            with self._cond:
+                self.rejects.add(e.reason)
             log.warning("rejected wrench: %s", e)
             return
         with self._cond:
@@ -139,6 +161,8 @@ class PlantService:
             self._wrench_rx_ns = rx
             self.stats.wrenches += 1
             self.stats.latencies_ns.append(rx - pub)
+            if self._lockstep and not self._done.is_set():
+                self._lockstep_step(w)
             self._cond.notify_all()
 
     def _on_controller(self, sample: Any) -> None:
@@ -152,97 +176,97 @@ class PlantService:
             self._controller_alive.clear()
 
     # --- the loop ----------------------------------------------------------------------------
-    def _publish(self, stamp_ns: int, x: Vec) -> None:
-        msg = VehicleState(stamp_ns=stamp_ns, eta=x[:7], nu=x[7:])
-        with self._cond:
-            self._pub_ns[stamp_ns] = self.clock.now_ns()
-            if len(self._pub_ns) > 64:  # answers that never came: forget the oldest
-                for s in sorted(self._pub_ns)[:-64]:
-                    del self._pub_ns[s]
+    def _publish(self, stamp_ns: int) -> None:
+        """Publish the current state with ``stamp_ns``; caller holds the lock."""
+        msg = VehicleState(stamp_ns=stamp_ns, eta=self._x[:7], nu=self._x[7:])
+        self._pub_ns[stamp_ns] = self.clock.now_ns()
+        if len(self._pub_ns) > 64:  # answers that never came: forget the oldest
+            for s in sorted(self._pub_ns)[:-64]:
+                del self._pub_ns[s]
         self._pub.put(msg.to_bytes())
+        self.stats.steps = self._k + 1
 
-    def _apply(self, tau: Vec) -> Vec:
-        veh = self.cfg.vehicle
-        return np.clip(tau, veh.tau_min, veh.tau_max)
+    def _apply(self, tau: Vec) -> tuple[float, ...]:
+        """What the thrusters can give of ``tau``: each axis clipped to the vehicle's limits."""
+        return tuple(min(max(t, lo), hi) for t, lo, hi in zip(tau.tolist(), self._tau_min,
+                                                              self._tau_max, strict=True))  # fmt: skip
+
+    def _advance(self, stamp: int, tau: tuple[float, ...]) -> None:
+        """Apply ``tau`` over one period from the state stamped ``stamp``; caller holds the lock."""
+        self._applied_pub.put(Wrench(stamp_ns=stamp, tau=tau).to_bytes())
+        self._x = self._stepper.advance(self._x, tau)
+        self._k += 1
+
+    def _lockstep_step(self, w: Wrench) -> None:
+        self._advance(w.stamp_ns, self._apply(w.tau))
+        self._publish(self._k * self.cfg.period_ns)
+        if self.cfg.steps is not None and self._k >= self.cfg.steps:
+            self._done.set()
 
     def run(self, stop: threading.Event) -> int:
         """Run the loop; returns a process exit code (0 on a clean end or stop)."""
-        cfg = self.cfg
-        x = np.concatenate([cfg.eta0, cfg.nu0])
-        t0 = self.clock.now_ns()
-        if cfg.mode is Mode.LOCKSTEP:
-            log.info("lockstep: waiting for the controller (%s)", cfg.keys.alive(Role.CONTROLLER))
+        if self._lockstep or self.cfg.wait_for_controller:
+            log.info("%s: waiting for the controller (%s)", self.cfg.mode.value,
+                     self.cfg.keys.alive(Role.CONTROLLER))  # fmt: skip
             while not self._controller_alive.wait(0.5):
                 if stop.is_set():
                     return 0
-            t0 = self.clock.now_ns()
-            self._run_lockstep(x, stop)
+        t0 = self.clock.now_ns()
+        if self._lockstep:
+            self._run_lockstep(stop)
         else:
-            self._run_realtime(x, stop)
+            self._run_realtime(stop)
         self.stats.wall_time_s = (self.clock.now_ns() - t0) / 1e9
-        log.info("plant done: %d steps in %.2f s", self.stats.steps, self.stats.wall_time_s)
+        log.info("plant done: %d states in %.2f s", self.stats.steps, self.stats.wall_time_s)
         return 0
 
-    def _run_lockstep(self, x: Vec, stop: threading.Event) -> None:
+    def _run_lockstep(self, stop: threading.Event) -> None:
+        """Publish state 0; the wrench callback does the rest. Re-send a state nobody answered."""
         cfg = self.cfg
-        period = cfg.period_ns
-        dt = period / 1e9
-        k = 0
-        while not stop.is_set():
-            stamp = k * period
-            self._publish(stamp, x)
-            self.stats.steps = k + 1
-            if cfg.steps is not None and k >= cfg.steps:
+        with self._cond:
+            self._publish(0)
+            if cfg.steps == 0:
                 return
+        while not stop.is_set() and not self._done.is_set():
             with self._cond:
-                while self._wrench is None or self._wrench.stamp_ns != stamp:
-                    if stop.is_set():
-                        return
-                    if not self._cond.wait(cfg.resend_after):
-                        break
-                w = self._wrench
-            if w is None or w.stamp_ns != stamp:
+                k = self._k
+                if self._cond.wait(cfg.resend_after) or self._k != k or self._done.is_set():
+                    continue
                 self.stats.resends += 1
                 if not self._controller_alive.is_set():
                     log.warning("lockstep: no controller; holding at step %d", k)
-                continue  # re-publish the same state (same stamp)
-            x = integrate(x, self._apply(w.tau), cfg.vehicle, cfg.current, dt, h=cfg.plant_step)
-            k += 1
+                self._publish(k * cfg.period_ns)  # the same state, the same stamp
 
-    def _run_realtime(self, x: Vec, stop: threading.Event) -> None:
+    def _run_realtime(self, stop: threading.Event) -> None:
         cfg = self.cfg
         period = cfg.period_ns
-        dt = period / 1e9
         timeout_ns = int(cfg.wrench_timeout * 1e9)
-        zero = np.zeros(6)
+        zero = (0.0,) * 6
         start = self.clock.now_ns()
         zeroed = False
-        k = 0
         while not stop.is_set():
             stamp = self.clock.now_ns()
-            self._publish(stamp, x)
-            self.stats.steps = k + 1
-            if cfg.steps is not None and k >= cfg.steps:
+            with self._cond:
+                self._publish(stamp)
+            if cfg.steps is not None and self._k >= cfg.steps:
                 return
-            if self.clock.sleep_until(start + (k + 1) * period, stop):
+            if self.clock.sleep_until(start + (self._k + 1) * period, stop):
                 return
             now = self.clock.now_ns()
             with self._cond:
                 w, rx = self._wrench, self._wrench_rx_ns
-            if w is None or w.stamp_ns < stamp:
-                self.stats.late_periods += 1
-            fresh = w is not None and now - rx <= timeout_ns
-            if not fresh:
-                self.stats.zero_thrust_periods += 1
-                if not zeroed and w is not None:
-                    log.warning("no wrench for %.0f ms: zero thrust", (now - rx) / 1e6)
-                zeroed = True
-            elif zeroed:
-                log.info("wrench stream back: thrust resumed")
-                zeroed = False
-            tau = self._apply(w.tau) if (fresh and w is not None) else zero
-            x = integrate(x, tau, cfg.vehicle, cfg.current, dt, h=cfg.plant_step)
-            k += 1
+                if w is None or w.stamp_ns < stamp:
+                    self.stats.late_periods += 1
+                fresh = w is not None and now - rx <= timeout_ns
+                if not fresh:
+                    self.stats.zero_thrust_periods += 1
+                    if not zeroed and w is not None:
+                        log.warning("no wrench for %.0f ms: zero thrust", (now - rx) / 1e6)
+                    zeroed = True
+                elif zeroed:
+                    log.info("wrench stream back: thrust resumed")
+                    zeroed = False
+                self._advance(stamp, self._apply(w.tau) if (fresh and w is not None) else zero)
 
     def write_summary(self, path: str | Path) -> None:
         """Write the run's figures as JSON (hil run reads it)."""

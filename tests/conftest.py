@@ -1,0 +1,65 @@
+"""Fixtures for tests that start real processes talking Zenoh on loopback.
+
+Each test gets its own free port and namespace, multicast scouting stays off, and the test's
+own session is the rendezvous the services connect to. Waits are on events (liveliness, messages,
+process exit) with generous timeouts, never fixed sleeps.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from support import Alive, Inbox, Net, Service
+
+from interfaces.keys import Keys
+from interfaces.session import SessionSettings, free_tcp_port, zenoh_config
+
+
+@pytest.fixture
+def net() -> Net:
+    return Net(port=free_tcp_port(), keys=Keys(f"test/{uuid.uuid4().hex[:10]}"))
+
+@pytest.fixture
+def spawn(tmp_path: Path) -> Iterator[Callable[..., Service]]:
+    started: list[Service] = []
+
+    def start(module: str, *args: str) -> Service:
+        s = Service(module, list(args), tmp_path / f"{module}-{len(started)}.log")
+        started.append(s)
+        return s
+
+    yield start
+    for s in started:
+        s.close()
+
+@pytest.fixture
+def session(net: Net) -> Iterator[Any]:
+    """The test's own Zenoh session, listening on the rendezvous port."""
+    import zenoh
+
+    with zenoh.open(zenoh_config(SessionSettings(listen=(net.endpoint,)))) as s:
+        yield s
+
+@pytest.fixture
+def alive(session: Any, net: Net) -> Alive:
+    a = Alive()
+    a._sub = session.liveliness().declare_subscriber(net.keys.alive_any, a, history=True)  # type: ignore[attr-defined]
+    return a
+
+@pytest.fixture
+def inbox(session: Any) -> Iterator[Callable[[str, Callable[[bytes], Any]], Inbox]]:
+    """inbox(key, decode): an Inbox subscribed to ``key`` on the test's session."""
+    subs: list[Any] = []
+
+    def make(key: str, decode: Callable[[bytes], Any]) -> Inbox:
+        box = Inbox(decode)
+        subs.append(session.declare_subscriber(key, box))
+        return box
+
+    yield make
+    for s in subs:
+        s.undeclare()

@@ -1,0 +1,94 @@
+"""dp-service as a real OS process on loopback Zenoh: one wrench per state, rejection, reset."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+from typing import Any
+
+import numpy as np
+import pytest
+
+from interfaces.messages import ControllerStatus, VehicleState, Wrench
+
+pytestmark = pytest.mark.integration
+
+PERIOD_NS = 10_000_000
+
+
+def _state(k: int, p: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> bytes:
+    return VehicleState(stamp_ns=k * PERIOD_NS, eta=[*p, 1.0, 0.0, 0.0, 0.0], nu=[0.0] * 6).to_bytes()
+
+
+def test_one_wrench_per_state_with_its_stamp_and_bad_input_is_counted(
+    spawn: Any, net: Any, session: Any, alive: Any, inbox: Any
+) -> None:
+    wrenches = inbox(net.keys.wrench, Wrench.from_bytes)
+    status = inbox(net.keys.controller_status, ControllerStatus.from_bytes)
+    svc = spawn("dp_service", *net.service_args(), "--status-rate", "0")
+    alive.wait("controller")
+    pub = session.declare_publisher(net.keys.state)
+    for k in range(5):
+        pub.put(_state(k, (0.5, 0.0, 0.0)))
+        _, w = wrenches.next()
+        assert w.stamp_ns == k * PERIOD_NS
+        assert np.isfinite(w.tau).all()
+    # it holds the first pose it saw: at that pose and at rest the position part of tau is ~0
+    _, st = status.wait_for(lambda m: m.steps == 5)
+    np.testing.assert_allclose(st.z1, 0.0, atol=1e-12)
+    assert st.has_setpoint
+    # hostile payloads are rejected, counted by reason, and the loop goes on
+    pub.put(b"\x00\x01\x00\x00garbage")
+    pub.put(_state(5)[:-9])
+    pub.put(_state(3))  # stamp going backwards
+    pub.put(_state(6))
+    _, w = wrenches.wait_for(lambda m: m.stamp_ns == 6 * PERIOD_NS)
+    _, st = status.wait_for(lambda m: m.steps == 6)
+    assert st.rejected_total == 3
+    counts = dict(zip(st.reject_reasons, st.reject_counts, strict=True))
+    assert counts["stamp_not_increasing"] == 1
+    assert sum(counts.values()) == 3
+    svc.signal(signal.SIGTERM)
+    assert svc.wait() == 0
+    assert "stopping after 6 steps, 3 rejected inputs" in svc.log()
+
+
+def test_reset_query_zeroes_the_estimates(spawn: Any, net: Any, session: Any, alive: Any,
+                                          inbox: Any) -> None:  # fmt: skip
+    status = inbox(net.keys.controller_status, ControllerStatus.from_bytes)
+    spawn("dp_service", *net.service_args(), "--status-rate", "0")
+    alive.wait("controller")
+    pub = session.declare_publisher(net.keys.state)
+    # a moving vehicle makes the adaptation integrate
+    moving = [0.3, 0.2, 0.1, 0.2, 0.1, 0.3]
+    for k in range(20):
+        pub.put(VehicleState(stamp_ns=k * PERIOD_NS, eta=[0, 0, 0, 1, 0, 0, 0], nu=moving).to_bytes())
+    _, before = status.wait_for(lambda m: m.steps == 20)
+    assert np.abs(before.theta_hat).max() > 1e-3
+    replies = list(session.get(net.keys.reset, timeout=10.0))
+    assert [bytes(r.ok.payload) for r in replies if r.ok is not None] == [b"reset"]
+    pub.put(VehicleState(stamp_ns=20 * PERIOD_NS, eta=[0, 0, 0, 1, 0, 0, 0], nu=moving).to_bytes())
+    _, after = status.wait_for(lambda m: m.steps == 21)
+    # one step of adaptation since the reset: dt * Gamma * |Y^T z2| is far below the 20-step value
+    assert np.abs(after.theta_hat).max() < 0.1 * np.abs(before.theta_hat).max()
+
+
+def test_hil_setpoint_reaches_the_running_controller(spawn: Any, net: Any, session: Any,
+                                                     alive: Any, inbox: Any) -> None:  # fmt: skip
+    status = inbox(net.keys.controller_status, ControllerStatus.from_bytes)
+    spawn("dp_service", *net.service_args(), "--status-rate", "0")
+    alive.wait("controller")
+    out = subprocess.run(
+        [sys.executable, "-m", "hil", "setpoint", "1", "-2", "3", "0", "0", "90",
+         "--namespace", net.keys.namespace, "--connect", net.endpoint],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "setpoint sent" in out.stdout
+    pub = session.declare_publisher(net.keys.state)
+    pub.put(_state(0))
+    _, st = status.next()
+    # z1 = [p - p_d; 2 eps_e]: p_d = (1, -2, 3); yaw error of -90 deg -> 2 eps_e = (0, 0, -sqrt 2)
+    np.testing.assert_allclose(st.z1[:3], [-1.0, 2.0, -3.0], atol=1e-12)
+    np.testing.assert_allclose(st.z1[3:], [0.0, 0.0, -np.sqrt(2.0)], atol=1e-9)
