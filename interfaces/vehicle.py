@@ -219,9 +219,9 @@ def load_vehicle(name_or_path: str | Path = "bluerov2_heavy") -> VehicleParams:
 def configuration_matrix(thrusters: Sequence[Thruster]) -> npt.NDArray[np.float64]:
     """Thrust configuration matrix B (6 x n): tau = B f for thruster forces f (n,), N.
 
-    Column i is [e_i; r_i x e_i] (Fossen 2021, Sec. 11.2): the body-frame force (N) and moment
-    about the CO (N m) of a unit force along the thruster's direction e_i applied at r_i. Returns a
-    new (6, 0) array for no thrusters.
+    Column i is [e_i; r_i x e_i] (Fossen 2021's thrust configuration matrix): the body-frame
+    force (N) and moment about the CO (N m) of a unit force along the thruster's direction e_i
+    applied at r_i. Returns a new (6, 0) array for no thrusters.
     """
     if not thrusters:
         return np.zeros((6, 0))

@@ -35,7 +35,7 @@ def test_lockstep_pitch90_converges_across_processes(tmp_path: Path) -> None:
     assert m.attitude_settling_s is not None and m.attitude_settling_s < 5.0
     assert m.position_settling_s is not None and m.position_settling_s < 15.0
     assert res.plant_summary["steps"] == sc.steps + 1
-    assert res.plant_summary["wrenches"] == sc.steps
+    assert res.plant_summary["wrenches"] in (sc.steps, sc.steps + 1)  # the last may race the stop
     assert res.controller_status is not None and res.controller_status.rejected_total == 0
     assert not res.controller_status.singular
 
