@@ -7,8 +7,9 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from dp_service.configs import load_controller_config
-from dp_service.loop import LoopSettings
+from dp_service.config import ControllerConfig
+from dp_service.configs import controller_config_path
+from dp_service.loop import LoopSettings, SetpointLimits
 from dp_service.service import DpService, DpServiceConfig
 from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
@@ -39,7 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def config_from_args(args: argparse.Namespace) -> DpServiceConfig:
     sc = load_scenario(args.scenario) if args.scenario else None
-    ctrl = load_controller_config(args.config or (sc.controller if sc else "bluerov2_heavy"))
+    ctrl_path = controller_config_path(args.config or (sc.controller if sc else "bluerov2_heavy"))
+    ctrl = ControllerConfig.from_toml(ctrl_path)
+    limits = SetpointLimits.from_toml(ctrl_path)
     rate = args.rate if args.rate is not None else (sc.rate_hz if sc else 100.0)
     if not 0 < rate <= 2000:
         msg = f"--rate: expected 0 < rate <= 2000 Hz, got {rate}"
@@ -48,7 +51,7 @@ def config_from_args(args: argparse.Namespace) -> DpServiceConfig:
         msg = f"--status-rate: expected >= 0 Hz, got {args.status_rate}"
         raise ConfigError(msg)
     status_every = max(1, round(rate / args.status_rate)) if args.status_rate > 0 else 1
-    loop = LoopSettings(rate_hz=rate, schedule=sc.setpoints if sc else ())
+    loop = LoopSettings(rate_hz=rate, schedule=sc.setpoints if sc else (), setpoint_limits=limits)
     return DpServiceConfig(controller=ctrl, loop=loop, keys=Keys(args.namespace),
                            status_every=status_every)  # fmt: skip
 

@@ -50,7 +50,8 @@ _TOML_LABELS = {
 }
 _MAX_SPARSE = 12
 """Off-diagonal nonzeros of M up to which plain float products beat one numpy product."""
-_TOP_KEYS = {"name", "description", "vehicle", "M", "gains", "guards"}
+_TOP_KEYS = {"name", "description", "vehicle", "M", "gains", "guards", "setpoint_limits"}
+"""``setpoint_limits`` belongs to dp-service (dp_service.loop.SetpointLimits), not to the law."""
 _GAIN_KEYS = {"K1", "K2", "gamma_theta", "gamma_d"}
 _GUARD_KEYS = {"tau_limits", "tau_min", "tau_max", "theta_min", "theta_max", "tau_d_max",
                "freeze_on_saturation", "eta_e_min"}  # fmt: skip

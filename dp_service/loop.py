@@ -8,34 +8,119 @@ pose, answering a re-sent state with the same wrench, resets).
 from __future__ import annotations
 
 import logging
+import math
+import tomllib
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from dp_service.controller import ControllerConfig, Diagnostics, Estimates, step
 from interfaces.arrays import Vec
+from interfaces.errors import ConfigError
 from interfaces.messages import ControllerStatus, RejectCounter, Setpoint, VehicleState, Wrench
 from interfaces.scenario import SetpointStep
 
-__all__ = ["ControllerLoop", "LoopSettings", "StepOutput"]
+__all__ = ["ControllerLoop", "LoopSettings", "SetpointLimits", "StepOutput"]
 
 log = logging.getLogger("dp-service")
 
 
 @dataclass(frozen=True, slots=True)
+class SetpointLimits:
+    """Bounds a setpoint must satisfy, or it is refused (logged and counted). None: no bound.
+
+    Attributes:
+        z_min, z_max: depth range, NED z, m (positive down).
+        radius_max: largest horizontal distance from the NED origin, m.
+        tilt_max_deg: largest angle between the body z axis and the vertical, deg (90 deg
+            pitch is a tilt of 90 deg).
+    """
+
+    z_min: float | None = None
+    z_max: float | None = None
+    radius_max: float | None = None
+    tilt_max_deg: float | None = None
+
+    def violation(self, eta_d: Vec) -> str | None:
+        """Why ``eta_d`` is out of bounds, or None when it is inside."""
+        z = float(eta_d[2])
+        if self.z_min is not None and z < self.z_min:
+            return f"depth z = {z:g} m is above z_min = {self.z_min:g} m"
+        if self.z_max is not None and z > self.z_max:
+            return f"depth z = {z:g} m is below z_max = {self.z_max:g} m"
+        r = math.hypot(float(eta_d[0]), float(eta_d[1]))
+        if self.radius_max is not None and r > self.radius_max:
+            return f"horizontal distance {r:g} m exceeds radius_max = {self.radius_max:g} m"
+        if self.tilt_max_deg is not None:
+            _, qx, qy, _ = (float(c) for c in eta_d[3:])
+            cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy)  # R[2, 2]: body z against NED z
+            tilt = math.degrees(math.acos(max(-1.0, min(1.0, cos_tilt))))
+            if tilt > self.tilt_max_deg + 1e-9:
+                return f"tilt {tilt:.1f} deg exceeds tilt_max_deg = {self.tilt_max_deg:g} deg"
+        return None
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> SetpointLimits:
+        """The ``[setpoint_limits]`` table of a controller config file (absent: no limits)."""
+        with Path(path).open("rb") as f:
+            table = tomllib.load(f).get("setpoint_limits", {})
+        if not isinstance(table, dict):
+            msg = f"{path}: [setpoint_limits]: expected a table, got {table!r}"
+            raise ConfigError(msg)
+        known = {"z_min", "z_max", "radius_max", "tilt_max_deg"}
+        for key, v in table.items():
+            if key not in known:
+                msg = f"{path}: [setpoint_limits] {key}: unknown key (expected one of {sorted(known)})"
+                raise ConfigError(msg)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                msg = f"{path}: [setpoint_limits] {key}: expected a finite number, got {v!r}"
+                raise ConfigError(msg)
+        lim = cls(**{k: float(v) for k, v in table.items()})
+        if lim.z_min is not None and lim.z_max is not None and lim.z_min >= lim.z_max:
+            msg = f"{path}: [setpoint_limits] z_min: expected z_min < z_max = {lim.z_max}, got {lim.z_min}"
+            raise ConfigError(msg)
+        for key in ("radius_max", "tilt_max_deg"):
+            v = getattr(lim, key)
+            if v is not None and v <= 0:
+                msg = f"{path}: [setpoint_limits] {key}: expected a value > 0, got {v}"
+                raise ConfigError(msg)
+        return lim
+
+
+@dataclass(frozen=True, slots=True)
 class LoopSettings:
-    """How the loop turns stamps into dt and when scheduled setpoints apply.
+    """How the loop turns stamps into dt, what it accepts, and when scheduled setpoints apply.
 
     Attributes:
         rate_hz: nominal state rate, Hz; the first step uses dt = 1 / rate_hz.
         dt_min_factor, dt_max_factor: dt from stamps is clamped to [f_min, f_max] / rate_hz.
         schedule: setpoint steps; t in s after the first state's stamp.
+        setpoint_limits: bounds a setpoint must satisfy.
+        max_stamp_jump_s: a state stamped more than this after the last one is rejected...
+        resync_after: ...unless this many rejected states in a row agree on a new timeline
+            (a restarted plant): then the loop follows it.
+        max_position_m, max_speed, max_rate: a state beyond these (|p| m, |v| m/s, |omega|
+            rad/s) is implausible and rejected.
     """
 
     rate_hz: float = 100.0
     dt_min_factor: float = 0.2
     dt_max_factor: float = 5.0
     schedule: tuple[SetpointStep, ...] = ()
+    setpoint_limits: SetpointLimits = field(default_factory=SetpointLimits)
+    max_stamp_jump_s: float = 10.0
+    resync_after: int = 3
+    max_position_m: float = 1.0e4
+    max_speed: float = 20.0
+    max_rate: float = 20.0
+
+    def __post_init__(self) -> None:
+        for sp in self.schedule:
+            why = self.setpoint_limits.violation(sp.eta_d)
+            if why is not None:
+                msg = f"scheduled setpoint at t = {sp.t:g} s is out of bounds: {why}"
+                raise ConfigError(msg)
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,6 +146,9 @@ class ControllerLoop:
     _t0_ns: int | None = None
     _last_stamp: int | None = None
     _last: StepOutput | None = None
+    last_rejection: str = ""
+    _rejected_run: list[int] = field(default_factory=list)
+    _t_rel: float = 0.0
 
     def __post_init__(self) -> None:
         self._schedule = list(self.settings.schedule)
@@ -69,32 +157,52 @@ class ControllerLoop:
         """Zero Theta_hat and tau_d_hat."""
         self.estimates = Estimates.zero()
 
-    def on_setpoint(self, sp: Setpoint) -> None:
-        """An operator's setpoint: applies at once and cancels what is left of the schedule."""
+    def on_setpoint(self, sp: Setpoint) -> str | None:
+        """An operator's setpoint: applies at once and cancels what is left of the schedule.
+
+        Returns None when taken, or why it was refused (out of the configured bounds; counted).
+        """
+        why = self.settings.setpoint_limits.violation(sp.eta_d)
+        if why is not None:
+            self.rejects.add("setpoint_out_of_bounds")
+            return why
         self.eta_d = sp.eta_d
         if self._schedule:
             log.info("setpoint received: %d remaining scheduled steps dropped", len(self._schedule))
             self._schedule.clear()
         log.info("new setpoint: %s", np.round(sp.eta_d, 4).tolist())
+        return None
 
     def on_state(self, st: VehicleState) -> StepOutput | None:
-        """Answer one state; None (and a counted rejection) for a stamp that goes backwards."""
+        """Answer one state; None when it is rejected (counted under ``rejects``, reason in
+        ``last_rejection``)."""
+        s = self.settings
         stamp = st.stamp_ns
-        if self._last_stamp is not None and stamp <= self._last_stamp:
+        implausible = self._implausible(st)
+        if implausible is not None:
+            return self._reject("implausible_state", implausible)
+        if self._last_stamp is not None:
             if stamp == self._last_stamp and self._last is not None:
                 return StepOutput(self._last.wrench, None, 0.0)  # a re-sent state: same answer
-            self.rejects.add("stamp_not_increasing")
-            log.warning("rejected state: stamp %d is not after %d", stamp, self._last_stamp)
-            return None
-        s = self.settings
+            jump = stamp - self._last_stamp
+            if jump <= 0 or jump > s.max_stamp_jump_s * 1e9:
+                if not self._resync(stamp):
+                    reason = "stamp_not_increasing" if jump <= 0 else "stamp_jump"
+                    return self._reject(reason, f"stamp {stamp} ns after {self._last_stamp} ns")
+                log.warning("the state timeline restarted (stamp %d ns after %d ns; a restarted "
+                            "vehicle side?): following it", stamp, self._last_stamp)  # fmt: skip
+                self._last_stamp = None
+                self._t0_ns = stamp - round(self._t_rel * 1e9)  # scenario time goes on
+        self._rejected_run.clear()
         nominal = 1.0 / s.rate_hz
         if self._last_stamp is None:
-            self._t0_ns = stamp
+            if self._t0_ns is None:
+                self._t0_ns = stamp
             dt = nominal
         else:
             dt = (stamp - self._last_stamp) / 1e9
             dt = min(max(dt, s.dt_min_factor * nominal), s.dt_max_factor * nominal)
-        t_rel = (stamp - (self._t0_ns or 0)) / 1e9
+        t_rel = self._t_rel = (stamp - (self._t0_ns or 0)) / 1e9
         while self._schedule and self._schedule[0].t <= t_rel + 1e-9:
             self.eta_d = self._schedule.pop(0).eta_d
             log.info("scheduled setpoint at t=%.3f s: %s", t_rel, np.round(self.eta_d, 4).tolist())
@@ -107,6 +215,37 @@ class ControllerLoop:
         self._last = out
         self.steps += 1
         return out
+
+    def _reject(self, reason: str, detail: str) -> None:
+        """Count a rejected state and remember why (the service logs it)."""
+        self.rejects.add(reason)
+        self.last_rejection = f"{reason}: {detail}"
+        return None
+
+    def _resync(self, stamp: int) -> bool:
+        """True once ``resync_after`` rejected stamps in a row form a consistent timeline
+        (non-decreasing, no jump beyond ``max_stamp_jump_s``)."""
+        run = self._rejected_run
+        limit = self.settings.max_stamp_jump_s * 1e9
+        # non-decreasing: a lockstep plant re-sends its first state until it is answered
+        if run and not 0 <= stamp - run[-1] <= limit:
+            run.clear()
+        run.append(stamp)
+        if len(run) >= self.settings.resync_after:
+            run.clear()
+            return True
+        return False
+
+    def _implausible(self, st: VehicleState) -> str | None:
+        s = self.settings
+        p, v, w = st.eta[:3], st.nu[:3], st.nu[3:]
+        if float(p @ p) > s.max_position_m**2:
+            return f"|p| = {math.sqrt(float(p @ p)):.3g} m > {s.max_position_m:g} m"
+        if float(v @ v) > s.max_speed**2:
+            return f"|v| = {math.sqrt(float(v @ v)):.3g} m/s > {s.max_speed:g} m/s"
+        if float(w @ w) > s.max_rate**2:
+            return f"|omega| = {math.sqrt(float(w @ w)):.3g} rad/s > {s.max_rate:g} rad/s"
+        return None
 
     def status(self, stamp_ns: int, diag: Diagnostics, compute_ns: int) -> ControllerStatus:
         """The status message after a step."""

@@ -13,15 +13,21 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from dp_service.controller import ControllerConfig
 from dp_service.loop import ControllerLoop, LoopSettings
 from interfaces.errors import EncodingError
 from interfaces.keys import Keys, Role
 from interfaces.messages import Setpoint, VehicleState
+from interfaces.throttle import ThrottledLog
 
 __all__ = ["DpService", "DpServiceConfig"]
 
 log = logging.getLogger("dp-service")
+
+RESET_PAYLOADS = (b"", b"reset")
+"""What a put on ``{ns}/controller/reset`` may carry; anything else is rejected and counted."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -43,6 +49,7 @@ class DpService:
         self.cfg = config
         self.loop = ControllerLoop(config.controller, config.loop)
         self._lock = threading.Lock()
+        self._reject_log = ThrottledLog(log)
         keys = config.keys
         reliable = {"congestion_control": zenoh.CongestionControl.BLOCK,
                     "reliability": zenoh.Reliability.RELIABLE}  # fmt: skip
@@ -51,7 +58,7 @@ class DpService:
         self._subs = [
             session.declare_subscriber(keys.state, self._on_state),
             session.declare_subscriber(keys.setpoint, self._on_setpoint),
-            session.declare_subscriber(keys.reset, lambda s: self.reset(f"put on {s.key_expr}")),
+            session.declare_subscriber(keys.reset, self._on_reset_put),
             session.liveliness().declare_subscriber(keys.alive_any, self._on_peer, history=True),
         ]
         self._queryable = session.declare_queryable(keys.reset, self._on_reset_query)
@@ -71,6 +78,16 @@ class DpService:
             self.loop.reset()
         log.info("adaptive estimates reset (%s)", why)
 
+    def _on_reset_put(self, sample: Any) -> None:
+        payload = bytes(sample.payload)
+        if payload not in RESET_PAYLOADS:
+            with self._lock:
+                self.loop.rejects.add("bad_reset")
+                self._reject_log.warning("rejected reset: payload must be empty or b'reset', got %d bytes",
+                                         len(payload))  # fmt: skip
+            return
+        self.reset(f"put on {sample.key_expr}")
+
     def _on_reset_query(self, query: Any) -> None:
         self.reset(f"query on {query.key_expr}")
         query.reply(self.cfg.keys.reset, b"reset")
@@ -87,10 +104,12 @@ class DpService:
         except EncodingError as e:
             with self._lock:
                 self.loop.rejects.add(e.reason)
-            log.warning("rejected setpoint: %s", e)
+                self._reject_log.warning("rejected setpoint: %s", e)
             return
         with self._lock:
-            self.loop.on_setpoint(sp)
+            why = self.loop.on_setpoint(sp)
+            if why is not None:
+                self._reject_log.warning("refused setpoint %s: %s", np.round(sp.eta_d, 4).tolist(), why)
 
     def _on_state(self, sample: Any) -> None:
         t_start = time.perf_counter_ns()
@@ -99,11 +118,12 @@ class DpService:
         except EncodingError as e:
             with self._lock:
                 self.loop.rejects.add(e.reason)
-            log.warning("rejected state: %s", e)
+                self._reject_log.warning("rejected state: %s", e)
             return
         with self._lock:
             out = self.loop.on_state(st)
             if out is None:
+                self._reject_log.warning("rejected state: %s", self.loop.last_rejection)
                 return
             self._wrench_pub.put(out.wrench.to_bytes())
             if out.diagnostics is not None and self.loop.steps % self.cfg.status_every == 0:

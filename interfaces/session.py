@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 __all__ = [
+    "DEFAULT_LEASE_MS",
     "DEFAULT_LISTEN",
     "SessionSettings",
     "add_zenoh_arguments",
@@ -22,6 +23,9 @@ __all__ = [
     "settings_from_args",
     "zenoh_config",
 ]
+
+DEFAULT_LEASE_MS = 1000
+"""Transport lease: a hung peer is detected in about 1 s (Zenoh's own default is 10 s)."""
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:0"
 """A loopback listener on a port the OS chooses; gossip tells the other peers where it is."""
@@ -37,7 +41,9 @@ class SessionSettings:
         config_file: optional JSON5 Zenoh config applied first; the fields above override it.
         mode: ``peer`` (default) or ``client``.
         multicast: multicast scouting; off by default so runs never cross-connect.
-        lease_ms: transport lease in ms; a hung peer is declared gone after it (Zenoh default 10 s).
+        lease_ms: transport lease in ms: a hung peer (stopped, frozen, cable pulled) is declared
+            gone, and its liveliness tokens with it, after this long. Zenoh's default is 10 s;
+            ours is 1 s, with keep-alives every lease / 4.
     """
 
     connect: tuple[str, ...] = ()
@@ -45,7 +51,7 @@ class SessionSettings:
     config_file: str | None = None
     mode: str = "peer"
     multicast: bool = False
-    lease_ms: int | None = None
+    lease_ms: int | None = DEFAULT_LEASE_MS
 
 
 def zenoh_config(settings: SessionSettings) -> object:
@@ -84,8 +90,8 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
                    help="Zenoh session mode (default: peer)")  # fmt: skip
     g.add_argument("--multicast", action="store_true",
                    help="enable multicast scouting (off by default so runs never cross-connect)")  # fmt: skip
-    g.add_argument("--lease-ms", type=int, default=None, metavar="MS",
-                   help="transport lease: a hung peer is declared gone after this long (Zenoh default 10000)")  # fmt: skip
+    g.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS, metavar="MS",
+                   help=f"transport lease: a hung peer is declared gone after this long (default {DEFAULT_LEASE_MS}; Zenoh's own is 10000)")  # fmt: skip
 
 
 def settings_from_args(args: argparse.Namespace) -> SessionSettings:

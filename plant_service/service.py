@@ -26,12 +26,17 @@ from interfaces.errors import EncodingError
 from interfaces.keys import Keys, Role
 from interfaces.messages import RejectCounter, VehicleState, Wrench
 from interfaces.scenario import Mode
+from interfaces.throttle import ThrottledLog
 from interfaces.vehicle import VehicleParams
 from plant_service.integrate import PeriodStepper
 
 __all__ = ["PlantConfig", "PlantService", "PlantStats"]
 
 log = logging.getLogger("plant-service")
+
+_MAX_BEHIND = 5
+"""Realtime: more periods than this behind schedule (the process was stopped or starved) and the
+schedule moves on instead of integrating the missed periods in a burst."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,6 +88,7 @@ class PlantStats:
     zero_thrust_periods: int = 0
     latencies_ns: list[int] = field(default_factory=list)
     resends: int = 0
+    overruns: int = 0
     wall_time_s: float = 0.0
 
     def as_dict(self, rejects: RejectCounter) -> dict[str, Any]:
@@ -92,7 +98,7 @@ class PlantStats:
             "steps": self.steps, "wrenches": self.wrenches, "stale_wrenches": self.stale_wrenches,
             "late_periods": self.late_periods, "zero_thrust_periods": self.zero_thrust_periods,
             "latency_us_p50": pct(50), "latency_us_p99": pct(99), "latency_us_max": pct(100),
-            "resends": self.resends, "wall_time_s": self.wall_time_s,
+            "resends": self.resends, "overruns": self.overruns, "wall_time_s": self.wall_time_s,
             "rate_hz": self.steps / self.wall_time_s if self.wall_time_s > 0 else None,
             "rejected_total": rejects.total, "rejected": dict(zip(*rejects.as_lists(), strict=True)),
         }  # fmt: skip
@@ -112,6 +118,7 @@ class PlantService:
         self.clock: Clock = clock or MonotonicClock()
         self.stats = PlantStats()
         self.rejects = RejectCounter()
+        self._reject_log = ThrottledLog(log)
         self._cond = threading.Condition()
         self._stepper = PeriodStepper(config.vehicle, config.current, config.period_ns / 1e9,
                                       h=config.plant_step)  # fmt: skip
@@ -150,7 +157,7 @@ class PlantService:
         except EncodingError as e:
             with self._cond:
                 self.rejects.add(e.reason)
-            log.warning("rejected wrench: %s", e)
+                self._reject_log.warning("rejected wrench: %s", e)
             return
         with self._cond:
             pub = self._pub_ns.pop(w.stamp_ns, None)
@@ -253,6 +260,12 @@ class PlantService:
             if self.clock.sleep_until(start + (self._k + 1) * period, stop):
                 return
             now = self.clock.now_ns()
+            behind = (now - start) // period - (self._k + 1)
+            if behind > _MAX_BEHIND:  # stopped or starved: skip, do not burst to catch up
+                log.warning("realtime: %d periods behind (%.0f ms): skipping them", behind,
+                            behind * period / 1e6)  # fmt: skip
+                self.stats.overruns += 1
+                start += behind * period
             with self._cond:
                 w, rx = self._wrench, self._wrench_rx_ns
                 if w is None or w.stamp_ns < stamp:
