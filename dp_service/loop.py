@@ -238,13 +238,14 @@ class ControllerLoop:
 
     def _implausible(self, st: VehicleState) -> str | None:
         s = self.settings
-        p, v, w = st.eta[:3], st.nu[:3], st.nu[3:]
-        if float(p @ p) > s.max_position_m**2:
-            return f"|p| = {math.sqrt(float(p @ p)):.3g} m > {s.max_position_m:g} m"
-        if float(v @ v) > s.max_speed**2:
-            return f"|v| = {math.sqrt(float(v @ v)):.3g} m/s > {s.max_speed:g} m/s"
-        if float(w @ w) > s.max_rate**2:
-            return f"|omega| = {math.sqrt(float(w @ w)):.3g} rad/s > {s.max_rate:g} rad/s"
+        e, n = st.eta.tolist(), st.nu.tolist()
+        p, v, w = math.hypot(*e[:3]), math.hypot(*n[:3]), math.hypot(*n[3:])  # no overflow
+        if p > s.max_position_m:
+            return f"|p| = {p:.3g} m > {s.max_position_m:g} m"
+        if v > s.max_speed:
+            return f"|v| = {v:.3g} m/s > {s.max_speed:g} m/s"
+        if w > s.max_rate:
+            return f"|omega| = {w:.3g} rad/s > {s.max_rate:g} rad/s"
         return None
 
     def status(self, stamp_ns: int, diag: Diagnostics, compute_ns: int) -> ControllerStatus:

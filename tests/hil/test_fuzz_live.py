@@ -1,0 +1,93 @@
+"""Hostile input on every key the services subscribe to, while a realtime loop runs.
+
+10,000 payloads each on state, setpoint and reset (dp-service's inputs) and on wrench
+(plant-service's input), plus wrenches that answer real states with absurd forces. Nothing
+crashes or hangs, every rejection is counted by reason, the loop keeps its rate, and the vehicle
+never gets a non-finite or out-of-limit wrench.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from fuzz import hostile
+
+from interfaces.messages import ControllerStatus, VehicleState, Wrench
+from interfaces.vehicle import load_vehicle
+
+pytestmark = pytest.mark.integration
+
+N = 10_000
+
+
+def test_hostile_payloads_on_every_input_key(spawn: Any, net: Any, session: Any, alive: Any,
+                                             inbox: Any, tmp_path: Path) -> None:  # fmt: skip
+    import zenoh
+
+    applied = inbox(net.keys.applied_wrench, Wrench.from_bytes)
+    status = inbox(net.keys.controller_status, ControllerStatus.from_bytes)
+    latest = {"stamp": 0}
+    got_state = threading.Event()
+
+    def on_state(sample: Any) -> None:
+        latest["stamp"] = VehicleState.from_bytes(bytes(sample.payload)).stamp_ns
+        got_state.set()
+
+    # only the plant's states, not this test's own hostile ones
+    _sub = session.declare_subscriber(net.keys.state, on_state, allowed_origin=zenoh.Locality.REMOTE)
+    summary = tmp_path / "plant.json"
+    ctrl = spawn("dp_service", *net.service_args(), "--status-rate", "0")
+    plant = spawn("plant_service", *net.service_args(), "--mode", "realtime", "--rate", "100",
+                  "--steps", "2000", "--summary", str(summary))  # fmt: skip
+    alive.wait("controller")
+    alive.wait("plant")
+    assert got_state.wait(20)
+    block = {"congestion_control": zenoh.CongestionControl.BLOCK}
+    pubs = {k: session.declare_publisher(getattr(net.keys, k), **block)
+            for k in ("state", "setpoint", "reset", "wrench")}  # fmt: skip
+    must_reject = {k: 0 for k in pubs}
+    for kind, pub in pubs.items():
+        for payload, label in hostile(kind, N, seed=hash(kind) % 1000):
+            pub.put(payload)
+            must_reject[kind] += label == "reject"
+    # wrenches that answer a real state, with absurd but finite forces: the plant must clip them
+    for i in range(2000):
+        tau = [1e30 if i % 2 else -1e30, 5e3, -5e3, 1e6, -1e6, 1e9]
+        pubs["wrench"].put(Wrench(stamp_ns=latest["stamp"], tau=tau).to_bytes())
+    assert ctrl.proc.poll() is None and plant.proc.poll() is None
+    assert plant.wait(120) == 0, plant.log()
+    fig = json.loads(summary.read_text())
+    _, last = status.wait_for(lambda m: m.steps >= 1900, timeout=30)
+    while not status.q.empty():
+        last = status.q.get()[1]
+    ctrl.signal(signal.SIGINT)
+    assert ctrl.wait(30) == 0
+    reasons = dict(zip(last.reject_reasons, last.reject_counts, strict=True))
+    print(f"dp-service rejected {last.rejected_total} (must: {must_reject['state'] + must_reject['setpoint'] + must_reject['reset']}): {reasons}")
+    print(f"plant-service rejected {fig['rejected_total']} (must: {must_reject['wrench']}): "
+          f"{fig['rejected']}; stale wrenches {fig['stale_wrenches']}; late periods "
+          f"{fig['late_periods']} of {fig['steps']}")  # fmt: skip
+    assert last.rejected_total >= must_reject["state"] + must_reject["setpoint"] + must_reject["reset"]
+    assert {"truncated", "too_long", "wrong_type", "non_finite", "bad_quaternion", "bad_header",
+            "bad_reset"} <= set(reasons)  # fmt: skip
+    assert fig["rejected_total"] >= must_reject["wrench"]
+    # the loop kept its rate: the schedule is absolute, and few periods missed their wrench
+    assert fig["steps"] == 2001
+    assert fig["late_periods"] <= 0.05 * fig["steps"]
+    # every wrench the vehicle applied was finite and inside the thruster limits
+    veh = load_vehicle("bluerov2_heavy")
+    taus = []
+    while not applied.q.empty():
+        taus.append(applied.q.get()[1].tau)
+    taus_a = np.array(taus)
+    assert len(taus_a) >= 2000
+    assert np.isfinite(taus_a).all()
+    assert (taus_a >= veh.tau_min - 1e-9).all() and (taus_a <= veh.tau_max + 1e-9).all()
+    assert np.isclose(taus_a, veh.tau_max).any()  # the absurd wrenches did arrive, clipped
+    assert "Traceback" not in ctrl.log() and "Traceback" not in plant.log()
