@@ -104,7 +104,8 @@ class Keys:
     @property
     def applied_wrench(self) -> str:
         """The wrench the simulated plant actually applied (after thruster limits and the wrench
-        timeout), published by plant-service with the stamp of the state it started from."""
+        timeout), published by plant-service with the stamp of the state it started from: every
+        period in realtime mode; in lockstep only when it differs from the commanded wrench."""
         return f"{self.namespace}/plant/applied_wrench"
 
     @property

@@ -198,14 +198,18 @@ class PlantService:
         return tuple(min(max(t, lo), hi) for t, lo, hi in zip(tau.tolist(), self._tau_min,
                                                               self._tau_max, strict=True))  # fmt: skip
 
-    def _advance(self, stamp: int, tau: tuple[float, ...]) -> None:
+    def _advance(self, stamp: int, tau: tuple[float, ...], *, publish: bool = True) -> None:
         """Apply ``tau`` over one period from the state stamped ``stamp``; caller holds the lock."""
-        self._applied_pub.put(Wrench(stamp_ns=stamp, tau=tau).to_bytes())
+        if publish:
+            self._applied_pub.put(Wrench(stamp_ns=stamp, tau=tau).to_bytes())
         self._x = self._stepper.advance(self._x, tau)
         self._k += 1
 
     def _lockstep_step(self, w: Wrench) -> None:
-        self._advance(w.stamp_ns, self._apply(w.tau))
+        # In lockstep the applied wrench is published only when it differs from the command
+        # (clipped): the rest is implied, and a message per step would cost a tenth of the loop.
+        tau = self._apply(w.tau)
+        self._advance(w.stamp_ns, tau, publish=tau != tuple(w.tau.tolist()))
         self._publish(self._k * self.cfg.period_ns)
         if self.cfg.steps is not None and self._k >= self.cfg.steps:
             self._done.set()
