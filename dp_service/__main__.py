@@ -34,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "state; default 50 Hz; 0: every state)")
     p.add_argument("-n", "--namespace", default="hil/bluerov2", help="key-expression namespace (default hil/bluerov2)")
     p.add_argument("-v", "--verbose", action="store_true")
-    add_zenoh_arguments(p)
+    add_zenoh_arguments(p, identity="controller")
     return p
 
 

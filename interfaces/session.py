@@ -3,20 +3,41 @@
 Defaults keep a run private to this machine: peer mode, multicast scouting off, loopback
 endpoints only. ``--connect``/``--listen`` and a JSON5 config file open it up to routers and
 other hosts (in that order of precedence: file, then flags).
+
+``--secure DIR`` adds the secure profile of :mod:`interfaces.security` on top of all of that:
+TLS links only (a ``tcp/`` endpoint is refused), mutual TLS with the CA and this process's own
+certificate in DIR, and Zenoh access control by certificate name. Each program names its
+identity (the certificate it presents) with ``add_zenoh_arguments(parser, identity=...)``;
+``--identity NAME`` overrides it.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
+import logging
+import os
 import socket
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from interfaces.errors import ConfigError
+from interfaces.security import (
+    IDENTITIES,
+    SecureSettings,
+    check_cert_files,
+    check_tls_endpoints,
+    secure_profile,
+)
+
 __all__ = [
     "DEFAULT_LEASE_MS",
     "DEFAULT_LISTEN",
+    "DEFAULT_SECURE_LISTEN",
+    "SecureSettings",
     "SessionSettings",
     "add_zenoh_arguments",
     "free_tcp_port",
@@ -29,6 +50,11 @@ DEFAULT_LEASE_MS = 1000
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:0"
 """A loopback listener on a port the OS chooses; gossip tells the other peers where it is."""
+
+DEFAULT_SECURE_LISTEN = "tls/127.0.0.1:0"
+"""The same with ``--secure``: a loopback TLS listener."""
+
+log = logging.getLogger("interfaces.session")
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,6 +70,7 @@ class SessionSettings:
         lease_ms: transport lease in ms: a hung peer (stopped, frozen, cable pulled) is declared
             gone, and its liveliness tokens with it, after this long. Zenoh's default is 10 s;
             ours is 1 s, with keep-alives every lease / 4.
+        secure: the secure profile (mutual TLS + access control); None: plain links.
     """
 
     connect: tuple[str, ...] = ()
@@ -52,10 +79,21 @@ class SessionSettings:
     mode: str = "peer"
     multicast: bool = False
     lease_ms: int | None = DEFAULT_LEASE_MS
+    secure: SecureSettings | None = None
 
 
 def zenoh_config(settings: SessionSettings) -> object:
-    """Build a ``zenoh.Config`` from ``settings`` (zenoh is imported here, not at module import)."""
+    """Build a ``zenoh.Config`` from ``settings`` (zenoh is imported here, not at module import).
+
+    With ``settings.secure`` the secure profile goes on last (over a config file's TLS and access
+    control sections), every endpoint of the result must be ``tls/``, and the certificate files
+    are checked; Zenoh's TLS warnings (a refused handshake) are then logged to stdout.
+
+    Raises:
+        FileNotFoundError: the config file does not exist.
+        ConfigError: with ``secure``: a non-TLS endpoint, or a certificate file that is missing,
+            unreadable or not PEM (the message names it).
+    """
     import zenoh
 
     if settings.config_file:
@@ -70,37 +108,112 @@ def zenoh_config(settings: SessionSettings) -> object:
     conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast))
     if settings.connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
-    if settings.listen:
+    if settings.listen or not settings.config_file:
+        # Always explicit: with none given Zenoh's peer default is tcp/[::]:0, every interface.
         conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
     if settings.lease_ms is not None:
         conf.insert_json5("transport/link/tx/lease", json.dumps(settings.lease_ms))
+    if settings.secure is not None:
+        _apply_secure(conf, settings.secure)
     return conf
 
 
-def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the shared Zenoh flags (--connect, --listen, --zenoh-config, --zenoh-mode, --multicast, --lease-ms)."""
+def _apply_secure(conf: object, secure: SecureSettings) -> None:
+    mode = json.loads(conf.get_json("mode"))  # type: ignore[attr-defined]
+    for what in ("connect", "listen"):
+        endpoints = json.loads(conf.get_json(f"{what}/endpoints"))  # type: ignore[attr-defined]
+        if isinstance(endpoints, dict):  # Zenoh's per-mode form {"peer": [...], "router": [...]}
+            endpoints = endpoints.get(mode) or []
+        check_tls_endpoints(endpoints, what)
+    check_cert_files(secure)
+    for path, value in secure_profile(secure).items():
+        conf.insert_json5(path, json.dumps(value))  # type: ignore[attr-defined]
+    _log_tls_warnings()
+    log.info("secure: mutual TLS as %r (%s, CA %s); access control on %s, default deny",
+             secure.identity, secure.cert_path, secure.ca_path,
+             secure.namespace or "any namespace")
+
+
+@functools.cache
+def _log_tls_warnings() -> None:
+    """Once per process: Zenoh's own log (stdout) at error level, TLS link warnings included, so a
+    refused handshake (unknown CA, plain TCP on a TLS port) shows in the process's log."""
+    import zenoh
+
+    if not sys.stdout.isatty():
+        os.environ.setdefault("NO_COLOR", "1")  # no ANSI colour codes in log files
+    try:
+        zenoh.init_log_from_env_or("error,zenoh_link_tls=warn")
+    except Exception as e:  # a logger set up already by the embedding program: keep it
+        log.debug("zenoh logging not initialised: %s", e)
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser, *, identity: str | None = None) -> None:
+    """Add the shared Zenoh flags (--connect, --listen, --zenoh-config, --zenoh-mode, --multicast,
+    --lease-ms, --secure, --identity).
+
+    Args:
+        parser: the program's parser.
+        identity: the certificate this program presents with ``--secure`` (its role, e.g.
+            ``"controller"``); None: the user must give ``--identity``.
+    """
     g = parser.add_argument_group("zenoh")
     g.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="endpoint to connect to, e.g. tcp/192.168.2.1:7447 (repeatable)")  # fmt: skip
+                   help="endpoint to connect to, e.g. tcp/192.168.2.1:7447 (repeatable)")
     g.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
-                   help=f"endpoint to listen on (repeatable; default {DEFAULT_LISTEN}, loopback only)")  # fmt: skip
+                   help=f"endpoint to listen on (repeatable; default {DEFAULT_LISTEN}, "
+                   "loopback only)")
     g.add_argument("--zenoh-config", metavar="FILE.json5",
-                   help="Zenoh JSON5 config file; --connect/--listen override its endpoints")  # fmt: skip
+                   help="Zenoh JSON5 config file; --connect/--listen override its endpoints")
     g.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer",
-                   help="Zenoh session mode (default: peer)")  # fmt: skip
+                   help="Zenoh session mode (default: peer)")
     g.add_argument("--multicast", action="store_true",
-                   help="enable multicast scouting (off by default so runs never cross-connect)")  # fmt: skip
+                   help="enable multicast scouting (off by default so runs never cross-connect)")
     g.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS, metavar="MS",
-                   help=f"transport lease: a hung peer is declared gone after this long (default {DEFAULT_LEASE_MS}; Zenoh's own is 10000)")  # fmt: skip
+                   help="transport lease: a hung peer is declared gone after this long "
+                   f"(default {DEFAULT_LEASE_MS}; Zenoh's own is 10000)")
+    g.add_argument("--secure", metavar="DIR",
+                   help="mutual TLS and access control with the certificates in DIR (ca.pem, "
+                   "IDENTITY.pem, IDENTITY-key.pem; test ones: scripts/make-test-certs.sh DIR); "
+                   f"tls/ endpoints only, default listen {DEFAULT_SECURE_LISTEN}")
+    g.add_argument("--identity", default=identity, metavar="NAME",
+                   help="with --secure: the certificate DIR/NAME.pem to present, one of "
+                   f"{', '.join(IDENTITIES)} (default: {identity or 'none, give it'})")
 
 
 def settings_from_args(args: argparse.Namespace) -> SessionSettings:
-    """The SessionSettings that the flags of :func:`add_zenoh_arguments` describe."""
-    listen: Sequence[str] = args.listen or ((DEFAULT_LISTEN,) if args.zenoh_mode == "peer" else ())
+    """The SessionSettings that the flags of :func:`add_zenoh_arguments` describe.
+
+    With ``--secure`` the access-control policy is for ``args.namespace`` (if the program has
+    such a flag and it is set; otherwise for any namespace).
+
+    Raises:
+        ConfigError: ``--secure`` without an identity, or with a non-TLS endpoint.
+    """
+    secure = _secure_from_args(args)
+    default = DEFAULT_LISTEN if secure is None else DEFAULT_SECURE_LISTEN
+    listen: Sequence[str] = args.listen or ((default,) if args.zenoh_mode == "peer" else ())
+    if secure is not None:
+        check_tls_endpoints(args.connect, "--connect")
+        check_tls_endpoints(listen, "--listen")
     return SessionSettings(
         connect=tuple(args.connect), listen=tuple(listen), config_file=args.zenoh_config,
-        mode=args.zenoh_mode, multicast=args.multicast, lease_ms=args.lease_ms,
+        mode=args.zenoh_mode, multicast=args.multicast, lease_ms=args.lease_ms, secure=secure,
     )  # fmt: skip
+
+
+def _secure_from_args(args: argparse.Namespace) -> SecureSettings | None:
+    cert_dir = getattr(args, "secure", None)
+    if cert_dir is None:
+        return None
+    identity = getattr(args, "identity", None)
+    if not identity:
+        msg = (f"--secure {cert_dir}: name the certificate this process presents with "
+               f"--identity NAME (one of {', '.join(IDENTITIES)})")  # fmt: skip
+        raise ConfigError(msg)
+    ns = getattr(args, "namespace", None)
+    return SecureSettings(cert_dir=cert_dir, identity=identity,
+                          namespace=ns if isinstance(ns, str) else None)
 
 
 def free_tcp_port() -> int:

@@ -38,7 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-n", "--namespace", default="hil/bluerov2", help="key-expression namespace (default hil/bluerov2)")
     p.add_argument("--summary", metavar="FILE.json", help="write the run's figures (steps, latency, late periods) here at exit")
     p.add_argument("-v", "--verbose", action="store_true")
-    add_zenoh_arguments(p)
+    add_zenoh_arguments(p, identity="plant")
     return p
 
 
