@@ -16,7 +16,22 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/hil demo
 
-test: $(STAMP)
+# The Node.js reader of the recordings tests (@mcap/core, the reference MCAP library in
+# TypeScript), installed into the venv when npm exists; without it that one check is skipped.
+NODE_DIR := $(VENV)/node
+NODE_STAMP := $(NODE_DIR)/.installed-stamp
+NODE_PACKAGES := @mcap/core@2 fzstd@0.1 @foxglove/rosmsg@5 @foxglove/rosmsg2-serialization@3
+
+$(NODE_STAMP): $(STAMP)
+	@if command -v npm >/dev/null 2>&1; then \
+		npm install --silent --no-audit --no-fund --prefix $(NODE_DIR) $(NODE_PACKAGES) \
+			&& touch $(NODE_STAMP) \
+			|| echo "npm install failed: the @mcap/core check of tests/recordings will be skipped"; \
+	else \
+		echo "npm not found: the @mcap/core check of tests/recordings will be skipped"; \
+	fi
+
+test: $(STAMP) $(NODE_STAMP)
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

@@ -63,7 +63,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(f"  plant {sc.vehicle}, controller {sc.controller}, {sc.duration:g} s at {sc.rate_hz:g} Hz, "
           f"{sc.mode.value}, as separate processes over Zenoh")  # fmt: skip
     opts = RunOptions(port=args.port, namespace=args.namespace, log_dir=Path(args.log_dir),
-                      progress=sys.stderr)  # fmt: skip
+                      progress=sys.stderr,
+                      recording=None if args.no_record else Path(args.record))  # fmt: skip
     try:
         res = run_scenario(sc, opts)
     except RunFailed as e:
@@ -85,10 +86,63 @@ def cmd_run(args: argparse.Namespace) -> int:
     rej_c = st.rejected_total if st else 0
     print(f"  rejected messages: controller {rej_c}, plant {ps.get('rejected_total', 0)}")
     print(f"  logs: {', '.join(str(p) for p in res.logs.values())}")
+    recorded = _print_recording(res.recording, res.recorder_error)
     ok = m.finite and m.position_settling_s is not None and m.attitude_settling_s is not None
     if not ok:
         print("  the errors did not settle inside the scenario's bands", file=sys.stderr)
+    if not recorded:
+        return EXIT_RECORDING_FAILED
     return 0 if ok else EXIT_NOT_SETTLED
+
+
+EXIT_RECORDING_FAILED = 4
+
+
+def _print_recording(recording: Path | None, error: str | None) -> bool:
+    """Print the recording's and its report's paths (writing the report); False if it failed."""
+    if recording is None:
+        return True
+    if error is not None:
+        print(f"  recording FAILED: {error}", file=sys.stderr)
+        return False
+    from recordings.report import report_file
+
+    print(f"  recording: {recording}")
+    try:
+        _, png = report_file(recording)
+    except (OSError, ValueError) as e:  # McapScanError is a ValueError
+        print(f"  report FAILED: {e}", file=sys.stderr)
+        return False
+    print(f"  report: {png} (hil report {recording} prints the metrics)")
+    return True
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    """The recorder, in the foreground until Ctrl-C."""
+    from recordings.recorder import run_args
+
+    return run_args(args)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Re-run the controller over a recording and compare the wrenches."""
+    from recordings.replay import run_args
+
+    return run_args(args)
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    """Republish a recording onto Zenoh."""
+    from recordings.play import run_args
+
+    return run_args(args)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """Metrics and a figure of a recording."""
+    from recordings.report import run_args
+
+    return run_args(args)
 
 
 def cmd_setpoint(args: argparse.Namespace) -> int:
@@ -154,6 +208,10 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
                    "reaches it (default 7447; 0 picks a free one)")  # fmt: skip
     p.add_argument("-n", "--namespace", default="hil/bluerov2", help="key-expression namespace")
     p.add_argument("--log-dir", default="recordings/logs", help="where the services' logs go")
+    p.add_argument("--record", "-o", default="recordings", metavar="DIR|FILE.mcap",
+                   help="where the recorder writes the run (a folder: <time>-<scenario>.mcap in "
+                   "it; default recordings); the report figure goes to reports/")  # fmt: skip
+    p.add_argument("--no-record", action="store_true", help="run without the recorder")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -187,6 +245,30 @@ def build_parser() -> argparse.ArgumentParser:
 
     ls = sub.add_parser("scenarios", help="list the built-in scenarios")
     ls.set_defaults(func=cmd_scenarios)
+
+    from recordings import play, recorder, replay, report
+
+    rec = sub.add_parser("record", help="record a namespace into an MCAP file until Ctrl-C "
+                         "(next to a hardware run; hil run starts one itself)",
+                         description=recorder.DESCRIPTION)  # fmt: skip
+    recorder.add_arguments(rec)
+    rec.set_defaults(func=cmd_record)
+
+    rp = sub.add_parser("replay", help="re-run the current controller over a recording and "
+                        "compare its wrenches (regression check)",
+                        description=replay.DESCRIPTION)  # fmt: skip
+    replay.add_arguments(rp)
+    rp.set_defaults(func=cmd_replay)
+
+    pl = sub.add_parser("play", help="republish a recording onto Zenoh at its timing or faster",
+                        description=play.DESCRIPTION)  # fmt: skip
+    play.add_arguments(pl)
+    pl.set_defaults(func=cmd_play)
+
+    rpt = sub.add_parser("report", help="metrics and a PNG figure of a recording",
+                         description=report.DESCRIPTION)  # fmt: skip
+    report.add_arguments(rpt)
+    rpt.set_defaults(func=cmd_report)
 
     s = sub.add_parser("sim", help="run a scenario in one process (no network)")
     s.add_argument("scenario", help="built-in scenario name (e.g. pitch90) or path to a .toml")

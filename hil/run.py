@@ -52,7 +52,9 @@ class RunOptions:
         log_dir: where each service's log goes (``<run_id>-<service>.log``).
         startup_timeout: how long to wait for both services to be live, s.
         progress: write a progress line to this stream (None: quiet).
-        extra_args: extra command-line flags per service name ("plant", "controller").
+        extra_args: extra command-line flags per process name ("plant", "controller", "recorder").
+        recording: where the recorder writes the run's MCAP file: a folder (the file is then
+            ``<run_id>.mcap`` in it) or a ``.mcap`` path; None: no recorder.
     """
 
     port: int = 0
@@ -61,6 +63,7 @@ class RunOptions:
     startup_timeout: float = 30.0
     progress: TextIO | None = None
     extra_args: dict[str, list[str]] = field(default_factory=dict)
+    recording: Path | None = Path("recordings")
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,6 +81,9 @@ class RunResult:
     wall_time_s: float
     run_id: str
     logs: dict[str, Path]
+    recording: Path | None = None
+    recorder_error: str | None = None
+    """Why the recording is missing or incomplete (the recorder failed during the run), or None."""
 
     def metrics(self) -> RunMetrics:
         sc = self.scenario
@@ -187,6 +193,17 @@ def _service_cmd(module: str, scenario: Scenario, keys: Keys, port: int, extra: 
             "--namespace", keys.namespace, "--connect", f"tcp/127.0.0.1:{port}", *extra]  # fmt: skip
 
 
+def _port_free(port: int) -> bool:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
 def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunResult:
     """Launch, run and stop one scenario; raises RunFailed naming a service that died."""
     import zenoh
@@ -194,6 +211,10 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
     opts = options or RunOptions()
     keys = Keys(opts.namespace)
     port = opts.port or free_tcp_port()
+    if not _port_free(port):
+        other = free_tcp_port()
+        log.warning("port %d is in use (another Zenoh router or run?): using %d instead", port, other)
+        port = other
     run_id = time.strftime("%Y%m%d-%H%M%S") + f"-{scenario.name}"
     opts.log_dir.mkdir(parents=True, exist_ok=True)
     summary_path = opts.log_dir / f"{run_id}-plant-summary.json"
@@ -204,6 +225,9 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
     scenario = dataclasses.replace(scenario, path=str(scenario_file))
     settings = SessionSettings(listen=(f"tcp/127.0.0.1:{port}",))
     children: list[_Child] = []
+    recording = _recording_path(opts.recording, run_id)
+    recorder: _Child | None = None
+    recorder_error: str | None = None
     t_wall = time.monotonic()
     with zenoh.open(zenoh_config(settings)) as session:
         watcher = _Watcher(session, keys, scenario.steps + 1)
@@ -216,12 +240,19 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
                     raise RunFailed(msg)
 
         try:
+            to_recorder: list[str] = []
+            if recording is not None:
+                # Started and live first, so it holds state 0; the services connect to it
+                # directly, and a session that connects waits for the subscriptions of its peer.
+                recorder, to_recorder = _start_recorder(recording, scenario, keys, port, run_id,
+                                                        watcher, opts)  # fmt: skip
             ctrl = _Child("dp-service", _service_cmd("dp_service", scenario, keys, port,
-                          opts.extra_args.get("controller", [])),
+                          [*to_recorder, *opts.extra_args.get("controller", [])]),
                           opts.log_dir / f"{run_id}-dp-service.log")  # fmt: skip
             children.append(ctrl)
             plant = _Child("plant-service", _service_cmd("plant_service", scenario, keys, port,
-                           ["--summary", str(summary_path), *opts.extra_args.get("plant", [])]),
+                           ["--summary", str(summary_path), *to_recorder,
+                            *opts.extra_args.get("plant", [])]),
                            opts.log_dir / f"{run_id}-plant-service.log")  # fmt: skip
             children.append(plant)
             watcher.wait_alive({Role.CONTROLLER.value, Role.PLANT.value}, opts.startup_timeout, check)
@@ -235,6 +266,8 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
                 check()
         finally:
             codes = {c.name: c.stop() for c in children}
+            if recorder is not None:  # last: it finishes the file once the others have gone
+                recorder_error = _stop_recorder(recorder)
         bad = {n: c for n, c in codes.items() if c not in (0, -2)}
         if bad:
             msg = ", ".join(f"{n} exited with code {c}" for n, c in bad.items())
@@ -249,8 +282,54 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
     return RunResult(
         scenario=scenario, t=t, stamps_ns=stamps, eta=states[:, :7], nu=states[:, 7:],
         eta_d=eta_d, plant_summary=plant_summary, controller_status=status,
-        wall_time_s=wall, run_id=run_id, logs={c.name: c.log_path for c in children},
+        wall_time_s=wall, run_id=run_id,
+        logs={c.name: c.log_path for c in [*children, *([recorder] if recorder else [])]},
+        recording=recording, recorder_error=recorder_error,
     )  # fmt: skip
+
+
+def _recording_path(where: Path | None, run_id: str) -> Path | None:
+    if where is None:
+        return None
+    return where if where.suffix == ".mcap" else where / f"{run_id}.mcap"
+
+
+def _start_recorder(recording: Path, scenario: Scenario, keys: Keys, port: int, run_id: str,
+                    watcher: _Watcher, opts: RunOptions) -> tuple[_Child, list[str]]:  # fmt: skip
+    """Start the recorder, wait for its token; the flags that connect a service to it."""
+    from recordings.recorder import recorder_command
+
+    rec_port = free_tcp_port()
+    cmd = recorder_command(
+        recording, namespace=keys.namespace, connect=[f"tcp/127.0.0.1:{port}"],
+        listen=[f"tcp/127.0.0.1:{rec_port}"], scenario=scenario.path or scenario.name,
+        extra=opts.extra_args.get("recorder", []))  # fmt: skip
+    rec = _Child("recorder", cmd, opts.log_dir / f"{run_id}-recorder.log")
+
+    def check() -> None:
+        code = rec.proc.poll()
+        if code is not None:
+            msg = (f"recorder exited with code {code} at start; its log ({rec.log_path}):\n"
+                   f"{rec.tail()}")  # fmt: skip
+            rec.stop()
+            raise RunFailed(msg)
+
+    try:
+        watcher.wait_alive({Role.RECORDER.value}, opts.startup_timeout, check)
+    except RunFailed:
+        rec.stop()
+        raise
+    return rec, ["--connect", f"tcp/127.0.0.1:{rec_port}"]
+
+
+def _stop_recorder(rec: _Child) -> str | None:
+    """SIGINT the recorder (it finishes the file); None, or what went wrong with the recording."""
+    code = rec.stop(timeout=30.0)
+    if code == 0:
+        return None
+    lines = rec.log_path.read_text(errors="replace").splitlines()[-15:]
+    tail = "\n".join("    " + s for s in lines)
+    return f"recorder exited with code {code}; its log ({rec.log_path}):\n{tail}"
 
 
 def _follow(scenario: Scenario, watcher: _Watcher, plant: _Child, ctrl: _Child,

@@ -1,0 +1,76 @@
+"""Does recording slow the loop? The lockstep HIL loop with and without the recorder (issue 4).
+
+Runs the same lockstep scenario through ``hil.run.run_scenario`` (plant-service and dp-service
+as separate processes over loopback Zenoh) alternately without and with the recorder attached,
+R times each, and prints the plant's loop rate (states/s over the run, from its summary) for
+both, their medians and the ratio with/without. Target: ratio >= 0.9.
+The default, pitch90 at 1 kHz with a 1 ms RK4 step (one plant step per message), is the
+services benchmark's heaviest message load (bench/bench_hil_loop.py (b)); ``--rate 100`` gives
+the default 100 Hz scenario. Usage:
+``.venv/bin/python bench/bench_recorder.py [--runs R] [--duration S] [--rate HZ]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import statistics
+import sys
+import tempfile
+import uuid
+from pathlib import Path
+
+from hil.run import RunOptions, run_scenario
+from interfaces.scenario import load_scenario
+
+
+def _rate(recording: Path | None, logs: Path, duration: float, rate_hz: float) -> tuple[float, int]:
+    sc = dataclasses.replace(
+        load_scenario("pitch90"),
+        duration=duration,
+        rate_hz=rate_hz,
+        plant_step=min(0.001, 1.0 / rate_hz),
+    )
+    opts = RunOptions(
+        port=0, namespace=f"bench/{uuid.uuid4().hex[:8]}", log_dir=logs, recording=recording
+    )
+    res = run_scenario(sc, opts)
+    if res.recorder_error:
+        msg = f"recording failed: {res.recorder_error}"
+        raise RuntimeError(msg)
+    return float(res.plant_summary["rate_hz"]), int(res.plant_summary["steps"])
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--runs", type=int, default=5, help="runs of each kind (default 5)")
+    p.add_argument("--duration", type=float, default=10.0, help="simulated s per run (default 10)")
+    p.add_argument("--rate", type=float, default=1000.0, help="state rate, Hz (default 1000)")
+    args = p.parse_args()
+    without: list[float] = []
+    with_rec: list[float] = []
+    with tempfile.TemporaryDirectory(prefix="dp-hil-bench-recorder-") as d:
+        tmp = Path(d)
+        _rate(None, tmp, 1.0, args.rate)  # warm-up (imports, page cache)
+        for i in range(args.runs):
+            r0, n = _rate(None, tmp, args.duration, args.rate)
+            r1, _ = _rate(tmp / f"run{i}.mcap", tmp, args.duration, args.rate)
+            without.append(r0)
+            with_rec.append(r1)
+            size = (tmp / f"run{i}.mcap").stat().st_size / 1e6
+            print(
+                f"run {i + 1}: {n} states; without recorder {r0:7.0f} states/s, "
+                f"with recorder {r1:7.0f} states/s ({size:.1f} MB)",
+                flush=True,
+            )
+    m0, m1 = statistics.median(without), statistics.median(with_rec)
+    print(
+        f"lockstep loop at {args.rate:g} Hz, median of {args.runs}: without recorder "
+        f"{m0:.0f} states/s, with recorder {m1:.0f} states/s; ratio {m1 / m0:.3f} "
+        "(target >= 0.9)"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,153 @@
+"""Many payloads of one type decoded at once with numpy: the replay's fast path.
+
+``VehicleState.from_bytes`` costs about as much per state as a third of a controller step; over
+a whole recording the states of one run share their layout (same frame ids, so the same length
+and offsets), which lets one ``np.frombuffer`` read every number. The result must be exactly
+what dp-service's ``VehicleState.from_bytes`` gives for each payload, value for value, so the
+arithmetic below repeats its operations in the same order (IEEE operations on numpy float64
+round as Python floats do); any payload off the common layout, or one the strict decoder would
+reject or handle specially (bad header, negative stamp, non-finite value, quaternion to
+normalise or far from unit, non-zero covariance), goes through ``from_bytes`` itself. The tests
+check the equivalence on every reference recording and on perturbed payloads.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+from typing import Final
+
+import numpy as np
+import numpy.typing as npt
+
+from interfaces.cdr import ENCAPSULATION_HEADER
+from interfaces.errors import EncodingError
+from interfaces.messages import VehicleState, Wrench
+
+__all__ = ["decode_states", "decode_wrench_taus"]
+
+_UNIT_EPS: Final = 4e-15
+"""As interfaces.messages._UNIT_EPS: |q.q - 1| up to this is unit and left as it is."""
+_N_ODOM_FLOATS: Final = 85
+_N_WRENCH_FLOATS: Final = 6
+_NS: Final = 1_000_000_000
+_ZERO_COVARIANCE: Final = VehicleState(
+    stamp_ns=0, eta=np.array([0.0, 0, 0, 1, 0, 0, 0]), nu=np.zeros(6)
+).pose_covariance
+"""The shared, read-only zero covariance a decoded VehicleState carries when it is all zero."""
+
+
+def _float_offset(data: bytes, n_strings: int) -> int | None:
+    """Byte offset of the float64 block after the header, stamp and ``n_strings`` strings."""
+    off = 12
+    for _ in range(n_strings):
+        off += -off % 4
+        if off + 4 > len(data):
+            return None
+        (size,) = struct.unpack_from("<I", data, off)
+        off += 4 + size
+    return off + (-(off - 4) % 8)
+
+
+def _uniform(payloads: Sequence[bytes], n_strings: int, n_floats: int) -> tuple[
+    npt.NDArray[np.uint8], int, npt.NDArray[np.bool_]] | None:  # fmt: skip
+    """(rows of bytes, float offset, rows on the first payload's layout) or None."""
+    first = payloads[0]
+    f_off = _float_offset(first, n_strings)
+    if f_off is None or f_off + 8 * n_floats != len(first):
+        return None
+    length = len(first)
+    same_len = np.fromiter((len(p) == length for p in payloads), dtype=bool, count=len(payloads))
+    rows = np.zeros((len(payloads), length), dtype=np.uint8)
+    idx = np.nonzero(same_len)[0]
+    if len(idx):
+        joined = b"".join(payloads[i] for i in idx.tolist())
+        rows[idx] = np.frombuffer(joined, dtype=np.uint8).reshape(-1, length)
+    prefix = np.frombuffer(ENCAPSULATION_HEADER, dtype=np.uint8)
+    strings = np.frombuffer(first[12:f_off], dtype=np.uint8)
+    ok = same_len & (rows[:, :4] == prefix).all(axis=1) & (rows[:, 12:f_off] == strings).all(axis=1)
+    return rows, f_off, ok
+
+
+def _stamps(rows: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
+    sec = rows[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
+    nanosec = rows[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
+    return sec * _NS + nanosec, (sec >= 0) & (nanosec < _NS)
+
+
+def decode_states(payloads: Sequence[bytes]) -> list[VehicleState | EncodingError]:
+    """Each payload as ``VehicleState.from_bytes`` decodes it, or the EncodingError it raises."""
+    out: list[VehicleState | EncodingError] = []
+    if not payloads:
+        return out
+    layout = _uniform(payloads, 2, _N_ODOM_FLOATS)
+    if layout is None:
+        return [_slow_state(p) for p in payloads]
+    rows, f_off, ok = layout
+    stamps, stamp_ok = _stamps(rows)
+    v = rows[:, f_off:].copy().view("<f8")
+    finite = np.isfinite(v).all(axis=1)
+    x, y, z, w = v[:, 3], v[:, 4], v[:, 5], v[:, 6]
+    n2 = x * x + y * y + z * z + w * w  # the order of messages._wire_quaternion
+    unit = np.abs(n2 - 1.0) <= _UNIT_EPS
+    zero_cov = ~(v[:, 7:43] != 0.0).any(axis=1) & ~(v[:, 49:85] != 0.0).any(axis=1)
+    fast = ok & stamp_ok & finite & unit & zero_cov
+    eta = np.empty((len(payloads), 7))
+    eta[:, 0:3] = v[:, 0:3]
+    eta[:, 3], eta[:, 4], eta[:, 5], eta[:, 6] = w, x, y, z
+    nu = np.ascontiguousarray(v[:, 43:49])
+    eta.flags.writeable = False
+    nu.flags.writeable = False
+    first = _slow_state(payloads[int(np.argmax(fast))]) if fast.any() else None
+    if not isinstance(first, VehicleState):
+        return [_slow_state(p) for p in payloads]
+    trusted = VehicleState._trusted  # the decoders' constructor: checked, read-only values
+    stamps_list = stamps.tolist()
+    for i, is_fast in enumerate(fast.tolist()):
+        if is_fast:
+            out.append(trusted(stamps_list[i], eta[i], nu[i], first.frame_id, first.child_frame_id,
+                               _ZERO_COVARIANCE, _ZERO_COVARIANCE))  # fmt: skip
+        else:
+            out.append(_slow_state(payloads[i]))
+    return out
+
+
+def _slow_state(data: bytes) -> VehicleState | EncodingError:
+    try:
+        return VehicleState.from_bytes(data)
+    except EncodingError as e:
+        return e
+
+
+def decode_wrench_taus(
+    payloads: Sequence[bytes],
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64], int]:
+    """(stamps (M,), tau (M, 6), rejected) of the payloads ``Wrench.from_bytes`` accepts."""
+    if not payloads:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 6)), 0
+    layout = _uniform(payloads, 1, _N_WRENCH_FLOATS)
+    if layout is None:
+        fast = np.zeros(len(payloads), dtype=bool)
+        stamps, tau = np.zeros(len(payloads), dtype=np.int64), np.zeros((len(payloads), 6))
+    else:
+        rows, f_off, ok = layout
+        stamps, stamp_ok = _stamps(rows)
+        tau = rows[:, f_off:].copy().view("<f8")
+        fast = ok & stamp_ok & np.isfinite(tau).all(axis=1)
+        if fast.any():  # the common frame id must itself be valid
+            try:
+                Wrench.from_bytes(payloads[int(np.argmax(fast))])
+            except EncodingError:
+                fast[:] = False
+    keep = fast.copy()
+    rejected = 0
+    for i in np.nonzero(~fast)[0].tolist():
+        try:
+            wr = Wrench.from_bytes(payloads[i])
+        except EncodingError:
+            rejected += 1
+            continue
+        stamps[i] = wr.stamp_ns
+        tau[i] = wr.tau
+        keep[i] = True
+    return stamps[keep], tau[keep], rejected

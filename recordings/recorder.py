@@ -1,0 +1,775 @@
+"""The recorder: every sample of a namespace into one MCAP file, as received.
+
+``python -m recordings.recorder`` (or ``hil record``) subscribes to ``{ns}/**``, declares the
+liveliness token ``{ns}/alive/recorder`` once subscribed, and writes each sample's CDR bytes to a
+channel of its key (topic, schema and encodings: :mod:`recordings.channels`). For each state it
+also writes the body's frame transform on ``/tf`` (and ``/tf_static`` once), so Foxglove draws
+the vehicle in a z-up scene (:mod:`recordings.tf`), and the setpoint in force as the
+``setpoint`` frame: the scenario's steps (``--scenario``) also as PoseStamped on
+``/{ns}/setpoint/scheduled``, operator setpoints as they arrive. Liveliness tokens appearing and
+going away are logged on ``/{ns}/alive`` as JSON.
+
+Times: log_time is the receive time, ns since the UTC epoch: the Zenoh timestamp the recorder's
+session (timestamping on) gives each sample on arrival, before any Python runs (a sample already
+stamped upstream, by a router, keeps that stamp); publish_time is the payload's header.stamp
+(for keys without a known type: the log time).
+
+Nothing is dropped on the way in: Zenoh queues the samples in a large channel, without taking
+Python's GIL, and one writer thread takes them every 20 ms and encodes the records (the
+publishers send reliably with congestion control BLOCK, so a full channel would hold them back,
+never lose a sample). Every ``flush_interval`` (0.5 s) the chunk in progress is closed and
+flushed to the OS, so a recorder killed with SIGKILL loses at most that much and the rest of the
+file stays readable (chunks, no summary). SIGINT/SIGTERM first let the
+other processes of the namespace go away (their last samples in flight arrive), for at most
+``drain_timeout``, then finish the file (summary and footer) and exit 0. A write that fails
+(full disk) ends the recorder with exit code 1 and a message naming the file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any, Final
+
+from interfaces.errors import EncodingError
+from interfaces.keys import DEFAULT_NAMESPACE, Keys, Role
+from interfaces.messages import Setpoint, VehicleState
+from interfaces.scenario import SetpointStep
+from recordings.channels import (
+    CDR,
+    DERIVED,
+    JSON,
+    JSON_SCHEMA,
+    LIVELINESS_SCHEMA,
+    ROS2MSG,
+    ZENOH_KEY,
+    ChannelSpec,
+    channel_spec,
+    message_types,
+    stamp_ns_of,
+    topic_of_key,
+)
+from recordings.metadata import RecordingSetupError, RunFiles, build_metadata
+from recordings.tf import (
+    SETPOINT_FRAME,
+    TF_MESSAGE_SCHEMA,
+    TF_MESSAGE_TYPE,
+    Transform,
+    encode_tf_message,
+    static_transforms,
+    tf_from_odometry,
+)
+
+__all__ = [
+    "EXIT_WRITE_FAILED",
+    "Recorder",
+    "RecorderConfig",
+    "RecorderStats",
+    "add_arguments",
+    "build_parser",
+    "default_output",
+    "main",
+    "open_output",
+    "recorder_command",
+    "run",
+    "run_args",
+]
+
+log = logging.getLogger("recorder")
+
+EXIT_WRITE_FAILED: Final = 1
+EXIT_SETUP_FAILED: Final = 2
+TF_TOPIC: Final = "/tf"
+TF_STATIC_TOPIC: Final = "/tf_static"
+COMPRESSIONS: Final = ("zstd", "lz4", "none")
+
+_BATCH_INTERVAL_S: Final = 0.02
+"""The writer thread wakes this often and writes whatever arrived."""
+_FIFO_CAPACITY: Final = 1 << 20
+"""Samples Zenoh may hold for the writer thread (about 20 minutes of a 1 kHz loop's traffic)."""
+
+
+def _item(sample: Any) -> tuple[int, str, bytes, Any]:
+    """(log time ns, key, payload, kind) of a sample.
+
+    The log time is the sample's Zenoh timestamp, which the recorder's session (timestamping
+    on) gives every sample when it arrives, so it is the receive time, taken by Zenoh before
+    any Python runs. A sample stamped upstream (a router with timestamping on) keeps that
+    stamp; one without (a session without timestamping) gets ``time.time_ns()`` now.
+    """
+    ts = getattr(sample, "timestamp", None)
+    # NTP64 (uhlc) counts from the UNIX epoch
+    log_ns = time.time_ns() if ts is None else ts.get_time_as_ntp64().as_nanos()
+    return log_ns, str(sample.key_expr), sample.payload.to_bytes(), sample.kind
+
+
+@dataclass(frozen=True, slots=True)
+class RecorderConfig:
+    """How to record.
+
+    Attributes:
+        output: the .mcap file to write (its folder must exist or be creatable).
+        keys: the namespace to record (everything under ``{ns}/**``).
+        metadata: MCAP metadata records, name -> string map
+            (:func:`recordings.metadata.build_metadata`).
+        flush_interval: close and flush the chunk in progress at least this often, s; bounds the
+            loss on SIGKILL.
+        chunk_size: close a chunk once it holds this many bytes (uncompressed).
+        compression: chunk compression: zstd, lz4 or none.
+        drain_timeout: on SIGINT/SIGTERM, wait at most this long for the other live processes of
+            the namespace to go away before finishing the file, s.
+        tf: write /tf and /tf_static derived from the states (and the setpoint frame).
+        writer_nice: lower the writer thread's priority by this much (Linux: per thread); the
+            receive threads, which stamp the log times, keep theirs.
+        schedule: the scenario's setpoint steps, mirrored on ``/{ns}/setpoint/scheduled`` as
+            the controller applies them (for Foxglove; the scenario itself is in the metadata).
+    """
+
+    output: Path
+    keys: Keys = field(default_factory=Keys)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    flush_interval: float = 0.5
+    chunk_size: int = 1 << 20
+    compression: str = "zstd"
+    drain_timeout: float = 1.0
+    tf: bool = True
+    schedule: tuple[SetpointStep, ...] = ()
+    writer_nice: int = 0
+
+    def __post_init__(self) -> None:
+        if self.compression not in COMPRESSIONS:
+            msg = (
+                f"compression: expected one of {', '.join(COMPRESSIONS)}, got {self.compression!r}"
+            )
+            raise ValueError(msg)
+        if not 0.0 < self.flush_interval <= 10.0:
+            msg = f"flush_interval: expected 0 < s <= 10, got {self.flush_interval}"
+            raise ValueError(msg)
+        if self.chunk_size < 1024:
+            msg = f"chunk_size: expected >= 1024 bytes, got {self.chunk_size}"
+            raise ValueError(msg)
+        if self.drain_timeout < 0.0:
+            msg = f"drain_timeout: expected >= 0 s, got {self.drain_timeout}"
+            raise ValueError(msg)
+
+
+@dataclass(slots=True)
+class RecorderStats:
+    """What was written: messages per topic, samples that could not be turned into a TF, etc."""
+
+    messages: dict[str, int] = field(default_factory=dict)
+    deletes: int = 0
+    tf_skipped: int = 0
+    flushes: int = 0
+
+    @property
+    def total(self) -> int:
+        return sum(self.messages.values())
+
+
+def default_output(folder: Path, label: str = "") -> Path:
+    """A timestamped file name in ``folder``: ``YYYYmmdd-HHMMSS[-label].mcap``."""
+    stem = time.strftime("%Y%m%d-%H%M%S") + (f"-{label}" if label else "")
+    return folder / f"{stem}.mcap"
+
+
+def open_output(path: Path) -> IO[bytes]:
+    """Open ``path`` for writing, creating its folder; RecordingSetupError saying why not."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return path.open("wb")
+    except OSError as e:
+        msg = f"cannot write the recording {path}: {e.strerror or e} ({type(e).__name__})"
+        raise RecordingSetupError(msg) from None
+
+
+class Recorder:
+    """Writes samples handed to :meth:`on_sample` into the MCAP file, from its own thread.
+
+    ``start()`` writes the header and metadata (raising RecordingSetupError if the file cannot
+    be written); ``attach(session)`` subscribes and declares the liveliness token; ``close()``
+    finishes the file. The Zenoh-facing methods only append to a queue.
+    """
+
+    def __init__(self, config: RecorderConfig) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        self.cfg = config
+        self.stats = RecorderStats()
+        self.error: str | None = None
+        self.failed = threading.Event()
+        self._queue: deque[Any] = deque()  # append and popleft are atomic: no lock needed
+        self._stop = threading.Event()
+        self._types = message_types(config.keys)
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._tf_channel = 0
+        self._tf_static_written = False
+        self._pending: list[SetpointStep] = list(config.schedule)
+        self._t0_ns: int | None = None
+        self._alive: set[str] = set()
+        self._alive_cond = threading.Condition()
+        self._own_token = config.keys.alive(Role.RECORDER)
+        self._subs: list[Any] = []
+        self._token: Any = None
+        self._delete: Any = object()  # zenoh.SampleKind.DELETE once attached
+        self._fifo: Any = None
+        self._thread: threading.Thread | None = None
+        self._stream = open_output(config.output)
+        compression = {
+            "zstd": CompressionType.ZSTD,
+            "lz4": CompressionType.LZ4,
+            "none": CompressionType.NONE,
+        }[config.compression]
+        self._writer = Writer(self._stream, chunk_size=config.chunk_size, compression=compression)
+        self._finished = False
+
+    # --- set-up ------------------------------------------------------------------------------
+    def start(self) -> None:
+        """Write the MCAP header and the metadata records, flushed; start the writer thread."""
+        try:
+            self._writer.start(profile="ros2", library="dp-hil recorder")
+            for name, record in self.cfg.metadata.items():
+                self._writer.add_metadata(name, record)
+            self._stream.flush()
+        except OSError as e:
+            self._close_stream()
+            msg = f"cannot write the recording {self.cfg.output}: {e.strerror or e}"
+            raise RecordingSetupError(msg) from None
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._thread.start()
+
+    def attach(self, session: Any) -> None:
+        """Subscribe to everything of the namespace, then declare ``{ns}/alive/recorder``."""
+        import zenoh
+
+        self._delete = zenoh.SampleKind.DELETE
+        keys = self.cfg.keys
+        # A channel, not a Python callback: Zenoh queues each sample without taking the GIL,
+        # and the writer thread takes them in batches. That halves the CPU the recorder costs
+        # per sample (a callback into Python is most of it). The channel is large enough never to
+        # fill; if it did, it would hold the publishers back (congestion control BLOCK), never
+        # drop.
+        self._fifo = session.declare_subscriber(
+            keys.all, zenoh.handlers.FifoChannel(_FIFO_CAPACITY)
+        )
+        self._subs = [
+            self._fifo,
+            session.liveliness().declare_subscriber(
+                keys.alive_any, self.on_liveliness, history=True
+            ),
+        ]
+        self._token = session.liveliness().declare_token(self._own_token)
+
+    # --- Zenoh callbacks (Zenoh's threads): never block ----------------------------------------
+    def on_sample(self, sample: Any) -> None:
+        """Queue a sample as if received now (samples not from the attached session, e.g. tests)."""
+        self._queue.append(_item(sample))
+
+    def on_liveliness(self, sample: Any) -> None:
+        """A token of ``{ns}/alive/*`` appeared or went away: log it, and track who is alive."""
+        import zenoh
+
+        key = str(sample.key_expr)
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self._alive_cond:
+            if alive:
+                self._alive.add(key)
+            else:
+                self._alive.discard(key)
+            self._alive_cond.notify_all()
+        self._queue.append((time.time_ns(), None, key, alive))
+
+    # --- stopping ------------------------------------------------------------------------------
+    def wait_others_gone(self, timeout: float) -> bool:
+        """Block until no token but our own is alive, or ``timeout`` s; True if they all left."""
+        deadline = time.monotonic() + timeout
+        with self._alive_cond:
+            while self._alive - {self._own_token}:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._alive_cond.wait(left)
+        return True
+
+    def detach(self) -> None:
+        """Stop receiving (undeclare the token and the subscribers)."""
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+        for s in self._subs:
+            s.undeclare()
+        self._subs = []
+
+    def close(self) -> None:
+        """Write everything received or queued, then the summary and footer; idempotent.
+
+        Call it before :meth:`detach`, so the samples still in Zenoh's channel are written.
+        """
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join()
+            self._thread = None
+        if self._finished:
+            return
+        self._finished = True
+        if self.error is None:
+            try:
+                self._writer.finish()  # type: ignore[no-untyped-call]
+                self._stream.flush()
+            except OSError as e:
+                self._fail(f"cannot finish the recording {self.cfg.output}: {e.strerror or e}")
+        self._close_stream()
+
+    def _close_stream(self) -> None:
+        try:
+            self._stream.close()
+        except OSError as e:
+            if self.error is None:
+                self._fail(f"cannot close the recording {self.cfg.output}: {e.strerror or e}")
+
+    def _fail(self, msg: str) -> None:
+        self.error = msg
+        log.error("%s", msg)
+        self.failed.set()
+
+    # --- the writer thread ---------------------------------------------------------------------
+    def _run(self) -> None:
+        if self.cfg.writer_nice:
+            try:  # a thread id is a process id to setpriority on Linux: only this thread
+                tid = threading.get_native_id()
+                os.setpriority(
+                    os.PRIO_PROCESS,
+                    tid,
+                    os.getpriority(os.PRIO_PROCESS, tid) + self.cfg.writer_nice,
+                )
+            except OSError as e:
+                log.warning("cannot lower the writer thread's priority: %s", e)
+        q = self._queue
+        interval = self.cfg.flush_interval
+        next_flush = time.monotonic() + interval
+        try:
+            while True:
+                # Woken by a timer, not per sample: one wake-up per batch keeps the recorder off
+                # the CPUs the lockstep loop runs on.
+                stopping = self._stop.wait(_BATCH_INTERVAL_S)
+                fifo = self._fifo
+                if fifo is not None:
+                    while (sample := fifo.try_recv()) is not None:
+                        self._write(_item(sample))
+                while q:
+                    self._write(q.popleft())
+                if stopping:
+                    return
+                if time.monotonic() >= next_flush:
+                    self._writer.flush()  # type: ignore[no-untyped-call]
+                    self.stats.flushes += 1
+                    log.debug("flushed: %d messages in all", self.stats.total)
+                    next_flush = time.monotonic() + interval
+        except Exception as e:  # an OSError (full disk) above all; never die silently
+            self._finished = True  # the file cannot take a summary any more
+            why = getattr(e, "strerror", None) or e
+            self._fail(
+                f"writing the recording {self.cfg.output} failed: {why} "
+                f"({type(e).__name__}); {self.stats.total} messages were written"
+            )
+
+    def _schema(self, name: str, encoding: str, text: str) -> int:
+        sid = self._schemas.get(name)
+        if sid is None:
+            sid = self._writer.register_schema(name=name, encoding=encoding, data=text.encode())
+            self._schemas[name] = sid
+        return sid
+
+    def _channel(self, spec: ChannelSpec) -> int:
+        sid = (
+            self._schema(spec.schema_name, spec.schema_encoding, spec.schema_text)
+            if (spec.schema_encoding)
+            else 0
+        )
+        cid = self._writer.register_channel(
+            topic=spec.topic,
+            message_encoding=spec.message_encoding,
+            schema_id=sid,
+            metadata={ZENOH_KEY: spec.key},
+        )
+        self._channels[spec.key] = cid
+        return cid
+
+    def _derived_channel(self, topic: str, schema: tuple[str, str, str], encoding: str) -> int:
+        sid = self._schema(*schema)
+        cid = self._writer.register_channel(
+            topic=topic, message_encoding=encoding, schema_id=sid, metadata={DERIVED: "true"}
+        )
+        self._channels[topic] = cid
+        return cid
+
+    def _count(self, topic: str) -> None:
+        m = self.stats.messages
+        m[topic] = m.get(topic, 0) + 1
+
+    def _write(self, item: tuple[int, str | None, Any, Any]) -> None:
+        log_ns, key, data, kind = item
+        if key is None:  # a liveliness event: data is the token key, kind the alive flag
+            self._write_liveliness(log_ns, data, kind)
+            return
+        if kind == self._delete:
+            self.stats.deletes += 1
+            return
+        cid = self._channels.get(key)
+        if cid is None:
+            spec = channel_spec(key, self._types)
+            cid = self._channel(spec)
+            log.info("recording %s as %s", spec.topic, spec.schema_name or spec.message_encoding)
+        stamped = key in self._types
+        pub = stamp_ns_of(data, log_ns) if stamped else log_ns
+        self._writer.add_message(
+            channel_id=cid,
+            log_time=log_ns,
+            data=data,
+            publish_time=pub,
+            sequence=self.stats.messages.get(key, 0),
+        )
+        self._count(key)
+        if self.cfg.tf and key == self.cfg.keys.state:
+            self._write_tf(log_ns, data)
+            self._scheduled_setpoint(log_ns, pub)
+        elif self.cfg.tf and key == self.cfg.keys.setpoint:
+            self._operator_setpoint(log_ns, data)
+
+    def _scheduled_setpoint(self, log_ns: int, stamp_ns: int) -> None:
+        """The scenario's setpoint steps as the controller applies them (ControllerLoop's rule:
+        from t after the first state's stamp, until an operator setpoint cancels the rest), on
+        ``/{ns}/setpoint/scheduled`` and as the ``setpoint`` frame: what Foxglove shows."""
+        if not self._pending:
+            return
+        if self._t0_ns is None:
+            self._t0_ns = stamp_ns
+        t_rel = (stamp_ns - self._t0_ns) / 1e9
+        eta_d = None
+        while self._pending and self._pending[0].t <= t_rel + 1e-9:
+            eta_d = self._pending.pop(0).eta_d
+        if eta_d is None:
+            return
+        sp = Setpoint(stamp_ns=stamp_ns, eta_d=eta_d)
+        topic = topic_of_key(self.cfg.keys.setpoint) + "/scheduled"
+        cid = self._channels.get(topic)
+        if cid is None:
+            schema = (Setpoint.ros_type, ROS2MSG, Setpoint.schema_text)
+            cid = self._derived_channel(topic, schema, CDR)
+        self._writer.add_message(
+            channel_id=cid, log_time=log_ns, data=sp.to_bytes(), publish_time=stamp_ns
+        )
+        self._count(topic)
+        self._setpoint_tf(log_ns, sp)
+
+    def _operator_setpoint(self, log_ns: int, data: bytes) -> None:
+        try:
+            sp = Setpoint.from_bytes(data)
+        except EncodingError:
+            return
+        self._pending = []  # it cancels what is left of the schedule, as in the controller
+        self._setpoint_tf(log_ns, sp)
+
+    def _setpoint_tf(self, log_ns: int, sp: Setpoint) -> None:
+        if not self._tf_channel:
+            return  # no state yet: the tree has no root to hang it on
+        x, y, z, qw, qx, qy, qz = sp.eta_d.tolist()
+        t = Transform(sp.stamp_ns, sp.frame_id, SETPOINT_FRAME, (x, y, z), (qx, qy, qz, qw))
+        self._writer.add_message(
+            channel_id=self._tf_channel,
+            log_time=log_ns,
+            data=encode_tf_message((t,)),
+            publish_time=sp.stamp_ns,
+            sequence=self.stats.messages.get(TF_TOPIC, 0),
+        )
+        self._count(TF_TOPIC)
+
+    def _write_tf(self, log_ns: int, data: bytes) -> None:
+        tf = tf_from_odometry(data)
+        if tf is None:
+            self.stats.tf_skipped += 1
+            return
+        stamp_ns, payload = tf
+        if not self._tf_static_written:
+            try:
+                st = VehicleState.from_bytes(data)
+            except EncodingError:
+                self.stats.tf_skipped += 1
+                return
+            self._tf_static_written = True
+            schema = (TF_MESSAGE_TYPE, ROS2MSG, TF_MESSAGE_SCHEMA)
+            cid = self._derived_channel(TF_STATIC_TOPIC, schema, CDR)
+            static = encode_tf_message(
+                static_transforms(
+                    st.stamp_ns, world_frame=st.frame_id, body_frame=st.child_frame_id
+                )
+            )
+            self._writer.add_message(
+                channel_id=cid, log_time=log_ns, data=static, publish_time=st.stamp_ns
+            )
+            self._count(TF_STATIC_TOPIC)
+            self._tf_channel = self._derived_channel(TF_TOPIC, schema, CDR)
+        self._writer.add_message(
+            channel_id=self._tf_channel,
+            log_time=log_ns,
+            data=payload,
+            publish_time=stamp_ns,
+            sequence=self.stats.messages.get(TF_TOPIC, 0),
+        )
+        self._count(TF_TOPIC)
+
+    def _write_liveliness(self, log_ns: int, token: str, alive: bool) -> None:
+        topic = topic_of_key(f"{self.cfg.keys.namespace}/alive")
+        cid = self._channels.get(topic)
+        if cid is None:
+            cid = self._derived_channel(
+                topic, ("dp_hil/LivelinessEvent", JSON_SCHEMA, LIVELINESS_SCHEMA), JSON
+            )
+        payload = json.dumps({"key": token, "alive": alive}).encode()
+        self._writer.add_message(channel_id=cid, log_time=log_ns, data=payload, publish_time=log_ns)
+        self._count(topic)
+
+
+# --- command line ------------------------------------------------------------------------------
+
+DESCRIPTION: Final = (
+    "Record every sample under a Zenoh namespace into one MCAP file: the CDR bytes as received, "
+    "one channel per key with its ros2msg schema, plus /tf and /tf_static so Foxglove draws the "
+    "vehicle z-up. Runs until SIGINT or SIGTERM, then finishes the file (summary and footer); a "
+    "SIGKILL loses at most --flush-interval. `hil run` starts one for every run; next to a "
+    "hardware run start it yourself, with the files the services were started with, so that "
+    "`hil replay` can re-run the controller from the file's metadata."
+)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The recorder's flags (``python -m recordings.recorder`` and ``hil record``)."""
+    from interfaces.session import add_zenoh_arguments
+
+    p.add_argument(
+        "-o",
+        "--output",
+        metavar="FILE.mcap",
+        help="file to write (default: DIR/YYYYmmdd-HHMMSS[-LABEL].mcap)",
+    )
+    p.add_argument(
+        "--dir", default="recordings", help="folder for the default file name (default: recordings)"
+    )
+    p.add_argument(
+        "--label", default="", help="suffix of the default file name, e.g. the scenario name"
+    )
+    p.add_argument(
+        "-n",
+        "--namespace",
+        default=DEFAULT_NAMESPACE,
+        help=f"namespace to record: everything under NS/** (default {DEFAULT_NAMESPACE})",
+    )
+    g = p.add_argument_group("what the run was (stored as MCAP metadata, for hil replay)")
+    g.add_argument("--scenario", help="scenario name or .toml the services were started with")
+    g.add_argument(
+        "--plant-vehicle", help="the plant's vehicle, name or .toml (default: the scenario's)"
+    )
+    g.add_argument(
+        "--controller-config", help="dp-service --config, name or .toml (default: the scenario's)"
+    )
+    g.add_argument(
+        "--controller-vehicle",
+        help="the controller's vehicle .toml (default: the one its config names)",
+    )
+    g.add_argument("--mode", choices=("lockstep", "realtime"), help="default: the scenario's")
+    g.add_argument("--rate", type=float, help="state rate, Hz (default: the scenario's)")
+    g.add_argument("--controller-rate", type=float, help="dp-service --rate, Hz (default: --rate)")
+    g.add_argument(
+        "--meta",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="extra run metadata, e.g. --meta operator=alice (repeatable)",
+    )
+    w = p.add_argument_group("writing")
+    w.add_argument(
+        "--compression",
+        choices=COMPRESSIONS,
+        default="zstd",
+        help="chunk compression (default zstd)",
+    )
+    w.add_argument(
+        "--flush-interval",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="flush the file at least this often: the most a SIGKILL loses (default 0.5 s)",
+    )
+    w.add_argument(
+        "--chunk-size",
+        type=int,
+        default=1 << 20,
+        metavar="BYTES",
+        help="chunk size (default 1 MiB)",
+    )
+    w.add_argument(
+        "--drain-timeout",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="on SIGINT/SIGTERM, wait at most this long for the namespace's other processes "
+        "to go away, so their last samples arrive (default 1 s)",
+    )
+    w.add_argument("--no-tf", action="store_true", help="do not write /tf and /tf_static")
+    w.add_argument(
+        "--nice",
+        type=int,
+        default=10,
+        metavar="N",
+        help="run the writer thread (encoding, compression, disk) N steps nicer (default 10), "
+        "so that on a busy machine the control loop's processes get the CPU first; it catches "
+        "up from its queue. Zenoh's receive threads, which stamp the log times, keep their "
+        "priority (0: no change)",
+    )
+    add_zenoh_arguments(p)
+
+
+def build_parser(prog: str = "python -m recordings.recorder") -> argparse.ArgumentParser:
+    """The recorder's argument parser."""
+    p = argparse.ArgumentParser(prog=prog, description=DESCRIPTION)
+    p.add_argument("-v", "--verbose", action="store_true", help="debug logging (a line per flush)")
+    add_arguments(p)
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> RecorderConfig:
+    """RecorderConfig from the flags; RecordingSetupError or ValueError on bad files or values."""
+    extra = {}
+    for kv in args.meta:
+        k, sep, v = kv.partition("=")
+        if not sep or not k:
+            msg = f"--meta: expected KEY=VALUE, got {kv!r}"
+            raise ValueError(msg)
+        extra[k] = v
+    keys = Keys(args.namespace)
+    files = RunFiles(
+        scenario=args.scenario,
+        plant_vehicle=args.plant_vehicle,
+        controller_config=args.controller_config,
+        controller_vehicle=args.controller_vehicle,
+    )
+    meta = build_metadata(
+        files,
+        namespace=keys.namespace,
+        mode=args.mode,
+        rate_hz=args.rate,
+        controller_rate_hz=args.controller_rate,
+        extra=extra,
+    )
+    output = Path(args.output) if args.output else default_output(Path(args.dir), args.label)
+    schedule: tuple[SetpointStep, ...] = ()
+    if args.scenario:
+        from interfaces.scenario import load_scenario
+
+        schedule = load_scenario(args.scenario).setpoints
+    return RecorderConfig(
+        output=output,
+        keys=keys,
+        metadata=meta,
+        flush_interval=args.flush_interval,
+        chunk_size=args.chunk_size,
+        compression=args.compression,
+        drain_timeout=args.drain_timeout,
+        tf=not args.no_tf,
+        schedule=schedule,
+        writer_nice=args.nice,
+    )
+
+
+def run(config: RecorderConfig, conf: Any, stop: threading.Event) -> int:
+    """Record until ``stop`` is set or a write fails; returns the exit code.
+
+    Raises:
+        RecordingSetupError: the output cannot be created or written at start.
+    """
+    import zenoh
+
+    rec = Recorder(config)
+    rec.start()
+    try:
+        session = zenoh.open(conf)
+    except Exception as e:  # zenoh.ZError and config errors: nothing recorded
+        rec.close()
+        msg = f"cannot open the Zenoh session: {e}"
+        raise RecordingSetupError(msg) from None
+    with session:
+        rec.attach(session)
+        log.info("recording %s into %s", config.keys.all, config.output)
+        while not stop.wait(0.1):
+            if rec.failed.is_set():
+                break
+        if not rec.failed.is_set() and not rec.wait_others_gone(config.drain_timeout):
+            log.info("stopping with peers still alive after %.1f s", config.drain_timeout)
+        rec.close()
+        rec.detach()
+    if rec.error is not None:
+        print(f"recorder: FAILED: {rec.error}", file=sys.stderr, flush=True)
+        return EXIT_WRITE_FAILED
+    counts = ", ".join(f"{t} {n}" for t, n in sorted(rec.stats.messages.items()))
+    log.info("finished %s: %d messages (%s)", config.output, rec.stats.total, counts or "none")
+    return 0
+
+
+def run_args(args: argparse.Namespace) -> int:
+    """Record as the parsed flags say (logging already set up); set-up errors exit 2."""
+    from interfaces.cli import stop_on_signals
+    from interfaces.errors import ConfigError
+    from interfaces.session import settings_from_args, zenoh_config
+
+    try:
+        cfg = config_from_args(args)
+        conf: Any = zenoh_config(settings_from_args(args))
+        # Zenoh then stamps each sample on arrival: the log time (see _item).
+        conf.insert_json5("timestamping/enabled", "true")
+        return run(cfg, conf, stop_on_signals())
+    except (RecordingSetupError, ConfigError, ValueError, FileNotFoundError) as e:
+        print(f"recorder: {e}", file=sys.stderr, flush=True)
+        return EXIT_SETUP_FAILED
+
+
+def recorder_command(
+    output: Path,
+    *,
+    namespace: str,
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
+    scenario: str | None = None,
+    extra: Sequence[str] = (),
+) -> list[str]:
+    """Command line that starts a recorder process (what ``hil run`` launches)."""
+    cmd = [sys.executable, "-m", "recordings.recorder", "-o", str(output), "-n", namespace]
+    for e in connect:
+        cmd += ["--connect", e]
+    for e in listen:
+        cmd += ["--listen", e]
+    if scenario:
+        cmd += ["--scenario", scenario]
+    return [*cmd, *extra]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``python -m recordings.recorder``."""
+    from interfaces.cli import setup_logging
+
+    args = build_parser().parse_args(argv)
+    setup_logging("recorder", args.verbose)
+    return run_args(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

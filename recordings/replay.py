@@ -1,0 +1,448 @@
+"""Replay regression: re-run today's controller over a recorded run and compare its wrenches.
+
+``hil replay FILE.mcap`` rebuilds the controller exactly as dp-service built it for that run,
+from the file's metadata (:mod:`recordings.metadata`): the ControllerConfig from the recorded
+config text and the recorded text of the vehicle it names, and the LoopSettings as
+``dp_service/__main__.py`` builds them (rate: the controller's recorded rate, schedule: the
+recorded scenario's setpoints). It then drives the very object dp-service wraps,
+:class:`dp_service.loop.ControllerLoop`, with the recorded states, setpoints and resets in
+log-time order, offline and without Zenoh, and compares each wrench it answers with the recorded
+wrench of the same stamp.
+
+A difference counts as exceeding the tolerance ``rel`` on axis i at step k when
+``|tau_replay - tau_rec| > rel * max(|tau_rec|, floor_i)``, where ``floor_i`` is 0.1 % of that
+axis' largest recorded magnitude (at least 1e-6 N or N m), so an axis that crosses zero is not
+judged against a vanishing value. Today's controller on its own recording agrees bit for bit.
+
+``--config OTHER.toml`` answers "what would these gains have commanded on that run?": the
+states are the recorded ones (the plant does not react to the new wrenches), so the differences
+are the point; they are printed, and the exit code still follows the tolerance.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import math
+import sys
+import tempfile
+import tomllib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Final
+
+import numpy as np
+import numpy.typing as npt
+
+from dp_service.controller import ControllerConfig
+from dp_service.loop import ControllerLoop, LoopSettings
+from interfaces.errors import ConfigError, EncodingError
+from interfaces.keys import Keys
+from interfaces.messages import Setpoint, VehicleState
+from interfaces.scenario import Scenario
+from interfaces.vehicle import VehicleParams
+from recordings import metadata as meta
+from recordings.batch import decode_states, decode_wrench_taus
+from recordings.channels import topic_of_key
+from recordings.mcap_scan import ChannelInfo, McapContents, McapScanError, Sink, scan_mcap
+
+__all__ = [
+    "AXES",
+    "DEFAULT_TOLERANCE",
+    "EXIT_DIFFERENT",
+    "EXIT_UNUSABLE",
+    "ReplayError",
+    "ReplayResult",
+    "ReplaySetup",
+    "add_arguments",
+    "format_result",
+    "main",
+    "recorded_setup",
+    "replay",
+    "run_args",
+]
+
+AXES: Final = ("X", "Y", "Z", "K", "M", "N")
+_UNITS: Final = ("N", "N", "N", "N m", "N m", "N m")
+DEFAULT_TOLERANCE: Final = 1e-9
+EXIT_DIFFERENT: Final = 1
+EXIT_UNUSABLE: Final = 2
+_FLOOR_FRACTION: Final = 1e-3
+_FLOOR_MIN: Final = 1e-6
+
+_STATE, _SETPOINT, _RESET = 0, 1, 2
+
+
+class ReplayError(ValueError):
+    """The recording cannot be replayed (unreadable, no states, or no config to rebuild)."""
+
+
+@dataclass(frozen=True, slots=True)
+class ReplaySetup:
+    """What the controller is rebuilt from: config, loop settings, and where they came from."""
+
+    controller: ControllerConfig
+    settings: LoopSettings
+    source: str
+    namespace: str
+
+
+@dataclass(frozen=True, slots=True)
+class ReplayResult:
+    """The comparison, step by step and per axis.
+
+    Attributes:
+        path: the recording.
+        setup: what the controller was rebuilt from.
+        stamps_ns: (M,) stamps of the compared wrenches (states answered by the replay that have a
+            recorded wrench), in replay order.
+        t: (M,) s since the first state's stamp.
+        tau_replay, tau_recorded: (M, 6) body wrench [X, Y, Z, K, M, N], N and N m.
+        states: state messages replayed (re-sent ones included); rejected: of those, rejected by
+            the loop or its decoder; setpoints, resets: operator inputs replayed.
+        unmatched: states answered for which the file holds no wrench (e.g. the last one).
+        tolerance: the relative tolerance judged against.
+        complete: the file was finished properly (False: recorder killed; replayed what is there).
+    """
+
+    path: Path
+    setup: ReplaySetup
+    stamps_ns: npt.NDArray[np.int64]
+    t: npt.NDArray[np.float64]
+    tau_replay: npt.NDArray[np.float64]
+    tau_recorded: npt.NDArray[np.float64]
+    states: int
+    rejected: int
+    setpoints: int
+    resets: int
+    unmatched: int
+    tolerance: float
+    complete: bool
+
+    @property
+    def diff(self) -> npt.NDArray[np.float64]:
+        """(M, 6) tau_replay - tau_recorded."""
+        return self.tau_replay - self.tau_recorded
+
+    @property
+    def max_abs(self) -> npt.NDArray[np.float64]:
+        """(6,) largest |difference| per axis, N or N m (0 when nothing was compared)."""
+        d = np.abs(self.diff)
+        return d.max(axis=0) if len(d) else np.zeros(6)
+
+    @property
+    def rms(self) -> npt.NDArray[np.float64]:
+        """(6,) RMS difference per axis, N or N m."""
+        d = self.diff
+        return np.sqrt((d * d).mean(axis=0)) if len(d) else np.zeros(6)
+
+    @property
+    def relative(self) -> npt.NDArray[np.float64]:
+        """(M, 6) |difference| / max(|tau_recorded|, floor of the axis) (module docstring)."""
+        rec = np.abs(self.tau_recorded)
+        peak = rec.max(axis=0) if len(rec) else np.zeros(6)
+        floor = np.maximum(_FLOOR_FRACTION * peak, _FLOOR_MIN)
+        return np.abs(self.diff) / np.maximum(rec, floor)
+
+    @property
+    def max_relative(self) -> npt.NDArray[np.float64]:
+        """(6,) largest relative difference per axis."""
+        r = self.relative
+        return r.max(axis=0) if len(r) else np.zeros(6)
+
+    @property
+    def first_exceeded(self) -> tuple[int, int] | None:
+        """(step index, axis) of the first difference above the tolerance, or None."""
+        over = self.relative > self.tolerance
+        rows = np.nonzero(over.any(axis=1))[0]
+        if not len(rows):
+            return None
+        k = int(rows[0])
+        return k, int(np.argmax(over[k]))
+
+    @property
+    def ok(self) -> bool:
+        """True when wrenches were compared and none differs by more than the tolerance."""
+        return len(self.stamps_ns) > 0 and self.first_exceeded is None
+
+
+def _float(record: dict[str, str], key: str) -> float | None:
+    try:
+        v = float(record[key])
+    except (KeyError, ValueError):
+        return None
+    return v if math.isfinite(v) and v > 0 else None
+
+
+def recorded_setup(
+    contents: McapContents, *, config_override: str | Path | None = None
+) -> ReplaySetup:
+    """The ControllerConfig and LoopSettings dp-service ran with, from the recording's metadata.
+
+    Raises:
+        ReplayError: the metadata lacks what is needed (names it), or a recorded file is invalid.
+    """
+    md = contents.metadata
+    run = md.get(meta.RUN, {})
+    scenario = None
+    if meta.SCENARIO in md:
+        rec = md[meta.SCENARIO]
+        try:
+            scenario = Scenario.from_dict(tomllib.loads(rec["text"]), path=rec["path"])
+        except (ConfigError, tomllib.TOMLDecodeError, KeyError) as e:
+            msg = f"the recorded scenario ({rec.get('path', '?')}) cannot be rebuilt: {e}"
+            raise ReplayError(msg) from None
+    rate = _float(run, "controller_rate_hz") or (scenario.rate_hz if scenario else None)
+    if rate is None:
+        msg = "the recording names no controller rate and no scenario (run metadata)"
+        raise ReplayError(msg)
+    settings = LoopSettings(rate_hz=rate, schedule=scenario.setpoints if scenario else ())
+    namespace = run.get("namespace") or _namespace_from_topics(contents)
+    try:
+        if config_override is not None:
+            cfg = ControllerConfig.from_toml(config_override)
+            return ReplaySetup(cfg, settings, f"override {config_override}", namespace)
+        if meta.CONTROLLER_CONFIG not in md:
+            msg = (
+                "the recording holds no controller_config metadata (record with --scenario "
+                "or --controller-config), so pass --config FILE.toml"
+            )
+            raise ReplayError(msg)
+        cc = md[meta.CONTROLLER_CONFIG]
+        vehicle = None
+        if meta.CONTROLLER_VEHICLE in md:
+            cv = md[meta.CONTROLLER_VEHICLE]
+            vehicle = VehicleParams.from_dict(tomllib.loads(cv["text"]), path=cv["path"])
+        with tempfile.TemporaryDirectory(prefix="dp-hil-replay-") as d:
+            p = Path(d) / (Path(cc["path"]).name or "controller.toml")
+            p.write_text(cc["text"])
+            cfg = ControllerConfig.from_toml(p, vehicle=vehicle)
+    except (ConfigError, tomllib.TOMLDecodeError) as e:
+        msg = f"the controller cannot be rebuilt: {e}"
+        raise ReplayError(msg) from None
+    return ReplaySetup(cfg, settings, f"recorded {cc['path']}", namespace)
+
+
+def _namespace_from_topics(contents: McapContents) -> str:
+    for ch in contents.channels.values():
+        if ch.schema is not None and ch.schema.name == VehicleState.ros_type:
+            return ch.topic.strip("/").removesuffix("/state")
+    msg = "the recording has no run metadata and no nav_msgs/msg/Odometry channel"
+    raise ReplayError(msg)
+
+
+def _scan(path: Path) -> tuple[McapContents, list[tuple[int, int, int, bytes]], list[bytes]]:
+    """One pass: the state/setpoint/reset events (log-time order) and the recorded wrenches."""
+    events: list[tuple[int, int, int, bytes]] = []
+    wrenches: list[bytes] = []
+
+    def event_sink(kind: int) -> Sink:
+        def sink(log_ns: int, _pub: int, data: bytes, index: int) -> None:
+            events.append((log_ns, index, kind, data))
+
+        return sink
+
+    def wrench_sink(_log: int, _pub: int, data: bytes, _index: int) -> None:
+        wrenches.append(data)
+
+    def route(channel: ChannelInfo, contents: McapContents) -> Sink | None:
+        ns = contents.metadata.get(meta.RUN, {}).get("namespace")
+        keys = Keys(ns) if ns else None
+        if keys is None:  # a recording without run metadata: go by type and topic name
+            if channel.schema is not None and channel.schema.name == VehicleState.ros_type:
+                keys = Keys(channel.topic.strip("/").removesuffix("/state"))
+            else:
+                return None
+        return {
+            topic_of_key(keys.state): event_sink(_STATE),
+            topic_of_key(keys.setpoint): event_sink(_SETPOINT),
+            topic_of_key(keys.reset): event_sink(_RESET),
+            topic_of_key(keys.wrench): wrench_sink,
+        }.get(channel.topic)
+
+    try:
+        contents = scan_mcap(path, route)
+    except (McapScanError, OSError) as e:
+        msg = f"{path}: cannot be read: {e}"
+        raise ReplayError(msg) from None
+    events.sort()
+    return contents, events, wrenches
+
+
+def replay(
+    path: str | Path,
+    *,
+    config_override: str | Path | None = None,
+    tolerance: float = DEFAULT_TOLERANCE,
+) -> ReplayResult:
+    """Re-run the controller over the recording at ``path`` and compare the wrenches.
+
+    Raises:
+        ReplayError: the file cannot be read, holds no states, or the controller cannot be
+            rebuilt (the message says which and what to do).
+    """
+    p = Path(path)
+    if not tolerance >= 0.0:
+        msg = f"tolerance: expected a relative tolerance >= 0, got {tolerance}"
+        raise ReplayError(msg)
+    contents, events, wrenches = _scan(p)
+    setup = recorded_setup(contents, config_override=config_override)
+    w_stamps, w_taus, _ = decode_wrench_taus(wrenches)
+    recorded: dict[int, int] = {}
+    for row, stamp in enumerate(w_stamps.tolist()):
+        recorded.setdefault(stamp, row)  # the first wrench of each stamp
+    states = iter(decode_states([e[3] for e in events if e[2] == _STATE]))
+    loop = ControllerLoop(setup.controller, setup.settings)
+    stamps: list[int] = []
+    rows: list[int] = []
+    taus: list[npt.NDArray[np.float64]] = []
+    unmatched = n_states = n_setpoints = n_resets = 0
+    on_state = loop.on_state
+    rejects = loop.rejects
+    get = recorded.get
+    gc_was_enabled = gc.isenabled()
+    gc.disable()  # the loop makes no reference cycles; collections would only cost time
+    try:
+        for _log, _index, kind, data in events:
+            if kind == _STATE:
+                n_states += 1
+                st = next(states)
+                if isinstance(st, EncodingError):
+                    rejects.add(st.reason)  # as dp-service counts a payload it cannot decode
+                    continue
+                out = on_state(st)
+                if out is None or out.diagnostics is None:
+                    continue  # rejected, or a re-sent state answered with the same wrench
+                match = get(st.stamp_ns)
+                if match is None:
+                    unmatched += 1
+                    continue
+                stamps.append(st.stamp_ns)
+                rows.append(match)
+                taus.append(out.wrench.tau)
+            elif kind == _SETPOINT:
+                n_setpoints += 1
+                try:
+                    loop.on_setpoint(Setpoint.from_bytes(data))
+                except EncodingError as e:
+                    rejects.add(e.reason)
+            else:
+                n_resets += 1
+                loop.reset()
+    finally:
+        if gc_was_enabled:
+            gc.enable()
+    if n_states == 0:
+        msg = f"{p}: holds no states on {topic_of_key(Keys(setup.namespace).state)}"
+        raise ReplayError(msg)
+    stamps_arr = np.array(stamps, dtype=np.int64)
+    tau_replay = np.array(taus).reshape(-1, 6)
+    tau_rec = w_taus[np.array(rows, dtype=np.intp)].reshape(-1, 6)
+    t0 = stamps_arr[0] if len(stamps_arr) else 0
+    return ReplayResult(
+        path=p,
+        setup=setup,
+        stamps_ns=stamps_arr,
+        t=(stamps_arr - t0) / 1e9,
+        tau_replay=tau_replay,
+        tau_recorded=tau_rec,
+        states=n_states,
+        rejected=rejects.total,
+        setpoints=n_setpoints,
+        resets=n_resets,
+        unmatched=unmatched,
+        tolerance=tolerance,
+        complete=contents.complete,
+    )
+
+
+def format_result(r: ReplayResult) -> str:
+    """The human summary: counts, a per-axis table, and the verdict."""
+    lines = [
+        f"replay of {r.path}",
+        f"  controller: {r.setup.source}; rate {r.setup.settings.rate_hz:g} Hz, "
+        f"{len(r.setup.settings.schedule)} scheduled setpoints",
+        f"  {r.states} states replayed ({r.rejected} rejected), {r.setpoints} setpoints, "
+        f"{r.resets} resets; {len(r.stamps_ns)} wrenches compared, {r.unmatched} answered "
+        "states without a recorded wrench",
+    ]
+    if not r.complete:
+        lines.append("  note: the file was not finished (recorder killed?); replayed what it holds")
+    lines.append("  axis        max |diff|      RMS diff   max relative")
+    for i, (ax, unit) in enumerate(zip(AXES, _UNITS, strict=True)):
+        lines.append(
+            f"  {ax} ({unit:3s})  {r.max_abs[i]:12.4e}  {r.rms[i]:12.4e}  {r.max_relative[i]:12.4e}"
+        )
+    first = r.first_exceeded
+    if not len(r.stamps_ns):
+        lines.append("  FAILED: no recorded wrench matches a replayed state: nothing to compare")
+    elif first is None:
+        lines.append(f"  OK: every wrench within {r.tolerance:g} relative")
+    else:
+        k, i = first
+        lines.append(
+            f"  DIFFERENT: first above {r.tolerance:g} relative at t = {r.t[k]:.3f} s "
+            f"(stamp {int(r.stamps_ns[k])} ns, step {k}), axis {AXES[i]}: replayed "
+            f"{r.tau_replay[k, i]:.9g} vs recorded {r.tau_recorded[k, i]:.9g} {_UNITS[i]}; "
+            f"{int((r.relative > r.tolerance).any(axis=1).sum())} of {len(r.stamps_ns)} "
+            "steps exceed it"
+        )
+    return "\n".join(lines)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Flags of ``hil replay``."""
+    p.add_argument("recording", metavar="FILE.mcap", help="a recording made by the recorder")
+    p.add_argument(
+        "--tolerance",
+        type=float,
+        default=DEFAULT_TOLERANCE,
+        metavar="REL",
+        help="largest relative wrench difference accepted, per axis and step: "
+        "|diff| <= REL * max(|recorded|, 0.1%% of the axis' peak) "
+        f"(default {DEFAULT_TOLERANCE:g})",
+    )
+    p.add_argument(
+        "--config",
+        metavar="OVERRIDE.toml",
+        help="replay with this controller config instead of the recorded one: what "
+        "would these gains have commanded on that run? (the states stay the recorded "
+        "ones)",
+    )
+
+
+DESCRIPTION: Final = (
+    "Re-run the current controller offline (no Zenoh) over a recording's states, setpoints and "
+    "resets in log-time order, rebuilt from the recorded config, vehicle and scenario, and "
+    "compare every wrench with the recorded one of the same stamp. Prints per-axis max and RMS "
+    "differences and the first time they exceed the tolerance. Exit code 0: within tolerance; "
+    "1: different (or nothing to compare); 2: the file cannot be replayed."
+)
+
+
+def run_args(args: argparse.Namespace) -> int:
+    """``hil replay`` with parsed flags."""
+    import logging
+
+    # ControllerLoop logs each setpoint it applies: in a replay that is the recording's story
+    # again, not news.
+    logging.getLogger("dp-service").setLevel(logging.WARNING)
+    try:
+        res = replay(args.recording, config_override=args.config, tolerance=args.tolerance)
+    except ReplayError as e:
+        print(f"hil replay: {e}", file=sys.stderr)
+        return EXIT_UNUSABLE
+    print(format_result(res))
+    return 0 if res.ok else EXIT_DIFFERENT
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m recordings.replay FILE.mcap``."""
+    p = argparse.ArgumentParser(prog="python -m recordings.replay", description=DESCRIPTION)
+    add_arguments(p)
+    return run_args(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
