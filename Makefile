@@ -38,7 +38,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/run_all.py
 
 soak: $(STAMP)
-	$(BIN)/python -m pytest -q -m soak --run-soak
+	$(BIN)/python -m pytest -q -s -m soak
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

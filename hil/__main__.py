@@ -63,6 +63,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(f"  plant {sc.vehicle}, controller {sc.controller}, {sc.duration:g} s at {sc.rate_hz:g} Hz, "
           f"{sc.mode.value}, as separate processes over Zenoh")  # fmt: skip
     opts = RunOptions(port=args.port, namespace=args.namespace, log_dir=Path(args.log_dir),
+                      secure=args.secure,
                       progress=sys.stderr,
                       recording=None if args.no_record else Path(args.record))  # fmt: skip
     try:
@@ -212,6 +213,9 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
                    help="where the recorder writes the run (a folder: <time>-<scenario>.mcap in "
                    "it; default recordings); the report figure goes to reports/")  # fmt: skip
     p.add_argument("--no-record", action="store_true", help="run without the recorder")
+    p.add_argument("--secure", metavar="DIR",
+                   help="mutual TLS and access control for every process, with the certificates in "
+                   "DIR (make them with scripts/make-test-certs.sh DIR)")  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -240,8 +244,15 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument(name, type=float, help=unit)
     sp.add_argument("-n", "--namespace", default="hil/bluerov2")
     sp.add_argument("--wait", type=float, default=5.0, help="how long to wait for the controller, s")
-    add_zenoh_arguments(sp)
+    add_zenoh_arguments(sp, identity="operator")
     sp.set_defaults(func=cmd_setpoint)
+
+    from hil import router
+
+    rt = sub.add_parser("router", help="a Zenoh router, for runs that span hosts",
+                        description=router.DESCRIPTION)  # fmt: skip
+    router.add_arguments(rt)
+    rt.set_defaults(func=router.run_args)
 
     ls = sub.add_parser("scenarios", help="list the built-in scenarios")
     ls.set_defaults(func=cmd_scenarios)

@@ -48,6 +48,8 @@ class RunOptions:
 
     Attributes:
         port: loopback TCP port the launcher listens on (0: pick a free one).
+        secure: a certificate folder (scripts/make-test-certs.sh): every link is mutual TLS
+            and every process enforces the access-control policy; None: plain TCP.
         namespace: key-expression namespace of the run.
         log_dir: where each service's log goes (``<run_id>-<service>.log``).
         startup_timeout: how long to wait for both services to be live, s.
@@ -59,6 +61,7 @@ class RunOptions:
 
     port: int = 0
     namespace: str = "hil/bluerov2"
+    secure: str | None = None
     log_dir: Path = Path("recordings/logs")
     startup_timeout: float = 30.0
     progress: TextIO | None = None
@@ -188,9 +191,19 @@ class _Watcher:
             return self.stamps[: self.n].copy(), self.states[: self.n].copy()
 
 
-def _service_cmd(module: str, scenario: Scenario, keys: Keys, port: int, extra: list[str]) -> list[str]:
+def _service_cmd(module: str, scenario: Scenario, keys: Keys, port: int, extra: list[str],
+                 secure: str | None = None) -> list[str]:  # fmt: skip
     return [sys.executable, "-m", module, "--scenario", scenario.path or scenario.name,
-            "--namespace", keys.namespace, "--connect", f"tcp/127.0.0.1:{port}", *extra]  # fmt: skip
+            "--namespace", keys.namespace, "--connect", _endpoint(port, secure),
+            *_secure_flags(secure), *extra]  # fmt: skip
+
+
+def _endpoint(port: int, secure: str | None) -> str:
+    return f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
+
+
+def _secure_flags(secure: str | None) -> list[str]:
+    return ["--secure", secure] if secure else []
 
 
 def _port_free(port: int) -> bool:
@@ -223,7 +236,13 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
     scenario_file = opts.log_dir / f"{run_id}-scenario.toml"
     scenario_file.write_text(scenario.to_toml())
     scenario = dataclasses.replace(scenario, path=str(scenario_file))
-    settings = SessionSettings(listen=(f"tcp/127.0.0.1:{port}",))
+    secure = None
+    if opts.secure:
+        from interfaces.security import SecureSettings, check_cert_files
+
+        secure = SecureSettings(opts.secure, "operator", keys.namespace)
+        check_cert_files(secure)
+    settings = SessionSettings(listen=(_endpoint(port, opts.secure),), secure=secure)
     children: list[_Child] = []
     recording = _recording_path(opts.recording, run_id)
     recorder: _Child | None = None
@@ -247,12 +266,12 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
                 recorder, to_recorder = _start_recorder(recording, scenario, keys, port, run_id,
                                                         watcher, opts)  # fmt: skip
             ctrl = _Child("dp-service", _service_cmd("dp_service", scenario, keys, port,
-                          [*to_recorder, *opts.extra_args.get("controller", [])]),
+                          [*to_recorder, *opts.extra_args.get("controller", [])], opts.secure),
                           opts.log_dir / f"{run_id}-dp-service.log")  # fmt: skip
             children.append(ctrl)
             plant = _Child("plant-service", _service_cmd("plant_service", scenario, keys, port,
                            ["--summary", str(summary_path), *to_recorder,
-                            *opts.extra_args.get("plant", [])]),
+                            *opts.extra_args.get("plant", [])], opts.secure),
                            opts.log_dir / f"{run_id}-plant-service.log")  # fmt: skip
             children.append(plant)
             watcher.wait_alive({Role.CONTROLLER.value, Role.PLANT.value}, opts.startup_timeout, check)
@@ -301,9 +320,9 @@ def _start_recorder(recording: Path, scenario: Scenario, keys: Keys, port: int, 
 
     rec_port = free_tcp_port()
     cmd = recorder_command(
-        recording, namespace=keys.namespace, connect=[f"tcp/127.0.0.1:{port}"],
-        listen=[f"tcp/127.0.0.1:{rec_port}"], scenario=scenario.path or scenario.name,
-        extra=opts.extra_args.get("recorder", []))  # fmt: skip
+        recording, namespace=keys.namespace, connect=[_endpoint(port, opts.secure)],
+        listen=[_endpoint(rec_port, opts.secure)], scenario=scenario.path or scenario.name,
+        extra=[*_secure_flags(opts.secure), *opts.extra_args.get("recorder", [])])  # fmt: skip
     rec = _Child("recorder", cmd, opts.log_dir / f"{run_id}-recorder.log")
 
     def check() -> None:
@@ -319,7 +338,7 @@ def _start_recorder(recording: Path, scenario: Scenario, keys: Keys, port: int, 
     except RunFailed:
         rec.stop()
         raise
-    return rec, ["--connect", f"tcp/127.0.0.1:{rec_port}"]
+    return rec, ["--connect", _endpoint(rec_port, opts.secure)]
 
 
 def _stop_recorder(rec: _Child) -> str | None:

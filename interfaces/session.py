@@ -48,6 +48,9 @@ __all__ = [
 DEFAULT_LEASE_MS = 1000
 """Transport lease: a hung peer is detected in about 1 s (Zenoh's own default is 10 s)."""
 
+CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
+"""How often a lost link is redialled (unless a --zenoh-config file says otherwise)."""
+
 DEFAULT_LISTEN = "tcp/127.0.0.1:0"
 """A loopback listener on a port the OS chooses; gossip tells the other peers where it is."""
 
@@ -104,6 +107,9 @@ def zenoh_config(settings: SessionSettings) -> object:
         conf = zenoh.Config.from_file(str(path))
     else:
         conf = zenoh.Config()
+        # Reconnect fast after a link comes back (Zenoh's default waits 1 s, doubling to 4 s):
+        # thrust returns within ~0.1 s of a cable being plugged back in instead of seconds.
+        conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
     conf.insert_json5("mode", json.dumps(settings.mode))
     conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast))
     if settings.connect:

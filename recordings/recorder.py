@@ -636,7 +636,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "up from its queue. Zenoh's receive threads, which stamp the log times, keep their "
         "priority (0: no change)",
     )
-    add_zenoh_arguments(p)
+    add_zenoh_arguments(p, identity="recorder")
 
 
 def build_parser(prog: str = "python -m recordings.recorder") -> argparse.ArgumentParser:

@@ -23,7 +23,8 @@ pytestmark = pytest.mark.integration
 
 
 def _opts(tmp_path: Path) -> RunOptions:
-    return RunOptions(port=0, namespace=f"test/{uuid.uuid4().hex[:10]}", log_dir=tmp_path)
+    return RunOptions(port=0, namespace=f"test/{uuid.uuid4().hex[:10]}", log_dir=tmp_path,
+                      recording=tmp_path)
 
 
 def test_lockstep_pitch90_converges_across_processes(tmp_path: Path) -> None:
@@ -79,7 +80,8 @@ def test_a_killed_service_makes_hil_run_fail_naming_it(victim: str, name: str, t
     port = free_tcp_port()
     hil = subprocess.Popen(
         [sys.executable, "-m", "hil", "run", "pitch90", "--mode", "realtime", "--duration", "120",
-         "--namespace", keys.namespace, "--port", str(port), "--log-dir", str(tmp_path)],
+         "--namespace", keys.namespace, "--port", str(port), "--log-dir", str(tmp_path),
+         "--record", str(tmp_path)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env=dict(os.environ, PYTHONUNBUFFERED="1"),
     )  # fmt: skip
