@@ -109,6 +109,11 @@ class Keys:
         return f"{self.namespace}/plant/applied_wrench"
 
     @property
+    def bridge_status(self) -> str:
+        """The MAVLink bridge's link and output state (BridgeStatus), published by the bridge."""
+        return f"{self.namespace}/bridge/status"
+
+    @property
     def reset(self) -> str:
         """Request to reset the controller's adaptive estimates."""
         return f"{self.namespace}/controller/reset"

@@ -7,6 +7,7 @@
 | Setpoint | geometry_msgs/msg/PoseStamped | {ns}/setpoint |
 | ControllerStatus | dp_hil_msgs/msg/ControllerStatus | {ns}/controller/status |
 | ThrusterCommand | dp_hil_msgs/msg/ThrusterCommand | {ns}/thrusters |
+| BridgeStatus | dp_hil_msgs/msg/BridgeStatus | {ns}/bridge/status |
 
 Each is a frozen, slotted dataclass with keyword-only fields, validated on construction (ValueError
 naming the field), with ``to_bytes()`` and ``from_bytes(data)``; ``from_bytes`` raises
@@ -51,6 +52,8 @@ from interfaces.quaternion import QUAT_NORM_TOLERANCE
 
 __all__ = [
     "BODY_FRAME",
+    "BRIDGE_STATUS_MSG",
+    "BRIDGE_STATUS_SCHEMA",
     "CONTROLLER_STATUS_MSG",
     "CONTROLLER_STATUS_SCHEMA",
     "MESSAGE_TYPES",
@@ -60,6 +63,7 @@ __all__ = [
     "THRUSTER_COMMAND_SCHEMA",
     "WORLD_FRAME",
     "WRENCH_STAMPED_SCHEMA",
+    "BridgeStatus",
     "ControllerStatus",
     "Message",
     "RejectCounter",
@@ -176,6 +180,53 @@ bool dry_run
 """
 """Text of interfaces/msg/ThrusterCommand.msg (dp_hil_msgs/msg/ThrusterCommand)."""
 
+BRIDGE_STATUS_MSG: Final = """\
+# dp-hil: the MAVLink bridge's link and output state.
+# Published on {ns}/bridge/status at a fixed rate (1 Hz by default) and at once on every change.
+
+# Definition version; bumped on any change to the fields below.
+uint8 VERSION = 1
+
+# stamp: the bridge's monotonic clock, ns; frame_id: empty.
+std_msgs/Header header
+
+# The MAVLink link: "waiting" (no vehicle heartbeat yet), "up", or "lost" (no heartbeat for the
+# heartbeat timeout; nothing is sent to the vehicle then).
+string link
+# The actuator stream: "active" (realising wrenches), "neutral" (neutral inputs, see reason) or
+# "stopped" (nothing sent: no link, or shutting down).
+string output
+# Why the output is neutral or stopped ("" when active): "starting", "wrong_mode" (the vehicle
+# left the flight mode the bridge set), "no_controller", "controller_gone", "no_wrench",
+# "wrench_timeout", "no_link", "link_lost", "shutdown".
+string reason
+
+# The vehicle, from its last heartbeat: system id, the armed flag of base_mode, the flight mode
+# (custom_mode) and whether it is the mode the bridge is configured for.
+uint32 vehicle_system
+bool armed
+uint32 custom_mode
+bool mode_ok
+
+# true: commands are computed and published only; nothing is sent to the autopilot.
+bool dry_run
+
+# Time since the vehicle's last heartbeat and since the last accepted wrench, s (-1: none yet).
+float64 heartbeat_age
+float64 wrench_age
+
+# Since start: actuator command sets sent to the vehicle, states published.
+uint64 commands_sent
+uint64 states_published
+
+# Inputs rejected since start (wrench payloads, telemetry): total, and per reason (parallel
+# arrays, sorted by reason).
+uint64 rejected_total
+string[] reject_reasons
+uint64[] reject_counts
+"""
+"""Text of interfaces/msg/BridgeStatus.msg (dp_hil_msgs/msg/BridgeStatus)."""
+
 _SEPARATOR: Final = "=" * 80
 
 
@@ -211,6 +262,7 @@ WRENCH_STAMPED_SCHEMA: Final = _schema_text(_STANDARD_DEFINITIONS["geometry_msgs
 POSE_STAMPED_SCHEMA: Final = _schema_text(_STANDARD_DEFINITIONS["geometry_msgs/PoseStamped"])
 CONTROLLER_STATUS_SCHEMA: Final = _schema_text(CONTROLLER_STATUS_MSG)
 THRUSTER_COMMAND_SCHEMA: Final = _schema_text(THRUSTER_COMMAND_MSG)
+BRIDGE_STATUS_SCHEMA: Final = _schema_text(BRIDGE_STATUS_MSG)
 
 # --- array helpers -----------------------------------------------------------------------------
 
@@ -298,6 +350,17 @@ def _uint64(x: object, name: str) -> int:
     v = _integer(x, name, "")
     if not 0 <= v <= MAX_UINT64:
         msg = f"{name}: expected 0..2**64-1 (uint64), got {v}"
+        raise ValueError(msg)
+    return v
+
+
+_MAX_UINT32: Final = 2**32 - 1
+
+
+def _uint32(x: object, name: str) -> int:
+    v = _integer(x, name, "")
+    if not 0 <= v <= _MAX_UINT32:
+        msg = f"{name}: expected 0..2**32-1 (uint32), got {v}"
         raise ValueError(msg)
     return v
 
@@ -881,12 +944,140 @@ class ThrusterCommand(Message):
         )
 
 
+@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
+class BridgeStatus(Message):
+    """The MAVLink bridge's link and output state, as ``dp_hil_msgs/msg/BridgeStatus``.
+
+    See interfaces/msg/BridgeStatus.msg (BRIDGE_STATUS_MSG) for each field's meaning.
+    reject_reasons and reject_counts are parallel, e.g. from RejectCounter.as_lists().
+    """
+
+    ros_type: ClassVar[str] = "dp_hil_msgs/msg/BridgeStatus"
+    schema_text: ClassVar[str] = BRIDGE_STATUS_SCHEMA
+    version: ClassVar[int] = 1
+    """The definition's VERSION constant."""
+
+    stamp_ns: int
+    link: str
+    output: str
+    reason: str = ""
+    vehicle_system: int = 0
+    armed: bool = False
+    custom_mode: int = 0
+    mode_ok: bool = False
+    dry_run: bool = False
+    heartbeat_age: float = -1.0
+    wrench_age: float = -1.0
+    commands_sent: int = 0
+    states_published: int = 0
+    rejected_total: int = 0
+    reject_reasons: tuple[str, ...] = ()
+    reject_counts: tuple[int, ...] = ()
+    frame_id: str = ""
+
+    def __post_init__(self) -> None:
+        p = "BridgeStatus."
+        _set(self, "stamp_ns", _stamp(self.stamp_ns, p + "stamp_ns"))
+        for name in ("link", "output", "reason", "frame_id"):
+            _set(self, name, _frame(getattr(self, name), p + name))
+        for name in ("vehicle_system", "custom_mode"):
+            _set(self, name, _uint32(getattr(self, name), p + name))
+        for name in ("armed", "mode_ok", "dry_run"):
+            _set(self, name, _flag(getattr(self, name), p + name))
+        for name in ("heartbeat_age", "wrench_age"):
+            _set(self, name, _finite(getattr(self, name), p + name))
+        for name in ("commands_sent", "states_published", "rejected_total"):
+            _set(self, name, _uint64(getattr(self, name), p + name))
+        reasons = tuple(self.reject_reasons)
+        counts = tuple(self.reject_counts)
+        if len(reasons) != len(counts):
+            msg = (
+                f"{p}reject_counts: expected as many counts as reject_reasons "
+                f"({len(reasons)}), got {len(counts)}"
+            )
+            raise ValueError(msg)
+        _set(self, "reject_reasons", tuple(str(_frame(r, f"{p}reject_reasons")) for r in reasons))
+        _set(
+            self,
+            "reject_counts",
+            tuple(_uint64(c, f"{p}reject_counts[{i}]") for i, c in enumerate(counts)),
+        )
+
+    def to_bytes(self) -> bytes:
+        """dp_hil_msgs/msg/BridgeStatus in CDR."""
+        w = CdrWriter()
+        w.header(self.stamp_ns, _raw(self.frame_id))
+        w.string(_raw(self.link))
+        w.string(_raw(self.output))
+        w.string(_raw(self.reason))
+        w.uint32(self.vehicle_system)
+        w.boolean(self.armed)
+        w.uint32(self.custom_mode)
+        w.boolean(self.mode_ok)
+        w.boolean(self.dry_run)
+        w.float64(self.heartbeat_age)
+        w.float64(self.wrench_age)
+        w.uint64(self.commands_sent)
+        w.uint64(self.states_published)
+        w.uint64(self.rejected_total)
+        w.string_sequence([_raw(r) for r in self.reject_reasons])
+        w.uint64_sequence(list(self.reject_counts))
+        return w.to_bytes()
+
+    @classmethod
+    def _decode(cls, data: bytes) -> Self:
+        r = CdrReader(data, cls.ros_type)
+        stamp_ns, frame_id = r.header()
+        link = r.string("link")
+        output = r.string("output")
+        reason = r.string("reason")
+        vehicle_system = r.uint32("vehicle_system")
+        armed = r.boolean("armed")
+        custom_mode = r.uint32("custom_mode")
+        mode_ok = r.boolean("mode_ok")
+        dry_run = r.boolean("dry_run")
+        heartbeat_age = r.float64("heartbeat_age")
+        wrench_age = r.float64("wrench_age")
+        commands_sent = r.uint64("commands_sent")
+        states_published = r.uint64("states_published")
+        rejected_total = r.uint64("rejected_total")
+        reasons = r.string_sequence("reject_reasons")
+        counts = r.uint64_sequence("reject_counts")
+        r.finish()
+        if len(reasons) != len(counts):
+            msg = (
+                f"{cls.ros_type}: reject_counts: expected as many counts as reject_reasons "
+                f"({len(reasons)}), got {len(counts)}"
+            )
+            raise EncodingError(msg, reason=RejectReason.BAD_VALUE)
+        return cls._trusted(
+            stamp_ns,
+            link,
+            output,
+            reason,
+            vehicle_system,
+            armed,
+            custom_mode,
+            mode_ok,
+            dry_run,
+            heartbeat_age,
+            wrench_age,
+            commands_sent,
+            states_published,
+            rejected_total,
+            reasons,
+            counts,
+            frame_id,
+        )
+
+
 MESSAGE_TYPES: Final[tuple[type[Message], ...]] = (
     VehicleState,
     Wrench,
     Setpoint,
     ControllerStatus,
     ThrusterCommand,
+    BridgeStatus,
 )
 """Every dp-hil message type (what a wrong-type payload is identified against)."""
 

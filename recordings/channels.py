@@ -26,6 +26,7 @@ from typing import Final
 
 from interfaces.keys import Keys
 from interfaces.messages import (
+    BridgeStatus,
     ControllerStatus,
     Message,
     Setpoint,
@@ -108,6 +109,7 @@ def message_types(keys: Keys) -> dict[str, type[Message]]:
         keys.setpoint: Setpoint,
         keys.controller_status: ControllerStatus,
         keys.thrusters: ThrusterCommand,
+        keys.bridge_status: BridgeStatus,
     }
 
 

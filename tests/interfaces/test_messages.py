@@ -18,6 +18,8 @@ from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 from interfaces.cdr import MAX_STAMP_NS
 from interfaces.errors import EncodingError, RejectReason
 from interfaces.messages import (
+    BRIDGE_STATUS_MSG,
+    BRIDGE_STATUS_SCHEMA,
     CONTROLLER_STATUS_MSG,
     CONTROLLER_STATUS_SCHEMA,
     MESSAGE_TYPES,
@@ -26,6 +28,7 @@ from interfaces.messages import (
     THRUSTER_COMMAND_MSG,
     THRUSTER_COMMAND_SCHEMA,
     WRENCH_STAMPED_SCHEMA,
+    BridgeStatus,
     ControllerStatus,
     Message,
     Setpoint,
@@ -76,7 +79,7 @@ def to_ros(m: Message) -> dict[str, Any]:
         }
     if isinstance(m, Setpoint):
         return {"header": ros_header(m.stamp_ns, m.frame_id), "pose": ros_pose(m.eta_d)}
-    if isinstance(m, ControllerStatus):
+    if isinstance(m, ControllerStatus | BridgeStatus):
         d: dict[str, Any] = {"header": ros_header(m.stamp_ns, m.frame_id)}
         for f in dataclasses.fields(m):
             if f.name not in ("stamp_ns", "frame_id"):
@@ -237,12 +240,38 @@ def thruster_commands(draw: st.DrawFn) -> ThrusterCommand:
     )
 
 
+@st.composite
+def bridge_statuses(draw: st.DrawFn) -> BridgeStatus:
+    n = draw(st.integers(0, 4))
+    u32 = st.integers(0, 2**32 - 1)
+    return BridgeStatus(
+        stamp_ns=draw(stamps),
+        link=draw(frames),
+        output=draw(frames),
+        reason=draw(frames),
+        vehicle_system=draw(u32),
+        armed=draw(st.booleans()),
+        custom_mode=draw(u32),
+        mode_ok=draw(st.booleans()),
+        dry_run=draw(st.booleans()),
+        heartbeat_age=draw(finite),
+        wrench_age=draw(finite),
+        commands_sent=draw(u64),
+        states_published=draw(u64),
+        rejected_total=draw(u64),
+        reject_reasons=tuple(draw(st.lists(frames, min_size=n, max_size=n))),
+        reject_counts=tuple(draw(st.lists(u64, min_size=n, max_size=n))),
+        frame_id=draw(frames),
+    )
+
+
 STRATEGIES: dict[type[Message], st.SearchStrategy[Any]] = {
     VehicleState: vehicle_states(),
     Wrench: wrenches,
     Setpoint: setpoints,
     ControllerStatus: controller_statuses(),
     ThrusterCommand: thruster_commands(),
+    BridgeStatus: bridge_statuses(),
 }
 any_message = st.one_of(*STRATEGIES.values())
 
@@ -282,6 +311,25 @@ def example(cls: type[Message]) -> Message:
             reject_reasons=("non_finite", "truncated"),
             reject_counts=(1, 2),
             has_setpoint=True,
+        )
+    if cls is BridgeStatus:
+        return BridgeStatus(
+            stamp_ns=STAMP,
+            link="up",
+            output="neutral",
+            reason="wrench_timeout",
+            vehicle_system=1,
+            armed=True,
+            custom_mode=19,
+            mode_ok=True,
+            dry_run=False,
+            heartbeat_age=0.25,
+            wrench_age=0.5,
+            commands_sent=1234,
+            states_published=987,
+            rejected_total=2,
+            reject_reasons=("non_finite",),
+            reject_counts=(2,),
         )
     assert cls is ThrusterCommand
     return ThrusterCommand(
@@ -374,6 +422,7 @@ def test_schema_layout_is_rosbag2_style() -> None:
         ),
         (CONTROLLER_STATUS_SCHEMA, ["std_msgs/Header", "builtin_interfaces/Time"]),
         (THRUSTER_COMMAND_SCHEMA, ["std_msgs/Header", "builtin_interfaces/Time"]),
+        (BRIDGE_STATUS_SCHEMA, ["std_msgs/Header", "builtin_interfaces/Time"]),
     ]:
         assert re.findall(r"^MSG: (\S+)$", schema, flags=re.MULTILINE) == deps
 
@@ -383,6 +432,7 @@ def test_schema_layout_is_rosbag2_style() -> None:
     [
         ("ControllerStatus.msg", CONTROLLER_STATUS_MSG, ControllerStatus),
         ("ThrusterCommand.msg", THRUSTER_COMMAND_MSG, ThrusterCommand),
+        ("BridgeStatus.msg", BRIDGE_STATUS_MSG, BridgeStatus),
     ],
 )
 def test_msg_files_are_the_schema_roots(filename: str, text: str, cls: type[Message]) -> None:
@@ -400,6 +450,7 @@ def test_class_variables() -> None:
         "geometry_msgs/msg/PoseStamped",
         "dp_hil_msgs/msg/ControllerStatus",
         "dp_hil_msgs/msg/ThrusterCommand",
+        "dp_hil_msgs/msg/BridgeStatus",
     ]
     assert VehicleState.schema_text is ODOMETRY_SCHEMA
     for cls in MESSAGE_TYPES:
@@ -578,6 +629,22 @@ def test_construction_normalises_a_near_unit_quaternion() -> None:
             lambda: dataclasses.replace(example(ThrusterCommand), dry_run="yes"),
             r"ThrusterCommand\.dry_run: expected a bool, got str 'yes'",
         ),
+        (
+            lambda: dataclasses.replace(example(BridgeStatus), custom_mode=2**32),
+            r"BridgeStatus\.custom_mode: expected 0\.\.2\*\*32-1 \(uint32\), got 4294967296",
+        ),
+        (
+            lambda: dataclasses.replace(example(BridgeStatus), heartbeat_age=math.nan),
+            r"BridgeStatus\.heartbeat_age: expected a finite number, got nan",
+        ),
+        (
+            lambda: dataclasses.replace(example(BridgeStatus), reject_counts=()),
+            r"BridgeStatus\.reject_counts: expected as many counts as reject_reasons \(1\), got 0",
+        ),
+        (
+            lambda: dataclasses.replace(example(BridgeStatus), link="lost\x00"),
+            r"BridgeStatus\.link",
+        ),
     ],
 )
 def test_construction_rejects_with_the_field_named(make: Any, match: str) -> None:
@@ -677,7 +744,7 @@ def test_truncated_is_rejected(cls: type[Message]) -> None:
     err = rejected(cls, data[:-1])
     assert err.reason is RejectReason.TRUNCATED
     assert str(err).startswith(f"{cls.ros_type}: ")
-    assert re.search(r"expected \d+ (more )?bytes", str(err))
+    assert re.search(r"expected \d+ (more )?bytes|needs at least \d+ bytes", str(err))
     for n in range(len(data)):  # every prefix is rejected, none crashes or passes
         assert rejected(cls, data[:n]).reason in (RejectReason.TRUNCATED, RejectReason.WRONG_TYPE)
     assert str(rejected(cls, b"")) == (
@@ -787,6 +854,11 @@ def with_ros(cls: type[Message], change: Any) -> bytes:
             ThrusterCommand,
             lambda r: r["pwm"].__setitem__(3, math.nan),
             "pwm[3]: expected a finite number, got nan",
+        ),
+        (
+            BridgeStatus,
+            lambda r: r.update(wrench_age=math.inf),
+            "wrench_age: expected a finite number, got inf",
         ),
     ],
 )
@@ -927,6 +999,11 @@ def test_zero_length_string_is_read_as_empty() -> None:
             ThrusterCommand,
             lambda r: r.update(saturated=[True]),
             "saturated: expected one per thruster (8, as force), got 1",
+        ),
+        (
+            BridgeStatus,
+            lambda r: r.update(reject_reasons=[]),
+            "reject_counts: expected as many counts as reject_reasons (0), got 1",
         ),
     ],
 )

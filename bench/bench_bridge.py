@@ -1,0 +1,251 @@
+"""Wrench-in to MAVLink-out latency through mavlink-bridge (a separate process), p50/p99.
+
+The benchmark process plays both ends: a Zenoh peer that publishes WrenchStamped on {ns}/wrench
+(and holds the controller's liveliness token), and a MAVLink "vehicle" on a UDP port (heartbeats
+in MANUAL, COMMAND_ACKs) that receives what the bridge sends. The bridge runs as its own process
+(``python -m bridge``). Each wrench has a distinct tau; the command it must produce is computed in
+this process with the same mapper, so every received command is matched to its wrench exactly.
+Latency = receipt of the command's last datagram (the RC override) - the instant before the
+Zenoh put, both on this process's monotonic clock. Wrenches go out at 50 Hz (the loop's rate);
+only the first appearance of each command counts (the bridge re-sends the last one at 50 Hz).
+
+Also printed: the bridge's own figure (wrench receipt -> last send returned, from its --summary)
+and the mapping alone in process (``mapper.command``), which is most of the budget in pilot mode.
+
+Run: .venv/bin/python bench/bench_bridge.py [--count N] [--rate HZ]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import select
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # run from a checkout, no install
+
+from bridge.config import load_bridge_config  # noqa: E402
+from bridge.service import (  # noqa: E402
+    ManualControlOut,
+    RcOverrideOut,
+    make_mapper,
+    mavutil_v2,
+)
+from interfaces.clock import MonotonicClock  # noqa: E402
+from interfaces.keys import Keys, Role  # noqa: E402
+from interfaces.messages import Wrench  # noqa: E402
+from interfaces.session import SessionSettings, free_tcp_port, zenoh_config  # noqa: E402
+
+SIGMA = np.array([15.0, 15.0, 15.0, 0.8, 0.8, 0.8])
+"""Typical DP wrench spread, N and N m (B+ tau stays within the limits for nearly all)."""
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def pct(values: Sequence[float], p: float) -> float:
+    return float(np.percentile(np.asarray(values), p))
+
+
+class Vehicle:
+    """The MAVLink end: answers the bridge's heartbeats and commands, timestamps what arrives."""
+
+    def __init__(self, port: int) -> None:
+        self.conn = mavutil_v2().mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1,
+                                                    source_component=1)  # fmt: skip
+        self.mav = self.conn.mav
+        self.received: list[tuple[int, Any]] = []  # (receive ns, message)
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._thread.start()
+
+    def _send(self, fn: Any) -> None:
+        with self._lock:
+            fn()
+
+    def _loop(self) -> None:
+        next_hb = 0
+        while not self._stop.is_set():
+            now = time.monotonic_ns()
+            if now >= next_hb:
+                self._send(lambda: self.mav.heartbeat_send(12, 3, 1, 19, 4))  # MANUAL, disarmed
+                next_hb = now + 1_000_000_000
+            ready, _, _ = select.select([self.conn.fd], [], [], 0.05)
+            if not ready:
+                continue
+            t = time.monotonic_ns()
+            m = self.conn.recv_msg()
+            while m is not None:
+                kind = m.get_type()
+                if kind in ("MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE"):
+                    self.received.append((t, m))
+                elif kind == "COMMAND_LONG":
+                    self._send(lambda m=m: self.mav.command_ack_send(
+                        m.command, 0, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
+                m = self.conn.recv_msg()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self.conn.close()
+
+
+def key_of(messages: Sequence[Any]) -> tuple[int, ...]:
+    """The values that identify one command on the wire (ours or pymavlink's messages)."""
+    out: list[int] = []
+    for m in messages:
+        if isinstance(m, ManualControlOut):
+            out += [m.x, m.y, m.z, m.r]
+        elif isinstance(m, RcOverrideOut):
+            out += list(m.channels)
+        elif m.get_type() == "MANUAL_CONTROL":
+            out += [m.x, m.y, m.z, m.r]
+        else:
+            out += [getattr(m, f"chan{i}_raw") for i in range(1, 19)]
+    return tuple(out)
+
+
+def run_case(name: str, mode_args: list[str], taus: np.ndarray, rate: float) -> dict[str, Any]:
+    import zenoh
+
+    port = free_tcp_port()
+    udp = free_udp_port()
+    keys = Keys(f"bench/{uuid.uuid4().hex[:8]}")
+    ep = f"tcp/127.0.0.1:{port}"
+    folder = Path(tempfile.mkdtemp())
+    summary = folder / "bridge.json"
+    log_path = folder / "bridge.log"
+    log = log_path.open("w")
+    cfg = load_bridge_config(overrides={"output.mode": (mode_args[1], "--output-mode")}
+                             if mode_args else None)  # fmt: skip
+    mapper = make_mapper(cfg.vehicle, cfg.output)
+    t0 = time.perf_counter()
+    cmds = [mapper.command(t) for t in taus]
+    compute_us = (time.perf_counter() - t0) / len(taus) * 1e6
+    single = []
+    for t in taus[:200]:
+        a = time.perf_counter_ns()
+        mapper.command(t)
+        single.append((time.perf_counter_ns() - a) / 1e3)
+    expected: dict[tuple[int, ...], int] = {}
+    ambiguous = set()
+    for k, c in enumerate(cmds):
+        key = key_of(c.messages)
+        if key in expected:
+            ambiguous.add(key)
+        expected[key] = k
+    n_msgs = len(cmds[0].messages)
+    vehicle = Vehicle(udp)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    with zenoh.open(zenoh_config(SessionSettings(listen=(ep,)))) as session:
+        ready = threading.Event()
+        sub = session.liveliness().declare_subscriber(
+            keys.alive(Role.BRIDGE), lambda s: ready.set(), history=True)
+        token = session.liveliness().declare_token(keys.alive(Role.CONTROLLER))
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "bridge", "--connection", f"udpout:127.0.0.1:{udp}",
+             "--namespace", keys.namespace, "--connect", ep, "--summary", str(summary),
+             *mode_args],
+            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=log, text=True,
+        )  # fmt: skip
+        try:
+            if not ready.wait(60):
+                msg = f"{name}: the bridge did not come up: {log_path.read_text()}"
+                raise RuntimeError(msg)
+            pub = session.declare_publisher(
+                keys.wrench, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+            clock = MonotonicClock()
+            stop = threading.Event()
+            payloads = [Wrench(stamp_ns=k + 1, tau=t).to_bytes() for k, t in enumerate(taus)]
+            sent_ns = [0] * len(taus)
+            period = int(1e9 / rate)
+            start = clock.now_ns() + period
+            for k, data in enumerate(payloads):
+                clock.sleep_until(start + k * period, stop)
+                sent_ns[k] = time.monotonic_ns()
+                pub.put(data)
+            clock.sleep_until(clock.now_ns() + 200_000_000, stop)
+        finally:
+            proc.send_signal(2)
+            proc.wait(30)
+            token.undeclare()
+            sub.undeclare()
+            vehicle.close()
+            log.close()
+    # pair MANUAL_CONTROL with the override after it (pilot), or take each override (thrusters)
+    lat = []
+    rx = vehicle.received
+    seen: set[int] = set()
+    i = 0
+    while i + n_msgs <= len(rx):
+        group = [m for _, m in rx[i:i + n_msgs]]
+        key = key_of(group)
+        if key in expected and key not in ambiguous:
+            k = expected[key]
+            if sent_ns[k] and k not in seen:  # the first time only: later ones are re-sends
+                seen.add(k)
+                lat.append((rx[i + n_msgs - 1][0] - sent_ns[k]) / 1e3)
+            i += n_msgs
+        else:
+            i += 1
+    fig = json.loads(summary.read_text()) if summary.exists() else {}
+    saturated = float(np.mean([any(c.saturated) for c in cmds]))
+    return {"name": name, "matched": len(lat), "sent": len(taus), "lat": lat,
+            "bridge_p50": fig.get("wrench_to_send_us_p50"),
+            "bridge_p99": fig.get("wrench_to_send_us_p99"),
+            "compute_mean": compute_us, "compute_p50": statistics.median(single),
+            "compute_p99": pct(single, 99), "saturated": saturated}  # fmt: skip
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--count", type=int, default=1000, help="wrenches per case (default 1000)")
+    parser.add_argument("--rate", type=float, default=50.0, help="wrench rate, Hz (default 50)")
+    args = parser.parse_args(argv)
+    rng = np.random.default_rng(7)
+    typical = rng.normal(size=(args.count, 6)) * SIGMA
+    large = rng.normal(size=(args.count, 6)) * SIGMA * 6.0
+    cases = [("pilot (MANUAL_CONTROL + RC 1, 2), typical wrenches", [], typical),
+             ("pilot, large wrenches (most saturate)", [], large),
+             ("thrusters (RC passthrough), typical wrenches", ["--output-mode", "thrusters"],
+              typical)]  # fmt: skip
+    print(f"mavlink-bridge latency: {args.count} wrenches per case at {args.rate:g} Hz; "
+          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
+    print("  end to end = Zenoh put of the wrench -> last MAVLink datagram of its command received")
+    for name, mode_args, taus in cases:
+        r = run_case(name, mode_args, taus, args.rate)
+        lat = r["lat"]
+        print(f"{r['name']}: {r['matched']}/{r['sent']} matched, "
+              f"{100 * r['saturated']:.0f} % saturated")
+        if lat:
+            print(f"  end to end       p50 {pct(lat, 50):7.0f} us  p99 {pct(lat, 99):7.0f} us  "
+                  f"max {max(lat):7.0f} us")  # fmt: skip
+        if r["bridge_p50"] is not None:
+            print(f"  inside bridge    p50 {r['bridge_p50']:7.0f} us  p99 {r['bridge_p99']:7.0f} us"
+                  "  (wrench callback entry -> send returned)")  # fmt: skip
+        print(f"  mapping alone    p50 {r['compute_p50']:7.0f} us  p99 {r['compute_p99']:7.0f} us"
+              f"  mean {r['compute_mean']:.0f} us (in this process)")  # fmt: skip
+    print("target: end-to-end p99 < 2000 us")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

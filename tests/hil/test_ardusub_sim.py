@@ -1,0 +1,268 @@
+"""The simulated ArduSub vehicle: ArduSub's arithmetic, agreement with the bridge's model, and the
+MAVLink behaviour of the real process (heartbeat, mode, arming, sysid filter, outputs, failsafe)."""
+
+from __future__ import annotations
+
+import json
+import queue
+import select
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from bridge.ardusub import Mixer
+from bridge.config import config_from_dict
+from bridge.service import ManualControlOut, PilotMapper, RcOverrideOut, make_mapper, mavutil_v2
+from hil.ardusub_sim import (
+    SimMonitor,
+    free_udp_port,
+    manual_mode_pwm,
+    motor_wrench,
+    rc_from_manual_control,
+)
+from interfaces.t200 import t200_curve
+from interfaces.vehicle import load_vehicle
+
+
+def test_joystick_arithmetic_is_ardusubs() -> None:
+    assert rc_from_manual_control(0, 0, 500, 0, gain=1.0) == (1500,) * 6
+    assert rc_from_manual_control(1000, -1000, 1000, 1000, gain=1.0) == (
+        1500, 1500, 1900, 1900, 1900, 1100)
+    assert rc_from_manual_control(1000, 0, 0, 0, gain=0.5) == (1500, 1500, 1300, 1500, 1700, 1500)
+    assert rc_from_manual_control(-3, 3, 501, 2, gain=1.0) == (1500, 1500, 1500, 1500, 1498, 1501)
+    assert rc_from_manual_control(5000, 0, 500, 0, gain=1.0)[4] == 1900  # x clamped to 1000
+
+
+def test_each_pilot_input_pushes_its_own_axis() -> None:
+    v = load_vehicle("bluerov2_heavy")
+    mixer = Mixer.vectored_6dof(v.B_config)
+    curve = t200_curve(16.0)
+    # channel (1-based) raised to 1700 -> the wrench axis it must drive, and the sign
+    for channel, axis, sign in [(1, 4, 1), (2, 3, 1), (3, 2, -1), (4, 5, 1), (5, 0, 1), (6, 1, 1)]:
+        ch = [1500] * 6
+        ch[channel - 1] = 1700
+        tau = motor_wrench(manual_mode_pwm(ch, mixer), curve, mixer.sense, v.B_config)
+        assert np.sign(tau[axis]) == sign, (channel, tau)
+        scale = np.array([1.0, 1.0, 1.0, 10.0, 10.0, 10.0])  # N m weigh like 0.1 m lever
+        assert np.argmax(np.abs(tau) * scale) == axis, (channel, tau)
+    assert motor_wrench(manual_mode_pwm([1500] * 6, mixer), curve, mixer.sense,
+                        v.B_config).tolist() == [0.0] * 6  # fmt: skip
+
+
+@pytest.mark.parametrize("tau", [[10.0, -5.0, 8.0, 0.3, 1.32, -0.4], [0.0, 0.0, -20.0, 0, 0, 0]])
+def test_the_sim_makes_of_a_bridge_command_the_wrench_the_bridge_recorded(
+    tau: list[float],
+) -> None:
+    cfg = config_from_dict({})
+    mapper = make_mapper(cfg.vehicle, cfg.output)
+    assert isinstance(mapper, PilotMapper)
+    cmd = mapper.command(np.array(tau))
+    mc, rc = cmd.messages
+    assert isinstance(mc, ManualControlOut) and isinstance(rc, RcOverrideOut)
+    ch = list(rc_from_manual_control(mc.x, mc.y, mc.z, mc.r, gain=1.0))
+    ch[0:2] = rc.channels[0:2]  # the override arrives right after and replaces the trims
+    mixer = Mixer.vectored_6dof(cfg.vehicle.B_config)
+    pwm = manual_mode_pwm(ch, mixer)
+    assert pwm.tolist() == cmd.pwm.tolist()
+    tau_sim = motor_wrench(pwm, t200_curve(16.0), mixer.sense, cfg.vehicle.B_config)
+    np.testing.assert_allclose(tau_sim, cmd.tau_achieved, atol=1e-12)
+    np.testing.assert_allclose(tau_sim, tau, atol=0.3)
+
+
+def _from(mav: Any, msg: Any, sysid: int) -> Any:
+    """``msg`` as a receiver parses it when sent by ``sysid`` (component 190)."""
+    encoder = mav.MAVLink(None, srcSystem=sysid, srcComponent=190)
+    return mav.MAVLink(None).parse_char(msg.pack(encoder))
+
+
+def test_passthrough_outputs_give_the_wrench_the_bridge_recorded() -> None:
+    import dataclasses
+
+    from bridge.config import OutputMode
+    from hil.ardusub_sim import ArduSubSim, Outputs, SimConfig
+
+    cfg = config_from_dict({"output": {"mode": "thrusters", "thrusters": {
+        "channels": [11, 12, 13, 14, 15, 16, 17, 18]}}})  # fmt: skip
+    assert cfg.output.mode is OutputMode.THRUSTERS
+    cmd = make_mapper(cfg.vehicle, cfg.output).command(np.array([20.0, -5, 10, 0.5, -1.0, 0.8]))
+    (rc,) = cmd.messages
+    assert isinstance(rc, RcOverrideOut)
+    sim = ArduSubSim(SimConfig(connection=f"udpout:127.0.0.1:{free_udp_port()}",
+                               vehicle=cfg.vehicle, outputs=Outputs.PASSTHROUGH,
+                               passthrough_channels=(11, 12, 13, 14, 15, 16, 17, 18)))  # fmt: skip
+    mav = mavutil_v2().mavlink
+    try:
+        override = mav.MAVLink_rc_channels_override_message(1, 1, *rc.channels)
+        sim.handle(_from(mav, override, 255), 0)
+        assert sim._pwm.tolist() == [1500.0] * 8  # disarmed: neutral whatever the input
+        sim.handle(_from(mav, mav.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
+                         255), 1)  # fmt: skip
+        assert sim.armed
+        assert sim._pwm.tolist() == cmd.pwm.tolist()
+        np.testing.assert_allclose(sim._tau, cmd.tau_achieved, atol=1e-12)
+        other = dataclasses.replace(rc, channels=(65535,) * 10 + (1900,) * 8)
+        sim.handle(_from(mav, mav.MAVLink_rc_channels_override_message(1, 1, *other.channels), 42),
+                   2)  # fmt: skip
+        assert sim._pwm.tolist() == cmd.pwm.tolist()  # not SYSID_MYGCS: ignored
+        assert sim.counts.ignored_inputs == 1
+    finally:
+        sim.close()
+
+
+# --- the process --------------------------------------------------------------------------------
+
+
+class Gcs:
+    """A bare pymavlink GCS on a udpin port, for talking to the sim in tests.
+
+    A thread reads the socket all along (so nothing is lost to a full receive buffer) and
+    queues each message; ``wait`` takes them in order.
+    """
+
+    def __init__(self, port: int) -> None:
+        self.conn = mavutil_v2().mavlink_connection(
+            f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+        self.mav = self.conn.mav
+        self._lock = threading.Lock()
+        self._q: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.conn.fd], [], [], 0.1)
+            if not ready:
+                continue
+            with self._lock:
+                while (m := self.conn.recv_msg()) is not None:
+                    self._q.put(m)
+
+    def wait(self, pred: Callable[[Any], bool], timeout: float = 15.0) -> Any:
+        deadline = time.monotonic() + timeout
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                m = self._q.get(timeout=left)
+            except queue.Empty:
+                break
+            if pred(m):
+                return m
+        msg = "no matching MAVLink message"
+        raise TimeoutError(msg)
+
+    def ack(self, command: int) -> int:
+        m = self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command)
+        return int(m.result)
+
+    def heartbeat(self, pred: Callable[[Any], bool] = lambda m: True) -> Any:
+        return self.wait(lambda m: m.get_type() == "HEARTBEAT" and pred(m))
+
+    def command(self, command: int, *params: float) -> None:
+        p = [*params] + [0.0] * (7 - len(params))
+        self.send(lambda: self.mav.command_long_send(1, 1, command, 0, *p))
+
+    def override(self, channels: dict[int, int], *, sysid: int = 255) -> None:
+        ch = [65535] * 18
+        for c, v in channels.items():
+            ch[c - 1] = v
+
+        def send() -> None:
+            self.mav.srcSystem = sysid
+            self.mav.rc_channels_override_send(1, 1, *ch)
+            self.mav.srcSystem = 255
+
+        self.send(send)
+
+    def send(self, fn: Callable[[], None]) -> None:
+        with self._lock:
+            fn()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._reader.join(5)
+        self.conn.close()
+
+
+@pytest.fixture
+def monitor() -> Iterator[SimMonitor]:
+    m = SimMonitor()
+    yield m
+    m.close()
+
+
+@pytest.mark.integration
+def test_sim_process_speaks_ardusub(spawn: Any, monitor: SimMonitor, tmp_path: Path) -> None:
+    port = free_udp_port()
+    gcs = Gcs(port)
+    summary = tmp_path / "sim.json"
+    sim = spawn("hil.ardusub_sim", "--connection", f"udpout:127.0.0.1:{port}", "--initial-mode",
+                "0", "--monitor", monitor.address, "--summary", str(summary))  # fmt: skip
+    try:
+        hb = gcs.heartbeat()
+        assert (hb.get_srcSystem(), hb.get_srcComponent(), hb.type, hb.autopilot) == (1, 1, 12, 3)
+        assert (hb.custom_mode, hb.base_mode & 128, hb.base_mode & 1) == (0, 0, 1)
+        gcs.send(lambda: gcs.mav.heartbeat_send(6, 8, 0, 0, 4))
+        # flight mode: COMMAND_LONG and the SET_MODE message; an unknown mode is refused
+        gcs.command(176, 1, 42)
+        assert gcs.ack(176) == 2  # DENIED
+        gcs.command(176, 1, 19)
+        assert gcs.ack(176) == 0
+        assert monitor.wait(lambda e: e["event"] == "mode")["custom_mode"] == 19
+        gcs.send(lambda: gcs.mav.set_mode_send(1, 1, 2))
+        assert gcs.ack(11) == 0  # ArduPilot acks SET_MODE with its message id
+        gcs.command(176, 1, 19)
+        assert gcs.ack(176) == 0
+        assert gcs.heartbeat(lambda m: m.custom_mode == 19).custom_mode == 19
+        # message rates
+        gcs.command(511, 31, 10_000)  # ATTITUDE_QUATERNION at 100 Hz
+        assert gcs.ack(511) == 0
+        gcs.command(511, 9999, 10_000)
+        assert gcs.ack(511) == 3  # UNSUPPORTED
+        t0 = gcs.wait(lambda m: m.get_type() == "ATTITUDE_QUATERNION").time_boot_ms
+        n = 0
+        is_att: Callable[[Any], bool] = lambda m: m.get_type() == "ATTITUDE_QUATERNION"  # noqa: E731
+        while gcs.wait(is_att).time_boot_ms < t0 + 500:
+            n += 1
+        assert 45 <= n <= 52  # 100 Hz over 0.5 s of the sim's clock
+        lp = gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED")
+        assert (lp.x, lp.y) == (0.0, 0.0)
+        # arm; pilot input from another system id is ignored; from SYSID_MYGCS it drives the motors
+        gcs.override({5: 1500})
+        gcs.command(400, 1)
+        assert gcs.ack(400) == 0
+        assert monitor.wait(lambda e: e["event"] == "armed")["reason"] == "command"
+        assert gcs.heartbeat(lambda m: m.base_mode & 128).base_mode & 128
+        gcs.override({5: 1700}, sysid=42)
+        assert monitor.wait(lambda e: e["event"] == "ignored")["sysid"] == 42
+        gcs.override({5: 1700})
+        t_in = time.monotonic_ns()
+        out = monitor.wait(lambda e: e["event"] == "outputs" and not e["neutral"])
+        mixer = Mixer.vectored_6dof(load_vehicle("bluerov2_heavy").B_config)
+        assert out["pwm"] == manual_mode_pwm([1500, 1500, 1500, 1500, 1700, 1500], mixer).tolist()
+        servo = gcs.wait(lambda m: m.get_type() == "SERVO_OUTPUT_RAW" and m.servo1_raw != 1500)
+        assert [getattr(servo, f"servo{i}_raw") for i in range(1, 9)] == out["pwm"]
+        # no more input: the pilot-input failsafe disarms after 3 s
+        fs = monitor.wait(lambda e: e["event"] == "failsafe", timeout=10)
+        delay = (fs["t_ns"] - t_in) / 1e9
+        print(f"pilot-input failsafe {delay:.3f} s after the last input (FS_PILOT_TIMEOUT 3)")
+        assert 3.0 <= delay <= 3.1
+        assert monitor.wait(lambda e: e["event"] == "disarmed")["reason"] == "failsafe"
+        last_out = [e for e in monitor.events if e["event"] == "outputs"][-1]
+        assert last_out["neutral"] and last_out["t_ns"] <= fs["t_ns"]  # overrides expired too
+        text = gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and "manual" in m.text)
+        assert text.text == "Lost manual control" and text.severity == 2
+    finally:
+        sim.signal(signal.SIGTERM)
+        assert sim.wait(20) == 0, sim.log()
+        gcs.close()
+    fig = json.loads(summary.read_text())
+    assert fig["gcs_heartbeats"] == 1 and fig["gcs_types"] == [6]
+    assert fig["ignored_inputs"] == 1 and fig["actuator_messages"] == 2
+    assert fig["failsafes"] == 1 and fig["armed"] is False and fig["mode"] == 19
+    assert fig["commands"] == {"176": 3, "511": 2, "400": 1}
