@@ -12,7 +12,6 @@ bare control law of the seed.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -22,7 +21,7 @@ import numpy as np
 import numpy.typing as npt
 
 from interfaces.arrays import Mat6, Vec, Vec6
-from interfaces.errors import ConfigError
+from interfaces.errors import ConfigError, load_toml
 from interfaces.vehicle import BUILTIN_VEHICLES, VehicleParams, load_vehicle, vehicle_path
 
 __all__ = ["DEFAULT_CONFIG_PATH", "DEFAULT_ETA_E_MIN", "ControllerConfig"]
@@ -224,15 +223,7 @@ class ControllerConfig:
             ConfigError: naming the file, the field, what was expected and what was given.
         """
         p = Path(path)
-        try:
-            with p.open("rb") as f:
-                data = tomllib.load(f)
-        except FileNotFoundError:
-            msg = f"{p}: controller config file not found"
-            raise ConfigError(msg) from None
-        except tomllib.TOMLDecodeError as e:
-            msg = f"{p}: not valid TOML: {e}"
-            raise ConfigError(msg) from None
+        data = load_toml(p, "controller config file")
         src = str(p)
         _no_unknown_keys(data, _TOP_KEYS, src, "")
         params = _resolve_vehicle(data, p, vehicle)

@@ -6,9 +6,12 @@ Also the machine-readable reasons a payload is rejected for, and the counter ser
 
 from __future__ import annotations
 
+import tomllib
 from enum import StrEnum
+from pathlib import Path
+from typing import Any
 
-__all__ = ["ConfigError", "EncodingError", "RejectCounter", "RejectReason"]
+__all__ = ["ConfigError", "EncodingError", "RejectCounter", "RejectReason", "load_toml"]
 
 
 class ConfigError(ValueError):
@@ -103,3 +106,24 @@ class RejectCounter:
 
     def __repr__(self) -> str:
         return f"RejectCounter(total={self._total}, counts={dict(sorted(self._counts.items()))})"
+
+
+def load_toml(path: str | Path, what: str, hint: str = "") -> dict[str, Any]:
+    """Parse a TOML file; ConfigError naming the file if it is missing or not valid TOML.
+
+    ``what`` names the kind of file in the message ("vehicle file"); ``hint`` follows a
+    not-found message (e.g. the built-in names).
+    """
+    p = Path(path)
+    try:
+        with p.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        msg = f"{p}: {what} not found{f' ({hint})' if hint else ''}"
+        raise ConfigError(msg) from None
+    except IsADirectoryError:
+        msg = f"{p}: expected a {what}, got a directory"
+        raise ConfigError(msg) from None
+    except tomllib.TOMLDecodeError as e:
+        msg = f"{p}: not valid TOML: {e}"
+        raise ConfigError(msg) from None

@@ -7,7 +7,6 @@ built-in scenarios resolve to that folder, so ``hil run pitch90`` works from any
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from enum import Enum
 from importlib import resources
@@ -17,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from interfaces.arrays import Vec
-from interfaces.errors import ConfigError
+from interfaces.errors import ConfigError, load_toml
 from interfaces.quaternion import check_unit_quaternion, quat_from_euler
 
 __all__ = ["Mode", "Scenario", "SetpointStep", "builtin_scenarios", "load_scenario", "scenario_path"]
@@ -126,15 +125,7 @@ class Scenario:
     def from_toml(cls, path: str | Path) -> Scenario:
         """Load and validate a scenario file; ConfigError names the file and the field."""
         p = Path(path)
-        try:
-            with p.open("rb") as f:
-                data = tomllib.load(f)
-        except FileNotFoundError:
-            msg = f"{p}: scenario file not found (built-in scenarios: {', '.join(builtin_scenarios())})"
-            raise ConfigError(msg) from None
-        except tomllib.TOMLDecodeError as e:
-            msg = f"{p}: not valid TOML: {e}"
-            raise ConfigError(msg) from None
+        data = load_toml(p, "scenario file", f"built-in scenarios: {', '.join(builtin_scenarios())}")
         return cls.from_dict(data, path=str(p))
 
     @classmethod

@@ -7,7 +7,6 @@ Every quantity is SI. Fossen 2021 is cited for the matrices built from it.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from importlib import resources
@@ -18,7 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from interfaces.arrays import Mat3, Mat6, Vec, Vec3, Vec6
-from interfaces.errors import ConfigError
+from interfaces.errors import ConfigError, load_toml
 from interfaces.quaternion import skew
 from interfaces.t200 import t200_curve
 
@@ -131,15 +130,7 @@ class VehicleParams:
     def from_toml(cls, path: str | Path) -> VehicleParams:
         """Load and validate a vehicle file; raises ConfigError naming the file and field."""
         p = Path(path)
-        try:
-            with p.open("rb") as f:
-                data = tomllib.load(f)
-        except FileNotFoundError:
-            msg = f"{p}: vehicle file not found (built-in vehicles: {', '.join(BUILTIN_VEHICLES)})"
-            raise ConfigError(msg) from None
-        except tomllib.TOMLDecodeError as e:
-            msg = f"{p}: not valid TOML: {e}"
-            raise ConfigError(msg) from None
+        data = load_toml(p, "vehicle file", f"built-in vehicles: {', '.join(BUILTIN_VEHICLES)}")
         return cls.from_dict(data, path=str(p))
 
     @classmethod
