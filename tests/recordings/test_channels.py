@@ -6,6 +6,7 @@ import numpy as np
 
 from interfaces.keys import Keys
 from interfaces.messages import (
+    BridgeStatus,
     ControllerStatus,
     Setpoint,
     ThrusterCommand,
@@ -33,6 +34,7 @@ def test_every_key_of_the_contract_has_its_message_type() -> None:
         "a/b/setpoint": Setpoint,
         "a/b/controller/status": ControllerStatus,
         "a/b/thrusters": ThrusterCommand,
+        "a/b/bridge/status": BridgeStatus,
     }
 
 
