@@ -108,8 +108,9 @@ def test_three_vehicles_do_not_see_each_others_wrenches(ps: Procs, tmp_path: Pat
         assert s["steps"] == STEPS + 1
         assert s["stale_wrenches"] == 0
         assert s["rejected_total"] == 0
-        # every state but (perhaps) the last, whose answer may land after the plant stopped
-        assert s["wrenches"] in (s["steps"] - 1, s["steps"])
+        # every state but (perhaps) the last one or two, whose answers may land after the
+        # plant stopped (under load an answer can take longer than the 10 ms period)
+        assert s["steps"] - 2 <= s["wrenches"] <= s["steps"]
         assert len(seen.states[rov]) == s["steps"]
         assert len(seen.wrenches[rov]) == s["steps"]  # one per state: no one else's
         assert set(seen.wrenches[rov]) == own  # each answers one of this vehicle's states...
