@@ -90,8 +90,8 @@ def test_dp_service_holds_pitch90_through_the_bridge_and_disarms_on_exit(
     rec = records.next()[1]
     assert not rec.dry_run and len(rec.force) == 8
     # SIGINT: neutral, then disarm (it armed), then exit 0
+    t_int = time.monotonic_ns()  # before the signal: a fast reaction still counts
     bridge.signal(signal.SIGINT)
-    t_int = time.monotonic_ns()
     neutral = monitor.wait(_neutral(t_int))
     disarmed = monitor.wait(lambda e: e["event"] == "disarmed")
     assert disarmed["reason"] == "command" and neutral["t_ns"] <= disarmed["t_ns"]
@@ -122,14 +122,14 @@ def test_a_dead_or_hung_controller_means_neutral_at_the_vehicle(
     first = monitor.wait(_active())
     monitor.wait(_active(first["t_ns"] + 1_000_000_000))  # a second of control
     # hung: the liveliness token stays (until the lease), the wrenches stop -> the wrench timeout
+    t_stop = time.monotonic_ns()  # before the signal: a fast reaction still counts
     dp.signal(signal.SIGSTOP)
-    t_stop = time.monotonic_ns()
     hung = (monitor.wait(_neutral(t_stop))["t_ns"] - t_stop) / 1e9
     dp.signal(signal.SIGCONT)
     monitor.wait(_active(t_stop))
     # killed: the token goes at once
+    t_kill = time.monotonic_ns()  # before the signal: a fast reaction still counts
     dp.signal(signal.SIGKILL)
-    t_kill = time.monotonic_ns()
     killed = (monitor.wait(_neutral(t_kill))["t_ns"] - t_kill) / 1e9
     print(f"controller hung (SIGSTOP): neutral at the vehicle after {1e3 * hung:.0f} ms (wrench "
           f"timeout {1e3 * timeout_s:.0f} ms); killed: after {1e3 * killed:.1f} ms")  # fmt: skip
@@ -157,8 +157,8 @@ def test_dry_run_sends_nothing_and_a_dead_vehicle_is_reported(
     assert n_real >= 90
     st = statuses.wait_for(lambda s: s.output == "active")[1]
     assert (st.dry_run, st.commands_sent, st.link) == (True, 0, "up")
+    t_kill = time.monotonic_ns()  # before the signal: a fast reaction still counts
     sim.signal(signal.SIGTERM)
-    t_kill = time.monotonic_ns()
     assert sim.wait(20) == 0
     t_lost, lost = statuses.wait_for(lambda s: s.link == "lost", timeout=10)
     print(f"vehicle gone: the bridge reports the lost link {(t_lost - t_kill) / 1e9:.2f} s after "
