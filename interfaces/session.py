@@ -79,8 +79,8 @@ class SessionSettings:
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = (DEFAULT_LISTEN,)
     config_file: str | None = None
-    mode: str = "peer"
-    multicast: bool = False
+    mode: str | None = "peer"
+    multicast: bool | None = False
     lease_ms: int | None = DEFAULT_LEASE_MS
     secure: SecureSettings | None = None
 
@@ -110,8 +110,11 @@ def zenoh_config(settings: SessionSettings) -> object:
         # Reconnect fast after a link comes back (Zenoh's default waits 1 s, doubling to 4 s):
         # thrust returns within ~0.1 s of a cable being plugged back in instead of seconds.
         conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
-    conf.insert_json5("mode", json.dumps(settings.mode))
-    conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast))
+    # None: keep what the config file says (flags override a file only when given)
+    if settings.mode is not None:
+        conf.insert_json5("mode", json.dumps(settings.mode))
+    if settings.multicast is not None:
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast))
     if settings.connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
     if settings.listen or not settings.config_file:
@@ -171,13 +174,13 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, identity: str | None
                    "loopback only)")
     g.add_argument("--zenoh-config", metavar="FILE.json5",
                    help="Zenoh JSON5 config file; --connect/--listen override its endpoints")
-    g.add_argument("--zenoh-mode", choices=("peer", "client"), default="peer",
-                   help="Zenoh session mode (default: peer)")
+    g.add_argument("--zenoh-mode", choices=("peer", "client"), default=None,
+                   help="Zenoh session mode (default: peer, or the --zenoh-config file's)")
     g.add_argument("--multicast", action="store_true",
                    help="enable multicast scouting (off by default so runs never cross-connect)")
-    g.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS, metavar="MS",
+    g.add_argument("--lease-ms", type=int, default=None, metavar="MS",
                    help="transport lease: a hung peer is declared gone after this long "
-                   f"(default {DEFAULT_LEASE_MS}; Zenoh's own is 10000)")
+                   f"(default {DEFAULT_LEASE_MS}, or the --zenoh-config file's; Zenoh's own is 10000)")
     g.add_argument("--secure", metavar="DIR",
                    help="mutual TLS and access control with the certificates in DIR (ca.pem, "
                    "IDENTITY.pem, IDENTITY-key.pem; test ones: scripts/make-test-certs.sh DIR); "
@@ -198,13 +201,18 @@ def settings_from_args(args: argparse.Namespace) -> SessionSettings:
     """
     secure = _secure_from_args(args)
     default = DEFAULT_LISTEN if secure is None else DEFAULT_SECURE_LISTEN
-    listen: Sequence[str] = args.listen or ((default,) if args.zenoh_mode == "peer" else ())
+    from_file = args.zenoh_config is not None
+    # A flag overrides the config file only when given; without a file the defaults apply.
+    mode = args.zenoh_mode or (None if from_file else "peer")
+    multicast = True if args.multicast else (None if from_file else False)
+    lease = args.lease_ms if args.lease_ms is not None else (None if from_file else DEFAULT_LEASE_MS)
+    listen: Sequence[str] = args.listen or ((default,) if mode == "peer" else ())
     if secure is not None:
         check_tls_endpoints(args.connect, "--connect")
         check_tls_endpoints(listen, "--listen")
     return SessionSettings(
         connect=tuple(args.connect), listen=tuple(listen), config_file=args.zenoh_config,
-        mode=args.zenoh_mode, multicast=args.multicast, lease_ms=args.lease_ms, secure=secure,
+        mode=mode, multicast=multicast, lease_ms=lease, secure=secure,
     )  # fmt: skip
 
 
