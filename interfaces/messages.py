@@ -569,6 +569,20 @@ def _identify(data: bytes, exclude: type[Message]) -> type[Message] | None:
     return None
 
 
+def _set_reject_lists(obj: Any, p: str) -> None:
+    """Check and store the parallel reject_reasons / reject_counts fields of a status message."""
+    reasons = tuple(obj.reject_reasons)
+    counts = tuple(obj.reject_counts)
+    if len(reasons) != len(counts):
+        msg = (
+            f"{p}reject_counts: expected as many counts as reject_reasons "
+            f"({len(reasons)}), got {len(counts)}"
+        )
+        raise ValueError(msg)
+    _set(obj, "reject_reasons", tuple(str(_frame(r, f"{p}reject_reasons")) for r in reasons))
+    _set(obj, "reject_counts", tuple(_uint64(c, f"{p}reject_counts[{i}]") for i, c in enumerate(counts)))
+
+
 def _set(obj: object, name: str, value: object) -> None:
     object.__setattr__(obj, name, value)
 
@@ -771,20 +785,7 @@ class ControllerStatus(Message):
             _set(self, name, _flag(getattr(self, name), p + name))
         for name in ("compute_time_ns", "steps", "rejected_total"):
             _set(self, name, _uint64(getattr(self, name), p + name))
-        reasons = tuple(self.reject_reasons)
-        counts = tuple(self.reject_counts)
-        if len(reasons) != len(counts):
-            msg = (
-                f"{p}reject_counts: expected as many counts as reject_reasons "
-                f"({len(reasons)}), got {len(counts)}"
-            )
-            raise ValueError(msg)
-        _set(self, "reject_reasons", tuple(str(_frame(r, f"{p}reject_reasons")) for r in reasons))
-        _set(
-            self,
-            "reject_counts",
-            tuple(_uint64(c, f"{p}reject_counts[{i}]") for i, c in enumerate(counts)),
-        )
+        _set_reject_lists(self, p)
         _set(self, "frame_id", _frame(self.frame_id, p + "frame_id"))
 
     def to_bytes(self) -> bytes:
@@ -988,20 +989,7 @@ class BridgeStatus(Message):
             _set(self, name, _finite(getattr(self, name), p + name))
         for name in ("commands_sent", "states_published", "rejected_total"):
             _set(self, name, _uint64(getattr(self, name), p + name))
-        reasons = tuple(self.reject_reasons)
-        counts = tuple(self.reject_counts)
-        if len(reasons) != len(counts):
-            msg = (
-                f"{p}reject_counts: expected as many counts as reject_reasons "
-                f"({len(reasons)}), got {len(counts)}"
-            )
-            raise ValueError(msg)
-        _set(self, "reject_reasons", tuple(str(_frame(r, f"{p}reject_reasons")) for r in reasons))
-        _set(
-            self,
-            "reject_counts",
-            tuple(_uint64(c, f"{p}reject_counts[{i}]") for i, c in enumerate(counts)),
-        )
+        _set_reject_lists(self, p)
 
     def to_bytes(self) -> bytes:
         """dp_hil_msgs/msg/BridgeStatus in CDR."""
