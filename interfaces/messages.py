@@ -580,7 +580,8 @@ def _set_reject_lists(obj: Any, p: str) -> None:
         )
         raise ValueError(msg)
     _set(obj, "reject_reasons", tuple(str(_frame(r, f"{p}reject_reasons")) for r in reasons))
-    _set(obj, "reject_counts", tuple(_uint64(c, f"{p}reject_counts[{i}]") for i, c in enumerate(counts)))
+    checked = tuple(_uint64(c, f"{p}reject_counts[{i}]") for i, c in enumerate(counts))
+    _set(obj, "reject_counts", checked)
 
 
 def _set(obj: object, name: str, value: object) -> None:
