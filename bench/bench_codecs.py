@@ -32,6 +32,10 @@ from interfaces.messages import (
     ThrusterCommand,
     VehicleState,
     Wrench,
+    pack_state,
+    pack_wrench,
+    unpack_state,
+    unpack_wrench,
 )
 
 STAMP = 1_700_000_000_123_456_789
@@ -122,6 +126,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"{name:<34s}{len(data):>6d}{enc:>9.2f}{dec:>9.2f}{ctor:>11.2f}"
             f"{ref_enc:>10.1f}{ref_dec:>10.1f}"
         )
+    eta, nu = CASES[VehicleState]["eta"].tolist(), CASES[VehicleState]["nu"].tolist()
+    tau = CASES[Wrench]["tau"].tolist()
+    state, wrench = pack_state(STAMP, eta, nu), pack_wrench(STAMP, tau)
+    print("services' hot path (plain floats, no message object; same bytes, same checks):")
+    print(f"  pack_state {median_us(lambda: pack_state(STAMP, eta, nu), n, r):.2f}, unpack_state "
+          f"{median_us(lambda: unpack_state(state), n, r):.2f}, pack_wrench "
+          f"{median_us(lambda: pack_wrench(STAMP, tau), n, r):.2f}, unpack_wrench "
+          f"{median_us(lambda: unpack_wrench(wrench), n, r):.2f}")  # fmt: skip
     return 0
 
 

@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from dp_service.config import DEFAULT_CONFIG_PATH
-from dp_service.controller import ControllerConfig, Estimates, step
+from dp_service.controller import ControllerConfig, Estimates, step, step_values
 from interfaces.quaternion import quat_from_euler
 
 
@@ -50,6 +50,25 @@ def bench(config: ControllerConfig, n: int, label: str) -> float:
     return float(med)
 
 
+def bench_values(config: ControllerConfig, n: int, label: str) -> float:
+    """As ``bench`` through ``step_values`` (checked floats in and out: the services' path)."""
+    rng = np.random.default_rng(1)
+    inputs = [(eta.tolist(), nu.tolist(), eta_d.tolist()) for eta, nu, eta_d in _inputs(rng, n)]
+    th, td = [0.0] * 12, [0.0] * 6
+    for eta, nu, eta_d in inputs[:2000]:  # warm-up
+        step_values(config, th, td, eta, nu, eta_d, 0.01)
+    times = np.empty(n)
+    clock = time.perf_counter_ns
+    for i, (eta, nu, eta_d) in enumerate(inputs):
+        t0 = clock()
+        _, th, td, _ = step_values(config, th, td, eta, nu, eta_d, 0.01)
+        times[i] = clock() - t0
+    times /= 1e3
+    med, p90, p99 = np.percentile(times, [50, 90, 99])
+    print(f"{label:<44s} median {med:6.2f} us  p90 {p90:6.2f} us  p99 {p99:6.2f} us  (N={n})")
+    return float(med)
+
+
 def main(argv: list[str]) -> int:
     """Print the per-call figures for the shipped config and for the bare law."""
     n = int(argv[1]) if len(argv) > 1 else 20_000
@@ -61,11 +80,12 @@ def main(argv: list[str]) -> int:
                               tau_min=shipped.tau_min, tau_max=shipped.tau_max,
                               freeze_on_saturation=True, theta_min=0.0, tau_d_max=40.0)  # fmt: skip
     wu = ControllerConfig.from_toml(DEFAULT_CONFIG_PATH, vehicle="bluerov2_heavy_wu2018")
-    print(f"dp_service.controller.step, numpy {np.__version__}, Python {sys.version.split()[0]}")
+    print(f"dp_service.controller.step (validating; the law compiled by numba), numpy {np.__version__}, Python {sys.version.split()[0]}")
     bench(shipped, n, "shipped bluerov2_heavy.toml (sat + freeze)")
     bench(bare, n, "bare law (no guards)")
     bench(guards, n, "all guards (sat + freeze + projection)")
     bench(wu, n, "shipped gains, wu2018 vehicle (non-diagonal M)")
+    bench_values(shipped, n, "step_values, shipped (services' path)")
     return 0
 
 

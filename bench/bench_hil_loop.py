@@ -9,8 +9,8 @@
     100 Hz with 10 RK4 steps per period for reference;
 (c) realtime at 500 Hz for --realtime-seconds (default 60): late periods, state-to-wrench latency.
 
-Prints both rates and the ratio (b)/(a); target >= 0.8. Usage:
-``.venv/bin/python bench/bench_hil_loop.py [--steps N] [--realtime-seconds S]``.
+Prints both rates and the ratio (b)/(a), in alternating rounds (median reported); target >= 0.8.
+Usage: ``.venv/bin/python bench/bench_hil_loop.py [--steps N] [--rounds R] [--realtime-seconds S]``.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -163,6 +164,7 @@ def hil_loop(steps: int, rate_hz: float, mode: str, workdir: Path) -> dict[str, 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=20_000, help="round trips in (a) and states in (b)")
+    ap.add_argument("--rounds", type=int, default=3, help="alternating (a), (b) rounds; the ratio is their median")
     ap.add_argument("--realtime-seconds", type=float, default=60.0, help="length of (c); 0 skips it")
     ap.add_argument("--pong", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -171,15 +173,26 @@ def main() -> int:
         return 0
     work = Path(tempfile.mkdtemp(prefix="dp-hil-bench-"))
     print(f"state payload {STATE_BYTES} B, wrench payload {WRENCH_BYTES} B; {os.cpu_count()} cores")
-    rate_a, p50, p99 = ping_pong(args.steps)
-    print(f"(a) raw Zenoh ping-pong, main thread waits:  {rate_a:8.0f} round trips/s  (RTT p50 {p50:.0f} us, p99 {p99:.0f} us)")
+    # (a) and (b) alternate, round by round: on a shared 2-core machine both drift with the
+    # load, and a ratio of two runs taken minutes apart would mostly measure the drift.
+    ratios, rates_a, rates_b = [], [], []
+    for r in range(1, args.rounds + 1):
+        rate_a, p50, p99 = ping_pong(args.steps)
+        print(f"round {r}: (a) raw Zenoh ping-pong, main thread waits: {rate_a:8.0f} round trips/s  "
+              f"(RTT p50 {p50:.0f} us, p99 {p99:.0f} us)")  # fmt: skip
+        b = hil_loop(args.steps, 1000.0, "lockstep", work)
+        print(f"round {r}: (b) lockstep HIL loop, 1 kHz, 1 RK4 step per state: {b['rate_hz']:8.0f} steps/s  "
+              f"(state->wrench p50 {b['latency_us_p50']:.0f} us, p99 {b['latency_us_p99']:.0f} us); "
+              f"(b)/(a) = {b['rate_hz'] / rate_a:.3f}")  # fmt: skip
+        ratios.append(b["rate_hz"] / rate_a)
+        rates_a.append(rate_a)
+        rates_b.append(b["rate_hz"])
+    print(f"(a) median {statistics.median(rates_a):.0f} round trips/s, (b) median "
+          f"{statistics.median(rates_b):.0f} steps/s over {args.rounds} rounds")
+    print(f"    ratio (b)/(a): median {statistics.median(ratios):.3f}, per round "
+          f"{', '.join(f'{x:.3f}' for x in ratios)} (target >= 0.8)")
     rate_a2, p50, p99 = ping_pong(args.steps, chained=True)
     print(f"(a') raw Zenoh ping-pong, chained callbacks: {rate_a2:8.0f} round trips/s  (RTT p50 {p50:.0f} us, p99 {p99:.0f} us)")
-    b = hil_loop(args.steps, 1000.0, "lockstep", work)
-    print(f"(b) lockstep HIL loop, 1 kHz, 1 RK4 step per state: {b['rate_hz']:8.0f} steps/s  "
-          f"(state->wrench p50 {b['latency_us_p50']:.0f} us, p99 {b['latency_us_p99']:.0f} us)")
-    print(f"    ratio (b)/(a) = {b['rate_hz'] / rate_a:.3f} (target >= 0.8); against the chained floor "
-          f"(b)/(a') = {b['rate_hz'] / rate_a2:.3f}")
     b2 = hil_loop(min(args.steps, 5000), 100.0, "lockstep", work)
     print(f"    for reference, the default 100 Hz with 10 RK4 steps per state: {b2['rate_hz']:.0f} steps/s")
     if args.realtime_seconds > 0:

@@ -20,7 +20,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 from interfaces.quaternion import quat_from_euler
 from interfaces.vehicle import load_vehicle
-from plant_service.integrate import _rk4_plant_step, integrate, rk4_step
+from plant_service import kernel
+from plant_service.integrate import PeriodStepper, integrate, rk4_step
 from plant_service.model import derivative, plant_model, state_vector
 
 TARGET_STEP_US = 40.0
@@ -70,14 +71,16 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     print(f"plant core benchmark: {params.name}, h = {h * 1e3:g} ms, {calls} timed calls each")
     print(f"python {sys.version.split()[0]}, numpy {np.__version__}")
-    step_med, step_p90 = per_call_us(lambda: _rk4_plant_step(f, s, t, c, h), calls)
-    step_batch = batch_mean_us(lambda: _rk4_plant_step(f, s, t, c, h), calls)
+    kernel.warm()
+    stepper = PeriodStepper(params, current, h, h=h)  # one RK4 step per call, floats in and out
+    step_med, step_p90 = per_call_us(lambda: stepper.advance(s, t), calls)
+    step_batch = batch_mean_us(lambda: stepper.advance(s, t), calls)
     verdict = "meets" if step_med <= TARGET_STEP_US else "MISSES"
-    print(f"  RK4 step, fast path (4 x f + q normalise): median {step_med:6.1f} us, "
+    print(f"  RK4 step, service path (PeriodStepper.advance, compiled): median {step_med:6.1f} us, "
           f"p90 {step_p90:6.1f} us, batch-mean median {step_batch:6.1f} us "
           f"-> {verdict} the {TARGET_STEP_US:g} us target")  # fmt: skip
     med, p90 = per_call_us(lambda: f(s, t, c), calls)
-    print(f"  derivative, fast path (floats, unchecked):  median {med:6.1f} us, p90 {p90:6.1f} us")
+    print(f"  derivative, unchecked (floats, compiled):   median {med:6.1f} us, p90 {p90:6.1f} us")
     med, p90 = per_call_us(lambda: derivative(x, tau, params, current), calls)
     print(f"  derivative, public (validating, arrays):    median {med:6.1f} us, p90 {p90:6.1f} us")
     generic_calls = max(20_000, calls // 2)

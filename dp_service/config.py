@@ -47,8 +47,6 @@ _TOML_LABELS = {
     "freeze_on_saturation": "[guards] freeze_on_saturation",
     "eta_e_min": "[guards] eta_e_min",
 }
-_MAX_SPARSE = 12
-"""Off-diagonal nonzeros of M up to which plain float products beat one numpy product."""
 _TOP_KEYS = {"name", "description", "vehicle", "M", "gains", "guards", "setpoint_limits"}
 """``setpoint_limits`` belongs to dp-service (dp_service.loop.SetpointLimits), not to the law."""
 _GAIN_KEYS = {"K1", "K2", "gamma_theta", "gamma_d"}
@@ -95,8 +93,8 @@ class ControllerConfig:
     eta_e_min: float
     vehicle: str
     source: str
-    _fast: tuple[Any, ...] = field(repr=False)
-    """Python-float copies of the constants, read by ``dp_service.controller`` on its fast path."""
+    _kernel: tuple[Any, ...] = field(repr=False)
+    """(P, off): the constants as ``dp_service.kernel.law`` takes them."""
 
     def __init__(
         self,
@@ -167,28 +165,28 @@ class ControllerConfig:
         for arr in (M_arr, K1_arr, K2_arr, gt_arr, gd_arr, tmin, tmax, th_min, th_max, td_max):
             if arr is not None:
                 arr.setflags(write=False)
-        # M for the fast path: its diagonal plus its off-diagonal nonzeros (i, j, M_ij), or None
-        # when M is dense enough that one numpy product is faster.
-        off = [(int(i), int(j), float(M_arr[i, j])) for i, j in zip(*np.nonzero(M_arr), strict=True)
-               if i != j]  # fmt: skip
-        fast = (
-            (tuple(np.diag(M_arr).tolist()), tuple(off)) if len(off) <= _MAX_SPARSE else None,
-            tuple(K1_arr.tolist()), tuple(K2_arr.tolist()),
-            tuple(gt_arr.tolist()), tuple(gd_arr.tolist()),
-            None if tmin is None else tuple(tmin.tolist()),
-            None if tmax is None else tuple(tmax.tolist()),
-            # the projection box with both sides filled (+-inf where not given), or None
-            None if th_min is None and th_max is None else (
-                (-math.inf,) * 12 if th_min is None else tuple(th_min.tolist()),
-                (math.inf,) * 12 if th_max is None else tuple(th_max.tolist())),
-            None if td_max is None else tuple(td_max.tolist()),
-            freeze, float(eta_e_min),
-        )  # fmt: skip
+        # The compiled law's parameters (dp_service.kernel: the layout): M as its diagonal plus
+        # its off-diagonal nonzeros (i, j, M_ij), then the gains, limits and flags.
+        off = [(int(i), int(j)) for i, j in zip(*np.nonzero(M_arr), strict=True) if i != j]
+        none6, inf12 = np.zeros(6), np.full(12, math.inf)
+        P = np.concatenate([
+            np.diag(M_arr), K1_arr, K2_arr, gt_arr, gd_arr,
+            none6 if tmin is None else tmin, none6 if tmax is None else tmax,
+            -inf12 if th_min is None else th_min, inf12 if th_max is None else th_max,
+            none6 if td_max is None else td_max,
+            [float(eta_e_min), float(tmin is not None),
+             float(th_min is not None or th_max is not None), float(td_max is not None),
+             float(freeze)],
+            [float(M_arr[i, j]) for i, j in off],
+        ]).astype(np.float64)  # fmt: skip
+        off_arr = np.array(off, dtype=np.int64).reshape(-1, 2)
+        for arr in (P, off_arr):
+            arr.setflags(write=False)
         values: dict[str, Any] = {
             "M": M_arr, "K1": K1_arr, "K2": K2_arr, "gamma_theta": gt_arr, "gamma_d": gd_arr,
             "tau_min": tmin, "tau_max": tmax, "theta_min": th_min, "theta_max": th_max,
             "tau_d_max": td_max, "freeze_on_saturation": freeze, "eta_e_min": float(eta_e_min),
-            "vehicle": str(vehicle), "source": str(source), "_fast": fast,
+            "vehicle": str(vehicle), "source": str(source), "_kernel": (P, off_arr),
         }  # fmt: skip
         for k, v in values.items():
             object.__setattr__(self, k, v)

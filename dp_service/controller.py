@@ -35,9 +35,10 @@ and J_e^-1 blows up, so every J_e^-1 uses T_b = max(eta_e, eta_e_min) I + S(eps_
 174.3 deg). ``Diagnostics.singular`` says when it acted. At exactly 180 deg both
 directions are shortest; the tie is broken so that q_d and -q_d still give the same tau.
 
-Implementation: the public ``step`` validates its inputs once and then runs the law on Python
-floats using the block structure (R^-1 = R^T; T^-1 in closed form), because numpy's per-call
-overhead dominates on 3-vectors. ``error_quaternion``, ``error_jacobian``,
+Implementation: the public ``step`` validates its inputs once and then runs the law compiled
+(``dp_service.kernel``, numba; the same float operations in the same order, written out with
+the block structure: R^-1 = R^T, T^-1 in closed form); ``step_values`` is that path for callers
+that already hold checked floats (dp-service, replay). ``error_quaternion``, ``error_jacobian``,
 ``error_jacobian_dot`` and ``regressor`` are the same formulas as plain numpy matrices.
 """
 
@@ -49,6 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from dp_service import kernel
 from dp_service.config import ControllerConfig
 from interfaces.arrays import Mat6, Vec, Vec3, Vec6, as_vector
 from interfaces.quaternion import (
@@ -64,11 +66,13 @@ __all__ = [
     "ControllerConfig",
     "Diagnostics",
     "Estimates",
+    "diagnostics",
     "error_jacobian",
     "error_jacobian_dot",
     "error_quaternion",
     "regressor",
     "step",
+    "step_values",
 ]
 
 
@@ -152,6 +156,11 @@ class Diagnostics:
 
 _NO_FLAGS = np.zeros(6, dtype=np.bool_)
 _NO_FLAGS.setflags(write=False)
+_OUT = kernel.OUT
+_TAU, _TAU_U, _THETA, _TAU_D = _OUT["tau"], _OUT["tau_u"], _OUT["theta"], _OUT["tau_d"]
+_Z1, _Z2, _ALPHA, _ALPHA_DOT = _OUT["z1"], _OUT["z2"], _OUT["alpha"], _OUT["alpha_dot"]
+_SAT, _FROZEN = _OUT["saturated"], _OUT["frozen"]
+_V1, _V2, _ETA_E, _PROJ, _SING = (_OUT[k] for k in ("V1", "V2", "eta_e", "projected", "singular"))
 
 
 def step(
@@ -189,7 +198,60 @@ def step(
     if not isinstance(estimates, Estimates):
         msg = f"estimates: expected an Estimates, got {type(estimates).__name__}"
         raise TypeError(msg)
-    return _law(config, estimates, pose, vel, pose_d, h)
+    tau, theta_new, tau_d_new, raw = _law(
+        config, estimates.theta_hat.tolist(), estimates.tau_d_hat.tolist(), pose, vel, pose_d, h
+    )
+    new_estimates = Estimates._trusted(np.array(theta_new), np.array(tau_d_new))
+    return np.array(tau), new_estimates, diagnostics(raw)
+
+
+RawDiagnostics = tuple[list[float], bool, bool]
+"""What ``step_values`` computed besides tau: the kernel's output (``kernel.OUT`` says where
+each signal is) and whether tau limits and the freeze are configured; ``diagnostics`` names it."""
+
+
+def step_values(
+    config: ControllerConfig,
+    theta_hat: list[float],
+    tau_d_hat: list[float],
+    eta: list[float],
+    nu: list[float],
+    eta_d: list[float],
+    dt: float,
+) -> tuple[list[float], list[float], list[float], RawDiagnostics]:
+    """``step`` on plain floats the caller has checked: the services' and replay's hot path.
+
+    The same law, bit for bit, without the input checks and without building arrays: eta and
+    eta_d are 7 finite floats with a quaternion within ``QUAT_NORM_TOLERANCE`` of unit norm
+    (normalised here, as ``step`` does), nu 6 finite floats, dt finite and > 0, theta_hat 12
+    and tau_d_hat 6 finite floats (what a decoder or an earlier ``step_values`` returns).
+
+    Returns:
+        (tau, theta_hat_new, tau_d_hat_new, raw): new lists of 6, 12 and 6 floats, and the
+        diagnostics as plain values (``diagnostics(raw)`` makes the named ``Diagnostics``).
+    """
+    return _law(config, theta_hat, tau_d_hat, _normalised(eta), nu, _normalised(eta_d), dt)
+
+
+def diagnostics(raw: RawDiagnostics) -> Diagnostics:
+    """The named Diagnostics of ``step_values``'s raw output (new arrays)."""
+    o, limits, freeze = raw
+    V1, V2 = o[_V1], o[_V2]
+    return Diagnostics(
+        z1=np.array(o[_Z1]),
+        z2=np.array(o[_Z2]),
+        alpha=np.array(o[_ALPHA]),
+        alpha_dot=np.array(o[_ALPHA_DOT]),
+        V1=V1,
+        V2=V2,
+        V=V1 + V2,
+        eta_e=o[_ETA_E],
+        tau_unsaturated=np.array(o[_TAU_U]),
+        saturated=np.array(o[_SAT], dtype=np.bool_) if limits else _NO_FLAGS,
+        projected=o[_PROJ] != 0.0,
+        adaptation_frozen=np.array(o[_FROZEN], dtype=np.bool_) if freeze else _NO_FLAGS,
+        singular=o[_SING] != 0.0,
+    )
 
 
 # --- validation (cheap: one asarray, one tolist, one sum per argument) -------------------------
@@ -217,6 +279,13 @@ def _pose(x: object, name: str) -> list[float]:
     if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
         check_unit_quaternion(np.array(v[3:]), f"{name}[3:7] (quaternion)")  # raises
     return [v[0], v[1], v[2], qw / norm, qx / norm, qy / norm, qz / norm]
+
+
+def _normalised(v: list[float]) -> list[float]:
+    """A checked pose with its quaternion divided by its norm, as ``_pose`` returns it."""
+    x, y, z, qw, qx, qy, qz = v
+    norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    return [x, y, z, qw / norm, qx / norm, qy / norm, qz / norm]
 
 
 def _time_step(dt: object) -> float:
@@ -249,184 +318,17 @@ def _shortest_sign(ew: float, ex: float, ey: float, ez: float) -> float:
 
 def _law(
     config: ControllerConfig,
-    estimates: Estimates,
+    th: list[float],
+    tau_d_hat: list[float],
     pose: list[float],
     vel: list[float],
     pose_d: list[float],
     h: float,
-) -> tuple[Vec6, Estimates, Diagnostics]:
-    (M_sparse, K1, K2, gamma_theta, gamma_d, tau_min, tau_max, theta_box, tau_d_max,
-     freeze, eta_e_min) = config._fast  # fmt: skip
-    x, y, z, qw, qx, qy, qz = pose
-    xd, yd, zd, dw, dx, dy, dz = pose_d
-    u, v, w, p, q, r = vel
-
-    # dq = q_d* x q (Hamilton product, Fossen 2021 Eq. 2.57), normalised, eta_e >= 0.
-    ew = dw * qw + dx * qx + dy * qy + dz * qz
-    ex = dw * qx - dx * qw - dy * qz + dz * qy
-    ey = dw * qy + dx * qz - dy * qw - dz * qx
-    ez = dw * qz - dx * qy + dy * qx - dz * qw
-    s = _shortest_sign(ew, ex, ey, ez) * math.sqrt(ew * ew + ex * ex + ey * ey + ez * ez)
-    ew, ex, ey, ez = ew / s + 0.0, ex / s, ey / s, ez / s  # + 0.0 turns -0.0 into 0.0
-
-    # R(q), body to NED (Fossen 2021 Eq. 2.72).
-    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    r01 = 2.0 * (qx * qy - qz * qw)
-    r02 = 2.0 * (qx * qz + qy * qw)
-    r10 = 2.0 * (qx * qy + qz * qw)
-    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    r12 = 2.0 * (qy * qz - qx * qw)
-    r20 = 2.0 * (qx * qz - qy * qw)
-    r21 = 2.0 * (qy * qz + qx * qw)
-    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-
-    # z1 = [p - p_d; 2 eps_e] (seed, step 1).
-    z1_0, z1_1, z1_2 = x - xd, y - yd, z - zd
-    z1_3, z1_4, z1_5 = 2.0 * ex, 2.0 * ey, 2.0 * ez
-    k0, k1, k2, k3, k4, k5 = K1
-
-    # T_b^-1 = (a^2 I + e e^T - a S(e)) / (a (a^2 + e^T e)) is the exact inverse of a I + S(e);
-    # a = eta_e gives T_e^-1 (unit dq), a = eta_e_min the bounded one near 180 deg.
-    # Below, T_b^-1 x is written out as c (aa x + e (e.x) - a (e x x)).
-    singular = ew < eta_e_min
-    a = eta_e_min if singular else ew
-    aa = a * a
-    c = 1.0 / (a * (aa + ex * ex + ey * ey + ez * ez))
-
-    # g = J_e^-1 K1 z1 = -alpha (seed, virtual control), R^-1 = R^T.
-    x0, x1, x2 = k0 * z1_0, k1 * z1_1, k2 * z1_2
-    gv0 = r00 * x0 + r10 * x1 + r20 * x2
-    gv1 = r01 * x0 + r11 * x1 + r21 * x2
-    gv2 = r02 * x0 + r12 * x1 + r22 * x2
-    x0, x1, x2 = k3 * z1_3, k4 * z1_4, k5 * z1_5
-    d = ex * x0 + ey * x1 + ez * x2
-    gw0 = c * (aa * x0 + ex * d - a * (ey * x2 - ez * x1))
-    gw1 = c * (aa * x1 + ey * d - a * (ez * x0 - ex * x2))
-    gw2 = c * (aa * x2 + ez * d - a * (ex * x1 - ey * x0))
-
-    # T_e omega and eps_e^T omega (true eta_e: these are kinematics, not an inverse).
-    tw0 = ew * p + ey * r - ez * q
-    tw1 = ew * q + ez * p - ex * r
-    tw2 = ew * r + ex * q - ey * p
-    e_omega = ex * p + ey * q + ez * r
-
-    # alpha_dot = J^-1 Jdot_e g - J^-1 K1 J_e nu (seed). Position block:
-    # R^T R S(omega) g_v - R^T K1 R v = omega x g_v - R^T K1 R v. Attitude block (T^-1 is linear):
-    # T^-1 (1/2 (S(T_e omega) - (eps_e^T omega) I) g_w - K1 T_e omega).
-    x0 = 0.5 * ((tw1 * gw2 - tw2 * gw1) - e_omega * gw0) - k3 * tw0
-    x1 = 0.5 * ((tw2 * gw0 - tw0 * gw2) - e_omega * gw1) - k4 * tw1
-    x2 = 0.5 * ((tw0 * gw1 - tw1 * gw0) - e_omega * gw2) - k5 * tw2
-    d = ex * x0 + ey * x1 + ez * x2
-    ad3 = c * (aa * x0 + ex * d - a * (ey * x2 - ez * x1))
-    ad4 = c * (aa * x1 + ey * d - a * (ez * x0 - ex * x2))
-    ad5 = c * (aa * x2 + ez * d - a * (ex * x1 - ey * x0))
-    x0 = k0 * (r00 * u + r01 * v + r02 * w)
-    x1 = k1 * (r10 * u + r11 * v + r12 * w)
-    x2 = k2 * (r20 * u + r21 * v + r22 * w)
-    ad0 = (q * gv2 - r * gv1) - (r00 * x0 + r10 * x1 + r20 * x2)
-    ad1 = (r * gv0 - p * gv2) - (r01 * x0 + r11 * x1 + r21 * x2)
-    ad2 = (p * gv1 - q * gv0) - (r02 * x0 + r12 * x1 + r22 * x2)
-
-    # z2 = nu - alpha (seed, step 2).
-    z2_0, z2_1, z2_2, z2_3, z2_4, z2_5 = u + gv0, v + gv1, w + gv2, p + gw0, q + gw1, r + gw2
-
-    # M alpha_dot, M nu, M z2: float products over M's nonzeros (diagonal plus, for r_g != 0, the
-    # few m S(r_g) entries), or one numpy product for a dense M (stored exactly symmetric, so
-    # row @ M = (M row)^T).
-    alpha_dot = (ad0, ad1, ad2, ad3, ad4, ad5)
-    z2 = (z2_0, z2_1, z2_2, z2_3, z2_4, z2_5)
-    if M_sparse is None:
-        M_ad, M_nu, M_z2 = (np.array((alpha_dot, vel, z2)) @ config.M).tolist()
-    else:
-        M_diag, M_off = M_sparse
-        M_ad = [m * x for m, x in zip(M_diag, alpha_dot, strict=False)]
-        M_nu = [m * x for m, x in zip(M_diag, vel, strict=False)]
-        M_z2 = [m * x for m, x in zip(M_diag, z2, strict=False)]
-        for i, j, m in M_off:
-            M_ad[i] += m * alpha_dot[j]
-            M_nu[i] += m * vel[j]
-            M_z2[i] += m * z2[j]
-    Ma0, Ma1, Ma2, Ma3, Ma4, Ma5 = M_ad
-    a0, a1, a2, b0, b1, b2 = M_nu
-    V2 = 0.5 * (z2_0 * M_z2[0] + z2_1 * M_z2[1] + z2_2 * M_z2[2]
-                + z2_3 * M_z2[3] + z2_4 * M_z2[4] + z2_5 * M_z2[5])  # fmt: skip
-
-    # tau = -J_e^T z1 - K2 z2 + M alpha_dot + C(nu) nu - Y(nu) Theta_hat - tau_d_hat (seed), with
-    # -J_e^T z1 = [-R^T (p - p_d); -T_e^T 2 eps_e = -2 eta_e eps_e] (S(eps_e) eps_e = 0),
-    # C(nu) nu = [nu2 x a; nu1 x a + nu2 x b], [a; b] = M nu (Fossen 2021 Thm 3.2), and
-    # -Y(nu) Theta_hat = (d_lin_i + d_quad_i |nu_i|) nu_i.
-    th = estimates.theta_hat.tolist()
-    t0, t1, t2, t3, t4, t5 = estimates.tau_d_hat.tolist()
-    c0, c1, c2, c3, c4, c5 = K2
-    tau_u = [
-        -(r00 * z1_0 + r10 * z1_1 + r20 * z1_2) - c0 * z2_0 + Ma0 + (q * a2 - r * a1)
-        + (th[0] + th[1] * abs(u)) * u - t0,
-        -(r01 * z1_0 + r11 * z1_1 + r21 * z1_2) - c1 * z2_1 + Ma1 + (r * a0 - p * a2)
-        + (th[2] + th[3] * abs(v)) * v - t1,
-        -(r02 * z1_0 + r12 * z1_1 + r22 * z1_2) - c2 * z2_2 + Ma2 + (p * a1 - q * a0)
-        + (th[4] + th[5] * abs(w)) * w - t2,
-        -ew * z1_3 - c3 * z2_3 + Ma3 + ((v * a2 - w * a1) + (q * b2 - r * b1))
-        + (th[6] + th[7] * abs(p)) * p - t3,
-        -ew * z1_4 - c4 * z2_4 + Ma4 + ((w * a0 - u * a2) + (r * b0 - p * b2))
-        + (th[8] + th[9] * abs(q)) * q - t4,
-        -ew * z1_5 - c5 * z2_5 + Ma5 + ((u * a1 - v * a0) + (p * b1 - q * b0))
-        + (th[10] + th[11] * abs(r)) * r - t5,
-    ]  # fmt: skip
-
-    saturated: list[bool] | None = None
-    if tau_min is None or tau_max is None:
-        tau = tau_u
-    else:
-        tau = [hi if t > hi else (lo if t < lo else t)
-               for t, lo, hi in zip(tau_u, tau_min, tau_max, strict=False)]  # fmt: skip
-        saturated = [t != s for t, s in zip(tau_u, tau, strict=False)]
-    frozen = saturated if freeze else None
-
-    # Forward Euler: Theta_hat += dt Gamma_theta Y(nu)^T z2, tau_d_hat += dt Gamma_d z2, where
-    # (Y^T z2)[2i] = -nu_i z2_i and (Y^T z2)[2i+1] = -|nu_i| nu_i z2_i.
-    theta_new = th.copy()
-    tau_d_new = [t0, t1, t2, t3, t4, t5]
-    for i in range(6):
-        if frozen is not None and frozen[i]:
-            continue
-        n = vel[i]
-        hz = h * z2[i]
-        theta_new[2 * i] -= gamma_theta[2 * i] * n * hz
-        theta_new[2 * i + 1] -= gamma_theta[2 * i + 1] * abs(n) * n * hz
-        tau_d_new[i] += gamma_d[i] * hz
-
-    # Box projection of the updated estimates (for diagonal Gammas, clipping is the projection).
-    projected = False
-    if theta_box is not None:
-        clipped = [lo if t < lo else (hi if t > hi else t)
-                   for t, lo, hi in zip(theta_new, *theta_box, strict=False)]  # fmt: skip
-        projected = clipped != theta_new
-        theta_new = clipped
-    if tau_d_max is not None:
-        clipped = [m if t > m else (-m if t < -m else t)
-                   for t, m in zip(tau_d_new, tau_d_max, strict=False)]  # fmt: skip
-        projected = projected or clipped != tau_d_new
-        tau_d_new = clipped
-
-    V1 = 0.5 * (z1_0 * z1_0 + z1_1 * z1_1 + z1_2 * z1_2
-                + z1_3 * z1_3 + z1_4 * z1_4 + z1_5 * z1_5)  # fmt: skip
-    diagnostics = Diagnostics(
-        z1=np.array((z1_0, z1_1, z1_2, z1_3, z1_4, z1_5)),
-        z2=np.array(z2),
-        alpha=np.array((-gv0, -gv1, -gv2, -gw0, -gw1, -gw2)),
-        alpha_dot=np.array(alpha_dot),
-        V1=V1,
-        V2=V2,
-        V=V1 + V2,
-        eta_e=ew,
-        tau_unsaturated=np.array(tau_u),
-        saturated=_NO_FLAGS if saturated is None else np.array(saturated),
-        projected=projected,
-        adaptation_frozen=_NO_FLAGS if frozen is None else np.array(frozen),
-        singular=singular,
-    )
-    new_estimates = Estimates._trusted(np.array(theta_new), np.array(tau_d_new))
-    return np.array(tau), new_estimates, diagnostics
+) -> tuple[list[float], list[float], list[float], RawDiagnostics]:
+    """The law on checked floats (unit quaternions): the compiled ``kernel.law``, named."""
+    P, off = config._kernel
+    o: list[float] = kernel.law(P, off, np.array(th + tau_d_hat + pose + vel + pose_d), h).tolist()
+    return o[_TAU], o[_THETA], o[_TAU_D], (o, config.tau_min is not None, config.freeze_on_saturation)
 
 
 # --- the same formulas as numpy matrices (for tests, tools and readers) ------------------------

@@ -15,7 +15,15 @@ from pathlib import Path
 
 import numpy as np
 
-from dp_service.controller import ControllerConfig, Diagnostics, Estimates, step
+from dp_service import kernel
+from dp_service.controller import (
+    ControllerConfig,
+    Diagnostics,
+    Estimates,
+    RawDiagnostics,
+    diagnostics,
+    step_values,
+)
 from interfaces.arrays import Vec
 from interfaces.errors import ConfigError
 from interfaces.messages import ControllerStatus, RejectCounter, Setpoint, VehicleState, Wrench
@@ -134,28 +142,61 @@ class StepOutput:
 
 @dataclass
 class ControllerLoop:
-    """Mutable shell state around the pure ``step``; not thread-safe (the service holds a lock)."""
+    """Mutable shell state around the pure step; not thread-safe (the service holds a lock).
+
+    ``answer`` is the hot path (plain floats in and out, what dp-service and ``hil replay``
+    call); ``on_state`` is the same with messages.
+    """
 
     controller: ControllerConfig
     settings: LoopSettings = field(default_factory=LoopSettings)
     rejects: RejectCounter = field(default_factory=RejectCounter)
-    estimates: Estimates = field(default_factory=Estimates.zero)
     eta_d: Vec | None = None
     steps: int = 0
+    last_rejection: str = ""
+    fresh: bool = False
+    """True when the last accepted state was a new one, False when it was a re-sent state."""
+    last_dt: float = 0.0
+    """The dt of the last new step, s."""
     _schedule: list[SetpointStep] = field(default_factory=list)
     _t0_ns: int | None = None
     _last_stamp: int | None = None
-    _last: StepOutput | None = None
-    last_rejection: str = ""
+    _last_tau: list[float] | None = None
+    _last_raw: RawDiagnostics | None = None
     _rejected_run: list[int] = field(default_factory=list)
     _t_rel: float = 0.0
+    _theta: list[float] = field(default_factory=lambda: [0.0] * 12)
+    _tau_d: list[float] = field(default_factory=lambda: [0.0] * 6)
+    _estimates: Estimates | None = None
+    _pose_d: list[float] = field(default_factory=list)
+    _wrench: Wrench | None = None
 
     def __post_init__(self) -> None:
+        kernel.warm()  # load the compiled law now, not on the first state
         self._schedule = list(self.settings.schedule)
+        if self.eta_d is not None:
+            self._set_eta_d(self.eta_d)
+
+    @property
+    def estimates(self) -> Estimates:
+        """Theta_hat and tau_d_hat now (one object until the next step)."""
+        if self._estimates is None:
+            self._estimates = Estimates(self._theta, self._tau_d)
+        return self._estimates
+
+    @estimates.setter
+    def estimates(self, value: Estimates) -> None:
+        self._theta = value.theta_hat.tolist()
+        self._tau_d = value.tau_d_hat.tolist()
+        self._estimates = value
 
     def reset(self) -> None:
         """Zero Theta_hat and tau_d_hat."""
         self.estimates = Estimates.zero()
+
+    def _set_eta_d(self, eta_d: Vec) -> None:
+        self.eta_d = eta_d
+        self._pose_d = eta_d.tolist()
 
     def on_setpoint(self, sp: Setpoint) -> str | None:
         """An operator's setpoint: applies at once and cancels what is left of the schedule.
@@ -166,7 +207,7 @@ class ControllerLoop:
         if why is not None:
             self.rejects.add("setpoint_out_of_bounds")
             return why
-        self.eta_d = sp.eta_d
+        self._set_eta_d(sp.eta_d)
         if self._schedule:
             log.info("setpoint received: %d remaining scheduled steps dropped", len(self._schedule))
             self._schedule.clear()
@@ -176,14 +217,33 @@ class ControllerLoop:
     def on_state(self, st: VehicleState) -> StepOutput | None:
         """Answer one state; None when it is rejected (counted under ``rejects``, reason in
         ``last_rejection``)."""
+        tau = self.answer(st.stamp_ns, st.eta.tolist(), st.nu.tolist())
+        if tau is None:
+            return None
+        if not self.fresh:
+            return StepOutput(self._last_wrench(st.stamp_ns), None, 0.0)  # a re-sent state
+        return StepOutput(self._last_wrench(st.stamp_ns), self.diagnostics(), self.last_dt)
+
+    def _last_wrench(self, stamp: int) -> Wrench:
+        if self._wrench is None or self._wrench.stamp_ns != stamp:
+            self._wrench = Wrench(stamp_ns=stamp, tau=self._last_tau)
+        return self._wrench
+
+    def answer(self, stamp: int, eta: list[float], nu: list[float]) -> list[float] | None:
+        """The wrench for one state, as 6 floats (a list the caller must not change); None when
+        the state is rejected (counted, reason in ``last_rejection``).
+
+        eta (7) and nu (6) are checked floats, as ``interfaces.messages.unpack_state`` returns
+        them. A re-sent state (the same stamp) gets the same wrench and ``fresh`` is False.
+        """
         s = self.settings
-        stamp = st.stamp_ns
-        implausible = self._implausible(st)
+        implausible = self._implausible(eta, nu)
         if implausible is not None:
             return self._reject("implausible_state", implausible)
         if self._last_stamp is not None:
-            if stamp == self._last_stamp and self._last is not None:
-                return StepOutput(self._last.wrench, None, 0.0)  # a re-sent state: same answer
+            if stamp == self._last_stamp and self._last_tau is not None:
+                self.fresh = False
+                return self._last_tau
             jump = stamp - self._last_stamp
             if jump <= 0 or jump > s.max_stamp_jump_s * 1e9:
                 if not self._resync(stamp):
@@ -193,7 +253,8 @@ class ControllerLoop:
                             "vehicle side?): following it", stamp, self._last_stamp)  # fmt: skip
                 self._last_stamp = None
                 self._t0_ns = stamp - round(self._t_rel * 1e9)  # scenario time goes on
-        self._rejected_run.clear()
+        if self._rejected_run:
+            self._rejected_run.clear()
         nominal = 1.0 / s.rate_hz
         if self._last_stamp is None:
             if self._t0_ns is None:
@@ -202,19 +263,36 @@ class ControllerLoop:
         else:
             dt = (stamp - self._last_stamp) / 1e9
             dt = min(max(dt, s.dt_min_factor * nominal), s.dt_max_factor * nominal)
-        t_rel = self._t_rel = (stamp - (self._t0_ns or 0)) / 1e9
-        while self._schedule and self._schedule[0].t <= t_rel + 1e-9:
-            self.eta_d = self._schedule.pop(0).eta_d
-            log.info("scheduled setpoint at t=%.3f s: %s", t_rel, np.round(self.eta_d, 4).tolist())
+        if self._schedule:
+            t_rel = self._t_rel = (stamp - (self._t0_ns or 0)) / 1e9
+            while self._schedule and self._schedule[0].t <= t_rel + 1e-9:
+                self._set_eta_d(self._schedule.pop(0).eta_d)
+                log.info("scheduled setpoint at t=%.3f s: %s", t_rel,
+                         np.round(self._pose_d, 4).tolist())  # fmt: skip
+        else:
+            self._t_rel = (stamp - (self._t0_ns or 0)) / 1e9
         if self.eta_d is None:
-            self.eta_d = st.eta.copy()
-            log.info("no setpoint: holding the current pose %s", np.round(st.eta, 4).tolist())
-        tau, self.estimates, diag = step(self.controller, self.estimates, st.eta, st.nu, self.eta_d, dt)
-        out = StepOutput(Wrench(stamp_ns=stamp, tau=tau), diag, dt)
+            hold = np.array(eta)
+            hold.setflags(write=False)
+            self._set_eta_d(hold)
+            log.info("no setpoint: holding the current pose %s", [round(v, 4) for v in eta])
+        tau, self._theta, self._tau_d, self._last_raw = step_values(
+            self.controller, self._theta, self._tau_d, eta, nu, self._pose_d, dt
+        )
+        self._estimates = None
         self._last_stamp = stamp
-        self._last = out
+        self._last_tau = tau
+        self.last_dt = dt
+        self.fresh = True
         self.steps += 1
-        return out
+        return tau
+
+    def diagnostics(self) -> Diagnostics:
+        """The named signals of the last new step (new arrays each call)."""
+        if self._last_raw is None:
+            msg = "no step yet: diagnostics exist after the first answered state"
+            raise RuntimeError(msg)
+        return diagnostics(self._last_raw)
 
     def _reject(self, reason: str, detail: str) -> None:
         """Count a rejected state and remember why (the service logs it)."""
@@ -236,10 +314,9 @@ class ControllerLoop:
             return True
         return False
 
-    def _implausible(self, st: VehicleState) -> str | None:
+    def _implausible(self, eta: list[float], nu: list[float]) -> str | None:
         s = self.settings
-        e, n = st.eta.tolist(), st.nu.tolist()
-        p, v, w = math.hypot(*e[:3]), math.hypot(*n[:3]), math.hypot(*n[3:])  # no overflow
+        p, v, w = math.hypot(*eta[:3]), math.hypot(*nu[:3]), math.hypot(*nu[3:])  # no overflow
         if p > s.max_position_m:
             return f"|p| = {p:.3g} m > {s.max_position_m:g} m"
         if v > s.max_speed:

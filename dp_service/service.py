@@ -19,7 +19,7 @@ from dp_service.controller import ControllerConfig
 from dp_service.loop import ControllerLoop, LoopSettings
 from interfaces.errors import EncodingError
 from interfaces.keys import Keys, Role
-from interfaces.messages import Setpoint, VehicleState
+from interfaces.messages import Setpoint, pack_wrench, unpack_state
 from interfaces.throttle import ThrottledLog
 
 __all__ = ["DpService", "DpServiceConfig"]
@@ -114,18 +114,19 @@ class DpService:
     def _on_state(self, sample: Any) -> None:
         t_start = time.perf_counter_ns()
         try:
-            st = VehicleState.from_bytes(bytes(sample.payload))
+            stamp, eta, nu = unpack_state(sample.payload.to_bytes())
         except EncodingError as e:
             with self._lock:
                 self.loop.rejects.add(e.reason)
                 self._reject_log.warning("rejected state: %s", e)
             return
         with self._lock:
-            out = self.loop.on_state(st)
-            if out is None:
-                self._reject_log.warning("rejected state: %s", self.loop.last_rejection)
+            loop = self.loop
+            tau = loop.answer(stamp, eta, nu)
+            if tau is None:
+                self._reject_log.warning("rejected state: %s", loop.last_rejection)
                 return
-            self._wrench_pub.put(out.wrench.to_bytes())
-            if out.diagnostics is not None and self.loop.steps % self.cfg.status_every == 0:
-                status = self.loop.status(st.stamp_ns, out.diagnostics, time.perf_counter_ns() - t_start)
+            self._wrench_pub.put(pack_wrench(stamp, tau))
+            if loop.fresh and loop.steps % self.cfg.status_every == 0:
+                status = loop.status(stamp, loop.diagnostics(), time.perf_counter_ns() - t_start)
                 self._status_pub.put(status.to_bytes())

@@ -217,11 +217,27 @@ def _port_free(port: int) -> bool:
     return True
 
 
+def warm_kernels() -> float:
+    """Compile, or load from their on-disk cache, the numba kernels of the controller and the
+    plant; returns the seconds it took (a few after an install or a change, then well under 1)."""
+    from dp_service import kernel as controller_kernel
+    from plant_service import kernel as plant_kernel
+
+    t0 = time.perf_counter()
+    controller_kernel.warm()
+    plant_kernel.warm()
+    return time.perf_counter() - t0
+
+
 def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunResult:
     """Launch, run and stop one scenario; raises RunFailed naming a service that died."""
     import zenoh
 
     opts = options or RunOptions()
+    # Once here rather than in each service at once (they would each compile the same code).
+    took = warm_kernels()
+    if took > 2.0:
+        log.info("compiled the numba kernels in %.1f s (once after an install or a change)", took)
     keys = Keys(opts.namespace)
     port = opts.port or free_tcp_port()
     if not _port_free(port):

@@ -35,6 +35,7 @@ __all__ = [
     "MAX_TRAILING_PADDING",
     "CdrReader",
     "CdrWriter",
+    "FixedLayout",
     "FlatCodec",
     "block_struct",
     "check_bools",
@@ -264,6 +265,84 @@ class FlatCodec:
 
     def _check_finite(self, values: tuple[float, ...]) -> None:
         check_finite(values, self.float_fields, self.type_name)
+
+    def fixed(
+        self, strings: tuple[bytes, ...], zeros: tuple[tuple[int, int], ...] = ()
+    ) -> FixedLayout:
+        """The layout of this message with these strings (UTF-8 with NUL, wire order); see
+        :class:`FixedLayout` for ``zeros``."""
+        return FixedLayout(self, strings, zeros)
+
+
+class FixedLayout:
+    """One :class:`FlatCodec` layout with known strings: a message as a single ``struct`` call.
+
+    The services' hot path: a state or wrench with the usual frame ids is packed or unpacked in
+    one call with no per-field work. :meth:`unpack` returns None for anything else (another
+    frame id, padding, a bad header, a bad stamp or a non-finite value), and the caller then
+    decodes with :meth:`FlatCodec.decode`, which accepts what is valid and names what is not.
+    """
+
+    __slots__ = ("_blob", "_end", "_pack", "_unpack", "_zeros", "size", "strings")
+
+    def __init__(self, codec: FlatCodec, strings: tuple[bytes, ...],
+                 zeros: tuple[tuple[int, int], ...] = ()) -> None:  # fmt: skip
+        """``zeros``: (first, count) runs of float64 fields that :meth:`pack` writes as zeros
+        and does not take (e.g. the covariances of an Odometry nobody estimated)."""
+        if len(strings) != len(codec.string_fields):
+            n = len(codec.string_fields)
+            msg = f"strings: expected {n} for {codec.type_name}, got {len(strings)}"
+            raise ValueError(msg)
+        args: list[object] = []
+        for raw in strings:
+            args += [len(raw), raw]
+        full = _flat_struct(tuple(map(len, strings)), 0)
+        blob = full.pack(ENCAPSULATION_HEADER, 0, 0, *args)[HEADER_SIZE + 8 :]
+        self.strings = strings
+        self._blob = blob  # string lengths, bytes, NULs and alignment zeros, as encoders write
+        self._end = HEADER_SIZE + 8 + len(blob)
+        n = codec._n_float64
+        pack_fmt, unpack_fmt, at = [f"<4siI{len(blob)}s"], [f"<iI{len(blob)}x"], 0
+        zero_slices = []
+        for first, count in sorted(zeros):
+            if first < at or count < 1 or first + count > n:
+                msg = f"zeros: expected disjoint runs inside the {n} float64 fields, got {zeros}"
+                raise ValueError(msg)
+            pack_fmt.append(f"{first - at}d{8 * count}x")
+            unpack_fmt.append(f"{first - at}d{8 * count}x")
+            start = self._end + (-(self._end - HEADER_SIZE) % 8) + 8 * first
+            zero_slices.append((start, start + 8 * count))
+            at = first + count
+        pack_fmt.append(f"{n - at}d")
+        unpack_fmt.append(f"{n - at}d")
+        self._pack = struct.Struct("".join(pack_fmt)).pack
+        st = struct.Struct("".join(unpack_fmt))
+        self._unpack = st.unpack_from
+        self._zeros = tuple((a, b, bytes(b - a)) for a, b in zero_slices)
+        self.size = HEADER_SIZE + st.size
+
+    def pack(self, stamp_ns: int, values: Sequence[float]) -> bytes:
+        """Payload bytes; ``stamp_ns`` already checked to be in 0..MAX_STAMP_NS and ``values``
+        finite (as :meth:`FlatCodec.encode`), without the fields of the ``zeros`` runs."""
+        sec, nanosec = divmod(stamp_ns, NS_PER_S)
+        return self._pack(ENCAPSULATION_HEADER, sec, nanosec, self._blob, *values)
+
+    def unpack(self, data: bytes) -> tuple[int, tuple[float, ...]] | None:
+        """(stamp_ns, float64 values but those of the ``zeros`` runs) of a payload in exactly
+        this layout, with a valid stamp, finite values and +0.0 in every ``zeros`` field; None
+        otherwise (decode it with :meth:`FlatCodec.decode`)."""
+        if (len(data) != self.size or data[:HEADER_SIZE] != ENCAPSULATION_HEADER
+                or data[HEADER_SIZE + 8 : self._end] != self._blob):  # fmt: skip
+            return None
+        for a, b, zero in self._zeros:
+            if data[a:b] != zero:
+                return None
+        fields = self._unpack(data, HEADER_SIZE)
+        sec, nanosec, values = fields[0], fields[1], fields[2:]
+        total = sum(values)
+        if sec < 0 or nanosec >= NS_PER_S or total - total != 0.0:
+            return None
+        return sec * NS_PER_S + nanosec, values
 
 
 def check_finite(values: Sequence[float], names: Sequence[str], type_name: str) -> None:

@@ -73,6 +73,10 @@ __all__ = [
     "VehicleState",
     "Wrench",
     "message_type",
+    "pack_state",
+    "pack_wrench",
+    "unpack_state",
+    "unpack_wrench",
 ]
 
 WORLD_FRAME: Final = "ned"
@@ -679,6 +683,64 @@ class Wrench(Message):
     def _decode(cls, data: bytes) -> Self:
         stamp_ns, (frame_id,), v = _WRENCH_CODEC.decode(data)
         return cls._trusted(stamp_ns, _array(v), frame_id)
+
+
+# --- the services' hot path: plain values in and out, no message object -------------------------
+
+_ODOMETRY_FIXED: Final = _ODOMETRY_CODEC.fixed((_raw(WORLD_FRAME), _raw(BODY_FRAME)),
+                                              zeros=((7, 36), (49, 36)))  # the covariances
+_WRENCH_FIXED: Final = _WRENCH_CODEC.fixed((_raw(BODY_FRAME),))
+
+
+def pack_state(stamp_ns: int, eta: Sequence[float], nu: Sequence[float]) -> bytes:
+    """``VehicleState(stamp_ns=stamp_ns, eta=eta, nu=nu).to_bytes()``, byte for byte, faster.
+
+    eta (7 floats, NED m and a unit quaternion scalar first) and nu (6 floats, body m/s, rad/s)
+    with the default frames and zero covariances. Anything the one-call path cannot take (a
+    quaternion needing normalisation, non-finite values, a bad stamp) goes through VehicleState,
+    which normalises or raises ValueError naming the field.
+    """
+    if type(stamp_ns) is int and 0 <= stamp_ns <= MAX_STAMP_NS and len(eta) == 7 and len(nu) == 6:
+        x, y, z, w, qx, qy, qz = eta
+        u, v, wz, p, q, r = nu
+        total = x + y + z + u + v + wz + p + q + r
+        if total - total == 0.0 and abs(w * w + qx * qx + qy * qy + qz * qz - 1.0) <= _UNIT_EPS:
+            return _ODOMETRY_FIXED.pack(stamp_ns, (x, y, z, qx, qy, qz, w, u, v, wz, p, q, r))
+    return VehicleState(stamp_ns=stamp_ns, eta=eta, nu=nu).to_bytes()
+
+
+def unpack_state(data: bytes) -> tuple[int, list[float], list[float]]:
+    """(stamp_ns, eta, nu) of an Odometry payload as plain floats, checked as
+    ``VehicleState.from_bytes`` checks it (the same EncodingError on a bad payload); the
+    covariances are checked but not returned. One ``struct`` call when the frames are the
+    default ones and the covariances zero (what plant-service sends)."""
+    fast = _ODOMETRY_FIXED.unpack(data)
+    if fast is None:
+        st = VehicleState.from_bytes(data)
+        return st.stamp_ns, st.eta.tolist(), st.nu.tolist()
+    stamp_ns, v = fast  # without the covariances (zero)
+    w, x, y, z = _wire_quaternion(v[3], v[4], v[5], v[6], VehicleState.ros_type,
+                                  "pose.pose.orientation")  # fmt: skip
+    return stamp_ns, [v[0], v[1], v[2], w, x, y, z], list(v[7:13])
+
+
+def pack_wrench(stamp_ns: int, tau: Sequence[float]) -> bytes:
+    """``Wrench(stamp_ns=stamp_ns, tau=tau).to_bytes()``, byte for byte, faster (ValueError
+    naming the field for a bad stamp or a non-finite tau)."""
+    if type(stamp_ns) is int and 0 <= stamp_ns <= MAX_STAMP_NS and len(tau) == 6:
+        total = sum(tau)
+        if total - total == 0.0:
+            return _WRENCH_FIXED.pack(stamp_ns, tau)
+    return Wrench(stamp_ns=stamp_ns, tau=tau).to_bytes()
+
+
+def unpack_wrench(data: bytes) -> tuple[int, tuple[float, ...]]:
+    """(stamp_ns, tau) of a WrenchStamped payload, checked as ``Wrench.from_bytes`` checks it."""
+    fast = _WRENCH_FIXED.unpack(data)
+    if fast is None:
+        w = Wrench.from_bytes(data)
+        return w.stamp_ns, tuple(w.tau.tolist())
+    return fast
 
 
 @dataclass(frozen=True, slots=True, eq=False, kw_only=True)

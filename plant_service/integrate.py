@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -16,6 +16,7 @@ import numpy.typing as npt
 from interfaces.arrays import Vec, as_vector
 from interfaces.quaternion import check_unit_quaternion
 from interfaces.vehicle import VehicleParams
+from plant_service import kernel
 from plant_service.model import STATE_SIZE, PlantModel, Q, plant_model
 
 __all__ = ["DEFAULT_STEP", "MAX_STEP", "PeriodStepper", "integrate", "rk4_step", "step_count"]
@@ -27,8 +28,6 @@ MAX_STEP = 0.005
 
 _REMAINDER_TOLERANCE = 1e-6
 """A remainder shorter than this fraction of h is folded into the last step, not stepped alone."""
-
-_Fast = Callable[[list[float], tuple[float, ...], tuple[float, ...]], list[float]]
 
 
 def rk4_step(f: Callable[[Vec, Vec], Vec], x: npt.ArrayLike, u: npt.ArrayLike, h: float) -> Vec:
@@ -118,10 +117,7 @@ def integrate(
         raise ValueError(msg)
     n, h_last = step_count(duration, hh)
     model = plant_model(params)
-    out = _integrate_unchecked(
-        model.derivative_unchecked, s0.tolist(), tuple(t.tolist()), tuple(c.tolist()), n, hh, h_last
-    )
-    return np.array(out)
+    return kernel.rk4_period(s0, np.array(t), np.array(c), model.kernel_constants, n, hh, h_last)
 
 
 class PeriodStepper:
@@ -131,7 +127,7 @@ class PeriodStepper:
     as ``integrate(x, tau, params, current, period, h=h)``, bit for bit.
     """
 
-    __slots__ = ("_c", "_f", "_h", "_h_last", "_n")
+    __slots__ = ("_K", "_c", "_h", "_h_last", "_n")
 
     def __init__(self, params: VehicleParams | PlantModel, current: npt.ArrayLike, period: float,
                  *, h: float = DEFAULT_STEP, h_max: float = MAX_STEP) -> None:  # fmt: skip
@@ -142,51 +138,17 @@ class PeriodStepper:
             raise ValueError(msg)
         self._n, self._h_last = step_count(period, hh)
         self._h = hh
-        self._c = tuple(c.tolist())
-        self._f = plant_model(params).derivative_unchecked
+        self._c = np.array(c)
+        self._K = plant_model(params).kernel_constants
+        kernel.warm()  # load the compiled kernel now, not in a service's first period
 
-    def advance(self, x: list[float], tau: tuple[float, ...]) -> list[float]:
-        """The state one period later. ``x`` (13 floats, |q| = 1) and ``tau`` (6 finite floats,
-        body frame N and N m) are trusted: the caller checked them (decoders do)."""
-        return _integrate_unchecked(self._f, x, tau, self._c, self._n, self._h, self._h_last)
-
-
-def _integrate_unchecked(
-    f: _Fast,
-    s: list[float],
-    tau: tuple[float, ...],
-    v_c_n: tuple[float, ...],
-    n: int,
-    h: float,
-    h_last: float,
-) -> list[float]:
-    """n RK4 steps on plain floats: n - 1 of h, then one of h_last. Returns a new list."""
-    if n == 0:
-        return list(s)
-    for _ in range(n - 1):
-        s = _rk4_plant_step(f, s, tau, v_c_n, h)
-    return _rk4_plant_step(f, s, tau, v_c_n, h_last)
-
-
-def _rk4_plant_step(
-    f: _Fast, s: list[float], tau: tuple[float, ...], v_c_n: tuple[float, ...], h: float
-) -> list[float]:
-    """One RK4 step of the 13-state plant on plain floats, then q /= |q|. Returns a new list."""
-    hh = 0.5 * h
-    k1 = f(s, tau, v_c_n)
-    k2 = f([a + hh * b for a, b in zip(s, k1, strict=True)], tau, v_c_n)
-    k3 = f([a + hh * b for a, b in zip(s, k2, strict=True)], tau, v_c_n)
-    k4 = f([a + h * b for a, b in zip(s, k3, strict=True)], tau, v_c_n)
-    h6 = h / 6.0
-    out = [
-        a + h6 * (b1 + 2.0 * (b2 + b3) + b4)
-        for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4, strict=True)
-    ]
-    # RK4 keeps |q| = 1 only to O(h^5) per step; project back onto the unit sphere.
-    eta, e1, e2, e3 = out[3], out[4], out[5], out[6]
-    inv = 1.0 / math.sqrt(eta * eta + e1 * e1 + e2 * e2 + e3 * e3)
-    out[3], out[4], out[5], out[6] = eta * inv, e1 * inv, e2 * inv, e3 * inv
-    return out
+    def advance(self, x: Sequence[float], tau: Sequence[float]) -> list[float]:
+        """The state one period later as 13 new floats. ``x`` (13 floats, |q| = 1) and ``tau``
+        (6 finite floats, body frame N and N m) are trusted: the caller checked them (decoders
+        do)."""
+        out: list[float] = kernel.rk4_period(np.array(x), np.array(tau), self._c, self._K,
+                                             self._n, self._h, self._h_last).tolist()  # fmt: skip
+        return out
 
 
 def _positive(value: float, name: str) -> float:

@@ -45,6 +45,7 @@ from interfaces.arrays import Mat6, Vec, Vec3, Vec6, as_vector
 from interfaces.kinetics import coriolis_matrix
 from interfaces.quaternion import check_unit_quaternion, quat_multiply, rotation_matrix
 from interfaces.vehicle import VehicleParams
+from plant_service import kernel
 
 __all__ = [
     "NU",
@@ -74,30 +75,6 @@ Q = slice(3, 7)
 NU = slice(7, 13)
 """x[NU]: body-frame velocity [u, v, w, p, q, r], m/s and rad/s."""
 
-_Row3 = tuple[float, float, float]
-_Row6 = tuple[float, float, float, float, float, float]
-_Mat6T = tuple[_Row6, _Row6, _Row6, _Row6, _Row6, _Row6]
-_Mat63T = tuple[_Row3, _Row3, _Row3, _Row3, _Row3, _Row3]
-# M_rb, M_a, M_a[:, :3], M^-1, D_lin, D_quad, W - B, W r_g - B r_b
-_Consts = tuple[_Mat6T, _Mat6T, _Mat63T, _Mat6T, _Row6, _Row6, float, _Row3]
-
-
-def _rows(A: npt.NDArray[np.float64]) -> _Mat6T:
-    return tuple(tuple(float(a) for a in row) for row in A)  # type: ignore[return-value]
-
-
-def _floats3(v: npt.NDArray[np.float64]) -> _Row3:
-    return (float(v[0]), float(v[1]), float(v[2]))
-
-
-def _rows3(A: npt.NDArray[np.float64]) -> _Mat63T:
-    return tuple(_floats3(row[:3]) for row in A)  # type: ignore[return-value]
-
-
-def _floats6(v: npt.NDArray[np.float64]) -> _Row6:
-    return (float(v[0]), float(v[1]), float(v[2]), float(v[3]), float(v[4]), float(v[5]))
-
-
 @dataclass(frozen=True, slots=True, eq=False)
 class PlantModel:
     """The constant part of the model, computed once from a VehicleParams.
@@ -108,12 +85,14 @@ class PlantModel:
         params: the vehicle.
         M: M = M_rb + M_a, 6x6, symmetrised (kg, kg m, kg m^2).
         M_inv: M^-1, 6x6.
+        kernel_constants: M_rb, M_a, M^-1, D_lin, D_quad, W - B, W r_g - B r_b flattened
+            for ``plant_service.kernel`` (read-only).
     """
 
     params: VehicleParams
     M: Mat6 = field(init=False, repr=False)
     M_inv: Mat6 = field(init=False, repr=False)
-    _k: _Consts = field(init=False, repr=False)
+    kernel_constants: Vec = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         p = self.params
@@ -129,24 +108,19 @@ class PlantModel:
             a.setflags(write=False)
         object.__setattr__(self, "M", M)
         object.__setattr__(self, "M_inv", M_inv)
-        # Plain floats for the hot path: numpy's per-call overhead dominates 3- and 6-vectors.
-        rg_W_minus_rb_B = p.W * p.r_g - p.B * p.r_b
-        k: _Consts = (
-            _rows(M_rb),
-            _rows(M_a),
-            _rows3(M_a),
-            _rows(M_inv),
-            _floats6(p.D_lin),
-            _floats6(p.D_quad),
-            float(p.W - p.B),
-            _floats3(rg_W_minus_rb_B),
-        )
-        object.__setattr__(self, "_k", k)
+        # The compiled kernel's constants (plant_service.kernel: its layout).
+        K = np.concatenate([M_rb.ravel(), M_a.ravel(), M_inv.ravel(), p.D_lin, p.D_quad,
+                            [p.W - p.B], p.W * p.r_g - p.B * p.r_b]).astype(np.float64)  # fmt: skip
+        if K.shape != (kernel.K_SIZE,):
+            msg = f"kernel constants: expected {kernel.K_SIZE} values, got {K.shape}"
+            raise AssertionError(msg)
+        K.setflags(write=False)
+        object.__setattr__(self, "kernel_constants", K)
 
     def derivative_unchecked(
         self, s: list[float], tau: tuple[float, ...], v_c_n: tuple[float, ...]
     ) -> list[float]:
-        """x_dot on plain floats, unchecked: the hot path of the integrator (as ``derivative``).
+        """x_dot on plain floats, unchecked (as ``derivative``; the compiled kernel).
 
         Args:
             s: the 13 state values [p_n, q, nu] (q need not be exactly unit).
@@ -156,83 +130,11 @@ class PlantModel:
         Returns:
             A new list of 13 floats, x_dot.
         """
-        M_rb, M_a, M_a3, M_inv, D_lin, D_quad, W_minus_B, rgb = self._k
-        _, _, _, eta, e1, e2, e3, u, v, w, p, q, r = s
-        # R(q) = I + 2 eta S(eps) + 2 S(eps)^2 (Fossen 2021, Eq. 2.72 as in interfaces.quaternion).
-        e11, e22, e33 = e1 * e1, e2 * e2, e3 * e3
-        e12, e13, e23 = e1 * e2, e1 * e3, e2 * e3
-        n1, n2, n3 = eta * e1, eta * e2, eta * e3
-        R00, R01, R02 = 1.0 - 2.0 * (e22 + e33), 2.0 * (e12 - n3), 2.0 * (e13 + n2)
-        R10, R11, R12 = 2.0 * (e12 + n3), 1.0 - 2.0 * (e11 + e33), 2.0 * (e23 - n1)
-        R20, R21, R22 = 2.0 * (e13 - n2), 2.0 * (e23 + n1), 1.0 - 2.0 * (e11 + e22)
-        # v_c^b = R^T v_c^n; nu_r = nu - [v_c^b; 0]; nu_c_dot = [-omega x v_c^b; 0] (Ch. 10)
-        cn, ce, cd = v_c_n
-        cx = R00 * cn + R10 * ce + R20 * cd
-        cy = R01 * cn + R11 * ce + R21 * cd
-        cz = R02 * cn + R12 * ce + R22 * cd
-        ur, vr, wr = u - cx, v - cy, w - cz
-        dcx, dcy, dcz = cy * r - cz * q, cz * p - cx * r, cx * q - cy * p
-        # C_rb(nu) nu = [omega x a; v x a + omega x b], [a; b] = M_rb nu (Thm 3.2).
-        a0, a1, a2, b0, b1, b2 = [
-            m0 * u + m1 * v + m2 * w + m3 * p + m4 * q + m5 * r
-            for (m0, m1, m2, m3, m4, m5) in M_rb
-        ]
-        f0 = q * a2 - r * a1
-        f1 = r * a0 - p * a2
-        f2 = p * a1 - q * a0
-        f3 = v * a2 - w * a1 + q * b2 - r * b1
-        f4 = w * a0 - u * a2 + r * b0 - p * b2
-        f5 = u * a1 - v * a0 + p * b1 - q * b0
-        # C_a(nu_r) nu_r, the same with [a; b] = M_a nu_r (omega_r = omega).
-        a0, a1, a2, b0, b1, b2 = [
-            m0 * ur + m1 * vr + m2 * wr + m3 * p + m4 * q + m5 * r
-            for (m0, m1, m2, m3, m4, m5) in M_a
-        ]
-        f0 += q * a2 - r * a1
-        f1 += r * a0 - p * a2
-        f2 += p * a1 - q * a0
-        f3 += vr * a2 - wr * a1 + q * b2 - r * b1
-        f4 += wr * a0 - ur * a2 + r * b0 - p * b2
-        f5 += ur * a1 - vr * a0 + p * b1 - q * b0
-        # D(nu_r) nu_r = (D_lin + D_quad |nu_r|) nu_r, diagonal.
-        dl0, dl1, dl2, dl3, dl4, dl5 = D_lin
-        dq0, dq1, dq2, dq3, dq4, dq5 = D_quad
-        f0 += (dl0 + dq0 * abs(ur)) * ur
-        f1 += (dl1 + dq1 * abs(vr)) * vr
-        f2 += (dl2 + dq2 * abs(wr)) * wr
-        f3 += (dl3 + dq3 * abs(p)) * p
-        f4 += (dl4 + dq4 * abs(q)) * q
-        f5 += (dl5 + dq5 * abs(r)) * r
-        # g(q) = -[(W - B) k; (W r_g - B r_b) x k], k = R^T e_3 = third row of R (Eq. 4.6).
-        gx, gy, gz = rgb
-        f0 -= W_minus_B * R20
-        f1 -= W_minus_B * R21
-        f2 -= W_minus_B * R22
-        f3 -= gy * R22 - gz * R21
-        f4 -= gz * R20 - gx * R22
-        f5 -= gx * R21 - gy * R20
-        # M nu_dot = tau - (C_rb nu + C_a nu_r + D nu_r + g) + M_a nu_c_dot.
-        t0, t1, t2, t3, t4, t5 = tau
-        h0, h1, h2, h3, h4, h5 = [m0 * dcx + m1 * dcy + m2 * dcz for (m0, m1, m2) in M_a3]
-        g0 = t0 - f0 + h0
-        g1 = t1 - f1 + h1
-        g2 = t2 - f2 + h2
-        g3 = t3 - f3 + h3
-        g4 = t4 - f4 + h4
-        g5 = t5 - f5 + h5
-        return [
-            R00 * u + R01 * v + R02 * w,
-            R10 * u + R11 * v + R12 * w,
-            R20 * u + R21 * v + R22 * w,
-            -0.5 * (e1 * p + e2 * q + e3 * r),
-            0.5 * (eta * p + e2 * r - e3 * q),
-            0.5 * (eta * q - e1 * r + e3 * p),
-            0.5 * (eta * r + e1 * q - e2 * p),
-            *[
-                m0 * g0 + m1 * g1 + m2 * g2 + m3 * g3 + m4 * g4 + m5 * g5
-                for (m0, m1, m2, m3, m4, m5) in M_inv
-            ],
-        ]
+        out: list[float] = kernel.derivative(
+            np.array(s, dtype=np.float64), np.array(tau, dtype=np.float64),
+            np.array(v_c_n, dtype=np.float64), self.kernel_constants,
+        ).tolist()  # fmt: skip
+        return out
 
 
 class _ByIdentity:

@@ -24,7 +24,7 @@ from interfaces.arrays import Vec
 from interfaces.clock import Clock, MonotonicClock
 from interfaces.errors import EncodingError
 from interfaces.keys import Keys, Role
-from interfaces.messages import RejectCounter, VehicleState, Wrench
+from interfaces.messages import RejectCounter, pack_state, pack_wrench, unpack_wrench
 from interfaces.scenario import Mode
 from interfaces.throttle import ThrottledLog
 from interfaces.vehicle import VehicleParams
@@ -37,6 +37,8 @@ log = logging.getLogger("plant-service")
 _MAX_BEHIND = 5
 """Realtime: more periods than this behind schedule (the process was stopped or starved) and the
 schedule moves on instead of integrating the missed periods in a burst."""
+_POLL_S = 0.05
+"""Lockstep: how often the main thread looks at the loop (re-send, stop), s."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,7 +121,7 @@ class PlantService:
         self.stats = PlantStats()
         self.rejects = RejectCounter()
         self._reject_log = ThrottledLog(log)
-        self._cond = threading.Condition()
+        self._lock = threading.Lock()
         self._stepper = PeriodStepper(config.vehicle, config.current, config.period_ns / 1e9,
                                       h=config.plant_step)  # fmt: skip
         self._tau_min = config.vehicle.tau_min.tolist()
@@ -128,7 +130,7 @@ class PlantService:
         self._k = 0
         self._lockstep = config.mode is Mode.LOCKSTEP
         self._done = threading.Event()
-        self._wrench: Wrench | None = None
+        self._wrench: tuple[int, tuple[float, ...]] | None = None  # (stamp_ns, tau) last received
         self._wrench_rx_ns = 0
         self._pub_ns: dict[int, int] = {}  # state stamp -> publish time, for latency
         self._controller_alive = threading.Event()
@@ -146,21 +148,21 @@ class PlantService:
     @property
     def state(self) -> Vec:
         """The current state x = [p_n, q, nu] (13,)."""
-        with self._cond:
+        with self._lock:
             return np.array(self._x)
 
     # --- Zenoh callbacks (Zenoh's threads) -------------------------------------------------
     def _on_wrench(self, sample: Any) -> None:
         rx = self.clock.now_ns()
         try:
-            w = Wrench.from_bytes(bytes(sample.payload))
+            stamp, tau = w = unpack_wrench(sample.payload.to_bytes())
         except EncodingError as e:
-            with self._cond:
+            with self._lock:
                 self.rejects.add(e.reason)
                 self._reject_log.warning("rejected wrench: %s", e)
             return
-        with self._cond:
-            pub = self._pub_ns.pop(w.stamp_ns, None)
+        with self._lock:
+            pub = self._pub_ns.pop(stamp, None)
             if pub is None:
                 self.stats.stale_wrenches += 1
                 return
@@ -169,8 +171,7 @@ class PlantService:
             self.stats.wrenches += 1
             self.stats.latencies_ns.append(rx - pub)
             if self._lockstep and not self._done.is_set():
-                self._lockstep_step(w)
-            self._cond.notify_all()
+                self._lockstep_step(stamp, tau)
 
     def _on_controller(self, sample: Any) -> None:
         import zenoh
@@ -185,31 +186,32 @@ class PlantService:
     # --- the loop ----------------------------------------------------------------------------
     def _publish(self, stamp_ns: int) -> None:
         """Publish the current state with ``stamp_ns``; caller holds the lock."""
-        msg = VehicleState(stamp_ns=stamp_ns, eta=self._x[:7], nu=self._x[7:])
+        x = self._x
+        payload = pack_state(stamp_ns, x[:7], x[7:])
         self._pub_ns[stamp_ns] = self.clock.now_ns()
         if len(self._pub_ns) > 64:  # answers that never came: forget the oldest
             for s in sorted(self._pub_ns)[:-64]:
                 del self._pub_ns[s]
-        self._pub.put(msg.to_bytes())
+        self._pub.put(payload)
         self.stats.steps = self._k + 1
 
-    def _apply(self, tau: Vec) -> tuple[float, ...]:
+    def _apply(self, tau: tuple[float, ...]) -> tuple[float, ...]:
         """What the thrusters can give of ``tau``: each axis clipped to the vehicle's limits."""
-        return tuple(min(max(t, lo), hi) for t, lo, hi in zip(tau.tolist(), self._tau_min,
-                                                              self._tau_max, strict=True))  # fmt: skip
+        return tuple([min(max(t, lo), hi) for t, lo, hi in zip(tau, self._tau_min, self._tau_max,
+                                                               strict=True)])  # fmt: skip
 
     def _advance(self, stamp: int, tau: tuple[float, ...], *, publish: bool = True) -> None:
         """Apply ``tau`` over one period from the state stamped ``stamp``; caller holds the lock."""
         if publish:
-            self._applied_pub.put(Wrench(stamp_ns=stamp, tau=tau).to_bytes())
+            self._applied_pub.put(pack_wrench(stamp, tau))
         self._x = self._stepper.advance(self._x, tau)
         self._k += 1
 
-    def _lockstep_step(self, w: Wrench) -> None:
+    def _lockstep_step(self, stamp: int, command: tuple[float, ...]) -> None:
         # In lockstep the applied wrench is published only when it differs from the command
         # (clipped): the rest is implied, and a message per step would cost a tenth of the loop.
-        tau = self._apply(w.tau)
-        self._advance(w.stamp_ns, tau, publish=tau != tuple(w.tau.tolist()))
+        tau = self._apply(command)
+        self._advance(stamp, tau, publish=tau != command)
         self._publish(self._k * self.cfg.period_ns)
         if self.cfg.steps is not None and self._k >= self.cfg.steps:
             self._done.set()
@@ -232,16 +234,27 @@ class PlantService:
         return 0
 
     def _run_lockstep(self, stop: threading.Event) -> None:
-        """Publish state 0; the wrench callback does the rest. Re-send a state nobody answered."""
+        """Publish state 0; the wrench callback does the rest. Re-send a state nobody answered.
+
+        This thread only polls (every ``_POLL_S``): waking it on every step would cost the
+        callback thread a context switch and the GIL each time.
+        """
         cfg = self.cfg
-        with self._cond:
+        with self._lock:
             self._publish(0)
             if cfg.steps == 0:
                 return
-        while not stop.is_set() and not self._done.is_set():
-            with self._cond:
-                k = self._k
-                if self._cond.wait(cfg.resend_after) or self._k != k or self._done.is_set():
+        k, quiet = self._k, 0.0
+        while not self._done.wait(_POLL_S) and not stop.is_set():
+            if self._k != k:
+                k, quiet = self._k, 0.0
+                continue
+            quiet += _POLL_S
+            if quiet < cfg.resend_after:
+                continue
+            quiet = 0.0
+            with self._lock:
+                if self._k != k or self._done.is_set():
                     continue
                 self.stats.resends += 1
                 if not self._controller_alive.is_set():
@@ -257,7 +270,7 @@ class PlantService:
         zeroed = False
         while not stop.is_set():
             stamp = self.clock.now_ns()
-            with self._cond:
+            with self._lock:
                 self._publish(stamp)
             if cfg.steps is not None and self._k >= cfg.steps:
                 return
@@ -270,9 +283,9 @@ class PlantService:
                             behind * period / 1e6)  # fmt: skip
                 self.stats.overruns += 1
                 start += behind * period
-            with self._cond:
+            with self._lock:
                 w, rx = self._wrench, self._wrench_rx_ns
-                if w is None or w.stamp_ns < stamp:
+                if w is None or w[0] < stamp:
                     self.stats.late_periods += 1
                 fresh = w is not None and now - rx <= timeout_ns
                 if not fresh:
@@ -283,7 +296,7 @@ class PlantService:
                 elif zeroed:
                     log.info("wrench stream back: thrust resumed")
                     zeroed = False
-                self._advance(stamp, self._apply(w.tau) if (fresh and w is not None) else zero)
+                self._advance(stamp, self._apply(w[1]) if (fresh and w is not None) else zero)
 
     def write_summary(self, path: str | Path) -> None:
         """Write the run's figures as JSON (hil run reads it)."""

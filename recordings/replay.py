@@ -296,9 +296,9 @@ def replay(
     loop = ControllerLoop(setup.controller, setup.settings)
     stamps: list[int] = []
     rows: list[int] = []
-    taus: list[npt.NDArray[np.float64]] = []
+    taus: list[list[float]] = []
     unmatched = n_states = n_setpoints = n_resets = 0
-    on_state = loop.on_state
+    answer = loop.answer
     rejects = loop.rejects
     get = recorded.get
     gc_was_enabled = gc.isenabled()
@@ -311,16 +311,17 @@ def replay(
                 if isinstance(st, EncodingError):
                     rejects.add(st.reason)  # as dp-service counts a payload it cannot decode
                     continue
-                out = on_state(st)
-                if out is None or out.diagnostics is None:
+                stamp = st.stamp_ns
+                tau = answer(stamp, st.eta.tolist(), st.nu.tolist())
+                if tau is None or not loop.fresh:
                     continue  # rejected, or a re-sent state answered with the same wrench
-                match = get(st.stamp_ns)
+                match = get(stamp)
                 if match is None:
                     unmatched += 1
                     continue
-                stamps.append(st.stamp_ns)
+                stamps.append(stamp)
                 rows.append(match)
-                taus.append(out.wrench.tau)
+                taus.append(tau)
             elif kind == _SETPOINT:
                 n_setpoints += 1
                 try:

@@ -19,6 +19,15 @@ from interfaces.keys import Keys
 from interfaces.session import SessionSettings, free_tcp_port, zenoh_config
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _compiled_kernels() -> None:
+    """Compile the numba kernels once, before any test starts a service that needs them (on a
+    fresh clone each service would otherwise compile them itself while a test waits)."""
+    from hil.run import warm_kernels
+
+    warm_kernels()
+
+
 @pytest.fixture
 def net() -> Net:
     return Net(port=free_tcp_port(), keys=Keys(f"test/{uuid.uuid4().hex[:10]}"))

@@ -27,8 +27,10 @@ from dp_service.controller import (
     error_jacobian,
     error_jacobian_dot,
     error_quaternion,
+    diagnostics,
     regressor,
     step,
+    step_values,
 )
 from interfaces.kinetics import coriolis_matrix
 from interfaces.quaternion import (
@@ -727,3 +729,26 @@ def test_estimates_of_the_wrong_type_raise(shipped: ControllerConfig) -> None:
     with pytest.raises(TypeError, match=r"^estimates: expected an Estimates, got tuple"):
         step(shipped, (np.zeros(12), np.zeros(6)), **GOOD)  # type: ignore[arg-type]
 
+
+
+@pytest.mark.parametrize("guards", ["shipped", "bare", "all"])
+def test_step_values_is_step_bit_for_bit_and_leaves_its_lists_alone(
+    shipped: ControllerConfig, guards: str
+) -> None:
+    vehicle = load_vehicle("bluerov2_heavy")
+    cfg = {"shipped": shipped, "bare": bare_config(vehicle),
+           "all": bare_config(vehicle, tau_min=-30.0, tau_max=30.0, freeze_on_saturation=True,
+                              theta_min=0.0, theta_max=150.0, tau_d_max=10.0)}[guards]  # fmt: skip
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        eta, nu, eta_d, th, td = random_case(rng, max_angle_deg=179.9)
+        args = [th.tolist(), td.tolist(), eta.tolist(), nu.tolist(), eta_d.tolist()]
+        before = [list(a) for a in args]
+        tau, th_new, td_new, raw = step_values(cfg, *args, 0.01)
+        assert args == before
+        ref_tau, ref_est, ref_diag = step(cfg, Estimates(th, td), eta, nu, eta_d, 0.01)
+        assert tau == ref_tau.tolist()
+        assert th_new == ref_est.theta_hat.tolist() and td_new == ref_est.tau_d_hat.tolist()
+        diag = diagnostics(raw)
+        for name in Diagnostics.__slots__:
+            assert np.array_equal(getattr(diag, name), getattr(ref_diag, name)), name

@@ -1,0 +1,247 @@
+"""The control law's hot path compiled with numba: one step of the seed's law on float64 arrays.
+
+The equations and their order of operations are those of ``dp_service.controller`` (its module
+docstring derives every line: seed steps 1-2, Fossen 2021 Eq. 2.57, 2.72 and Thm 3.2), so the
+results are the same bit for bit as the interpreted float code they replace (numba keeps IEEE
+semantics unless fastmath is asked for, and it is not). ``controller._law`` packs the inputs,
+calls ``law`` and names the outputs; nothing else should call it.
+
+Why compiled: the law is some 600 flops, ~11 us as interpreted Python and ~20 us when it runs
+cold on a Zenoh callback thread, a large share of a 1 kHz separate-process loop; compiled it is
+well under a microsecond plus the call. Cached on disk (``cache=True``): only the first process
+after a change compiles it; ``warm()`` does that ahead of time.
+
+Layouts (``ControllerConfig.kernel_parameters`` builds P and off):
+- P: M_diag (6) | K1 (6) | K2 (6) | Gamma_theta (12) | Gamma_d (6) | tau_min (6) | tau_max (6)
+  | theta_min (12) | theta_max (12) | tau_d_max (6) | eta_e_min | flags: tau limits, estimate
+  box, tau_d bound, freeze (1.0 = on) | the off-diagonal nonzeros M_ij in ``off``'s order.
+- off: (n, 2) int64 (i, j) of M's off-diagonal nonzeros.
+- x: Theta_hat (12) | tau_d_hat (6) | eta (7, unit q) | nu (6) | eta_d (7, unit q).
+- returned: tau (6) | tau_unsaturated (6) | Theta_hat+ (12) | tau_d_hat+ (6) | z1 (6) | z2 (6)
+  | alpha (6) | alpha_dot (6) | V1 | V2 | eta_e | saturated (6) | projected | frozen (6) |
+  singular, flags as 0.0 / 1.0.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+__all__ = ["OUT", "P_SIZE", "law", "warm"]
+
+_MD, _K1, _K2, _GT, _GD, _TMIN, _TMAX, _THMIN, _THMAX, _TDMAX, _ETA_MIN = (
+    0, 6, 12, 18, 30, 36, 42, 48, 60, 72, 78)  # fmt: skip
+_F_TAU, _F_BOX, _F_TD, _F_FREEZE, _OFF = 79, 80, 81, 82, 83
+P_SIZE = _OFF
+"""Length of P without the off-diagonal entries."""
+
+OUT = {"tau": slice(0, 6), "tau_u": slice(6, 12), "theta": slice(12, 24), "tau_d": slice(24, 30),
+       "z1": slice(30, 36), "z2": slice(36, 42), "alpha": slice(42, 48),
+       "alpha_dot": slice(48, 54), "V1": 54, "V2": 55, "eta_e": 56, "saturated": slice(57, 63),
+       "projected": 63, "frozen": slice(64, 70), "singular": 70}  # fmt: skip
+"""Where each output is in the returned array."""
+_N_OUT = 71
+
+_F64 = npt.NDArray[np.float64]
+_I64 = npt.NDArray[np.int64]
+
+
+@njit(cache=True)
+def law(P: _F64, off: _I64, X: _F64, h: float) -> _F64:  # pragma: no cover - compiled
+    """One step of the law (layouts in the module docstring). A new array."""
+    o = np.empty(_N_OUT)
+    x, y, z, qw, qx, qy, qz = X[18], X[19], X[20], X[21], X[22], X[23], X[24]
+    u, v, w, p, q, r = X[25], X[26], X[27], X[28], X[29], X[30]
+    xd, yd, zd, dw, dx, dy, dz = X[31], X[32], X[33], X[34], X[35], X[36], X[37]
+
+    # dq = q_d* x q (Fossen 2021 Eq. 2.57), normalised, eta_e >= 0 (at eta_e = 0 exactly, the
+    # first nonzero eps_e is made positive).
+    ew = dw * qw + dx * qx + dy * qy + dz * qz
+    ex = dw * qx - dx * qw - dy * qz + dz * qy
+    ey = dw * qy + dx * qz - dy * qw - dz * qx
+    ez = dw * qz - dx * qy + dy * qx - dz * qw
+    sign = 1.0
+    if ew < 0.0:
+        sign = -1.0
+    elif ew == 0.0:
+        if ex != 0.0:
+            sign = 1.0 if ex > 0.0 else -1.0
+        elif ey != 0.0:
+            sign = 1.0 if ey > 0.0 else -1.0
+        elif ez != 0.0:
+            sign = 1.0 if ez > 0.0 else -1.0
+    s = sign * math.sqrt(ew * ew + ex * ex + ey * ey + ez * ez)
+    ew, ex, ey, ez = ew / s + 0.0, ex / s, ey / s, ez / s
+
+    # R(q), body to NED (Fossen 2021 Eq. 2.72).
+    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+    r01 = 2.0 * (qx * qy - qz * qw)
+    r02 = 2.0 * (qx * qz + qy * qw)
+    r10 = 2.0 * (qx * qy + qz * qw)
+    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+    r12 = 2.0 * (qy * qz - qx * qw)
+    r20 = 2.0 * (qx * qz - qy * qw)
+    r21 = 2.0 * (qy * qz + qx * qw)
+    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+
+    # z1 = [p - p_d; 2 eps_e] (seed, step 1).
+    z1_0, z1_1, z1_2 = x - xd, y - yd, z - zd
+    z1_3, z1_4, z1_5 = 2.0 * ex, 2.0 * ey, 2.0 * ez
+    k0, k1, k2, k3, k4, k5 = P[_K1], P[_K1 + 1], P[_K1 + 2], P[_K1 + 3], P[_K1 + 4], P[_K1 + 5]
+
+    # T_b^-1 x = c (aa x + e (e.x) - a (e x x)), a = max(eta_e, eta_e_min) (controller docstring).
+    eta_e_min = P[_ETA_MIN]
+    singular = ew < eta_e_min
+    a = eta_e_min if singular else ew
+    aa = a * a
+    c = 1.0 / (a * (aa + ex * ex + ey * ey + ez * ez))
+
+    # g = J_e^-1 K1 z1 = -alpha (seed, virtual control), R^-1 = R^T.
+    x0, x1, x2 = k0 * z1_0, k1 * z1_1, k2 * z1_2
+    gv0 = r00 * x0 + r10 * x1 + r20 * x2
+    gv1 = r01 * x0 + r11 * x1 + r21 * x2
+    gv2 = r02 * x0 + r12 * x1 + r22 * x2
+    x0, x1, x2 = k3 * z1_3, k4 * z1_4, k5 * z1_5
+    d = ex * x0 + ey * x1 + ez * x2
+    gw0 = c * (aa * x0 + ex * d - a * (ey * x2 - ez * x1))
+    gw1 = c * (aa * x1 + ey * d - a * (ez * x0 - ex * x2))
+    gw2 = c * (aa * x2 + ez * d - a * (ex * x1 - ey * x0))
+
+    # T_e omega and eps_e^T omega.
+    tw0 = ew * p + ey * r - ez * q
+    tw1 = ew * q + ez * p - ex * r
+    tw2 = ew * r + ex * q - ey * p
+    e_omega = ex * p + ey * q + ez * r
+
+    # alpha_dot = J^-1 Jdot_e g - J^-1 K1 J_e nu (seed), block by block.
+    x0 = 0.5 * ((tw1 * gw2 - tw2 * gw1) - e_omega * gw0) - k3 * tw0
+    x1 = 0.5 * ((tw2 * gw0 - tw0 * gw2) - e_omega * gw1) - k4 * tw1
+    x2 = 0.5 * ((tw0 * gw1 - tw1 * gw0) - e_omega * gw2) - k5 * tw2
+    d = ex * x0 + ey * x1 + ez * x2
+    ad3 = c * (aa * x0 + ex * d - a * (ey * x2 - ez * x1))
+    ad4 = c * (aa * x1 + ey * d - a * (ez * x0 - ex * x2))
+    ad5 = c * (aa * x2 + ez * d - a * (ex * x1 - ey * x0))
+    x0 = k0 * (r00 * u + r01 * v + r02 * w)
+    x1 = k1 * (r10 * u + r11 * v + r12 * w)
+    x2 = k2 * (r20 * u + r21 * v + r22 * w)
+    ad0 = (q * gv2 - r * gv1) - (r00 * x0 + r10 * x1 + r20 * x2)
+    ad1 = (r * gv0 - p * gv2) - (r01 * x0 + r11 * x1 + r21 * x2)
+    ad2 = (p * gv1 - q * gv0) - (r02 * x0 + r12 * x1 + r22 * x2)
+
+    # z2 = nu - alpha (seed, step 2).
+    z2 = np.empty(6)
+    z2[0], z2[1], z2[2] = u + gv0, v + gv1, w + gv2
+    z2[3], z2[4], z2[5] = p + gw0, q + gw1, r + gw2
+    alpha_dot = np.empty(6)
+    alpha_dot[0], alpha_dot[1], alpha_dot[2] = ad0, ad1, ad2
+    alpha_dot[3], alpha_dot[4], alpha_dot[5] = ad3, ad4, ad5
+    vel = X[25:31]
+
+    # M alpha_dot, M nu, M z2: the diagonal, then the off-diagonal nonzeros in order.
+    M_ad = np.empty(6)
+    M_nu = np.empty(6)
+    M_z2 = np.empty(6)
+    for i in range(6):
+        m = P[_MD + i]
+        M_ad[i] = m * alpha_dot[i]
+        M_nu[i] = m * vel[i]
+        M_z2[i] = m * z2[i]
+    for k in range(off.shape[0]):
+        i, j = off[k, 0], off[k, 1]
+        m = P[_OFF + k]
+        M_ad[i] += m * alpha_dot[j]
+        M_nu[i] += m * vel[j]
+        M_z2[i] += m * z2[j]
+    a0, a1, a2, b0, b1, b2 = M_nu[0], M_nu[1], M_nu[2], M_nu[3], M_nu[4], M_nu[5]
+    V2 = 0.5 * (z2[0] * M_z2[0] + z2[1] * M_z2[1] + z2[2] * M_z2[2]
+                + z2[3] * M_z2[3] + z2[4] * M_z2[4] + z2[5] * M_z2[5])  # fmt: skip
+
+    # tau = -J_e^T z1 - K2 z2 + M alpha_dot + C(nu) nu - Y(nu) Theta_hat - tau_d_hat (seed).
+    th = X[0:12]
+    t0, t1, t2, t3, t4, t5 = X[12], X[13], X[14], X[15], X[16], X[17]
+    c0, c1, c2, c3, c4, c5 = P[_K2], P[_K2 + 1], P[_K2 + 2], P[_K2 + 3], P[_K2 + 4], P[_K2 + 5]
+    tau_u = o[6:12]
+    tau_u[0] = (-(r00 * z1_0 + r10 * z1_1 + r20 * z1_2) - c0 * z2[0] + M_ad[0] + (q * a2 - r * a1)
+                + (th[0] + th[1] * abs(u)) * u - t0)  # fmt: skip
+    tau_u[1] = (-(r01 * z1_0 + r11 * z1_1 + r21 * z1_2) - c1 * z2[1] + M_ad[1] + (r * a0 - p * a2)
+                + (th[2] + th[3] * abs(v)) * v - t1)  # fmt: skip
+    tau_u[2] = (-(r02 * z1_0 + r12 * z1_1 + r22 * z1_2) - c2 * z2[2] + M_ad[2] + (p * a1 - q * a0)
+                + (th[4] + th[5] * abs(w)) * w - t2)  # fmt: skip
+    tau_u[3] = (-ew * z1_3 - c3 * z2[3] + M_ad[3] + ((v * a2 - w * a1) + (q * b2 - r * b1))
+                + (th[6] + th[7] * abs(p)) * p - t3)  # fmt: skip
+    tau_u[4] = (-ew * z1_4 - c4 * z2[4] + M_ad[4] + ((w * a0 - u * a2) + (r * b0 - p * b2))
+                + (th[8] + th[9] * abs(q)) * q - t4)  # fmt: skip
+    tau_u[5] = (-ew * z1_5 - c5 * z2[5] + M_ad[5] + ((u * a1 - v * a0) + (p * b1 - q * b0))
+                + (th[10] + th[11] * abs(r)) * r - t5)  # fmt: skip
+
+    limits = P[_F_TAU] != 0.0
+    freeze = limits and P[_F_FREEZE] != 0.0
+    for i in range(6):
+        t = tau_u[i]
+        sat = 0.0
+        if limits:
+            lo, hi = P[_TMIN + i], P[_TMAX + i]
+            t = hi if t > hi else (lo if t < lo else t)
+            sat = 1.0 if t != tau_u[i] else 0.0
+        o[i] = t
+        o[57 + i] = sat
+        o[64 + i] = sat if freeze else 0.0
+
+    # Forward Euler: Theta_hat += dt Gamma_theta Y(nu)^T z2, tau_d_hat += dt Gamma_d z2.
+    theta_new = o[12:24]
+    tau_d_new = o[24:30]
+    theta_new[:] = th
+    tau_d_new[:] = X[12:18]
+    for i in range(6):
+        if o[64 + i] != 0.0:
+            continue
+        n = vel[i]
+        hz = h * z2[i]
+        theta_new[2 * i] -= P[_GT + 2 * i] * n * hz
+        theta_new[2 * i + 1] -= P[_GT + 2 * i + 1] * abs(n) * n * hz
+        tau_d_new[i] += P[_GD + i] * hz
+
+    # Box projection of the updated estimates (diagonal Gammas: clipping is the projection).
+    projected = False
+    if P[_F_BOX] != 0.0:
+        for i in range(12):
+            t = theta_new[i]
+            lo, hi = P[_THMIN + i], P[_THMAX + i]
+            clipped = lo if t < lo else (hi if t > hi else t)
+            projected = projected or clipped != t
+            theta_new[i] = clipped
+    if P[_F_TD] != 0.0:
+        for i in range(6):
+            t = tau_d_new[i]
+            m = P[_TDMAX + i]
+            clipped = m if t > m else (-m if t < -m else t)
+            projected = projected or clipped != t
+            tau_d_new[i] = clipped
+
+    o[30], o[31], o[32], o[33], o[34], o[35] = z1_0, z1_1, z1_2, z1_3, z1_4, z1_5
+    o[36:42] = z2
+    o[42], o[43], o[44], o[45], o[46], o[47] = -gv0, -gv1, -gv2, -gw0, -gw1, -gw2
+    o[48:54] = alpha_dot
+    o[54] = 0.5 * (z1_0 * z1_0 + z1_1 * z1_1 + z1_2 * z1_2
+                   + z1_3 * z1_3 + z1_4 * z1_4 + z1_5 * z1_5)  # fmt: skip
+    o[55] = V2
+    o[56] = ew
+    o[63] = 1.0 if projected else 0.0
+    o[70] = 1.0 if singular else 0.0
+    return o
+
+
+def warm() -> None:
+    """Compile (or load from the on-disk cache) the kernel now rather than on first use."""
+    P = np.zeros(P_SIZE + 1)
+    P[_MD : _MD + 6] = 1.0
+    P[_ETA_MIN] = 0.05
+    X = np.zeros(38)
+    X[21] = X[34] = 1.0
+    off = np.zeros((1, 2), dtype=np.int64)
+    for a in (P, off):  # as ControllerConfig holds them: numba types read-only arrays apart
+        a.setflags(write=False)
+    law(P, off, X, 0.01)
