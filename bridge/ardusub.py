@@ -18,13 +18,18 @@ Sign conventions (all body frame, x forward, y starboard, z down):
   starboard (+N), throttle > 0 ascends (-Z), forward > 0 is +X, lateral > 0 is +Y.
 - What a positive motor output does is fixed by ArduPilot's own submarine model (SITL,
   ``libraries/SITL/SIM_Submarine.h``): motor i pushes along body (F_i, L_i, -T_i) and turns
-  about (R_i, P_i, Y_i). Compared with the thruster table of the vehicle file (direction e_i
-  "for a positive command"), that is the *opposite* of e_i on all eight BlueROV2 Heavy motors:
-  on motors 1-4 (e.g. M1 at front starboard has F = -1 while e_1 points forward-port) and on the
-  vertical motors 5-8 too (T = -1 with e_i = [0, 0, -1] (up) means a positive output pushes
-  down; only then do roll and pitch also come out right). ``Mixer.sense`` holds that sign per
-  motor, derived from the geometry (``ardusub_sense``), so the force along e_i is
-  f_i = sense_i * T200(PWM_i).
+  about (R_i, P_i, Y_i). Thruster direction note: compared with the thruster table of the
+  vehicle file (direction e_i "for a positive command"), that is the *opposite* of e_i on all
+  eight BlueROV2 Heavy motors, not only on motors 1-4 (as design.md has it). The vertical motors
+  5-8 have e_i = [0, 0, -1] (up) and throttle factor T = -1, and throttle > 0 means ascend: the
+  output is then negative, so a positive output must push down, along -e_i; the roll and pitch
+  factors agree (M5 at front starboard: R = +1 with a downward push rolls starboard down, +K;
+  P = -1 lifts the nose, +M). Motors 1-4 likewise (M1 at front starboard has F = -1 while e_1
+  points forward-port). With +1 on motors 5-8 throttle would dive and roll and pitch would be
+  reversed. ``Mixer.sense`` holds that sign per motor, derived from the geometry
+  (``ardusub_sense``, which refuses a layout no single sign fits), so the force along e_i is
+  f_i = sense_i * T200(PWM_i); the bridge's ``thrusters`` mode (``sense = "ardusub"``) and the
+  simulated vehicle use the same.
 
 The T200 curve (``interfaces.t200``) maps PWM to thrust, positive for PWM > 1500. Motors are
 asymmetric (forward 5.245 kgf, reverse 4.069 kgf at 16 V), so along e_i a BlueROV2 Heavy motor
@@ -38,11 +43,15 @@ are closest (least squares, N) to any requested ones and reports the residual. T
 output patterns are, force for force, the null space of the Heavy's B (they make no wrench), so
 ``realizable_forces`` first moves allocated forces along it to a reachable set with the same
 wrench; the bridge's chain is allocate -> realizable_forces -> pilot_inputs_for_thrusts.
+``PilotInverse`` holds everything of that chain that depends only on the frame, the curve and
+the geometry, computed once, with the per-wrench steps in plain floats (the bridge's hot path).
 """
 
 from __future__ import annotations
 
 import itertools
+import math
+from bisect import bisect_left, bisect_right
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -70,6 +79,7 @@ __all__ = [
     "YAW",
     "ManualControl",
     "Mixer",
+    "PilotInverse",
     "PilotSolution",
     "ardusub_sense",
     "inputs_from_manual_control",
@@ -183,6 +193,8 @@ class Mixer:
     factors: npt.NDArray[np.float64] = field(default_factory=lambda: VECTORED_6DOF_FACTORS)
     sense: Vec = field(default_factory=lambda: _BLUEROV2_HEAVY_SENSE)
     _groups: tuple[_Group, ...] = field(init=False, repr=False)
+    _vertical: tuple[tuple[float, float, float], ...] = field(init=False, repr=False)
+    _horizontal: tuple[tuple[float, float, float], ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         fac = np.array(self.factors, dtype=np.float64)
@@ -230,6 +242,10 @@ class Mixer:
         object.__setattr__(self, "factors", fac)
         object.__setattr__(self, "sense", sense)
         object.__setattr__(self, "_groups", tuple(groups))
+        rows = (tuple((float(r[0]), float(r[1]), float(r[2])) for r in fac[:, list(cols)].tolist())
+                for cols in (VERTICAL, HORIZONTAL))  # per motor, plain floats for ``_mix``
+        object.__setattr__(self, "_vertical", next(rows))
+        object.__setattr__(self, "_horizontal", next(rows))
 
     @property
     def n_motors(self) -> int:
@@ -366,6 +382,9 @@ def realizable_forces(
     curve) makes the forces reachable. When that z would take a motor beyond its range, z stops
     at the range's end and ``pilot_inputs_for_thrusts`` handles the rest in least squares.
 
+    A one-off convenience: it builds a ``PilotInverse`` (which checks B d = 0) on every call;
+    a caller with a fixed frame, curve and geometry keeps one and calls its method.
+
     Args:
         f: (n,) forces along each e_i, N (e.g. ``allocate(...).forces``).
         curve: the T200 curve at the supply voltage.
@@ -376,27 +395,329 @@ def realizable_forces(
         ValueError: f or B of the wrong shape, or a group's missing pattern is not in the null
             space of B (the shift would change the wrench).
     """
-    m = mixer if mixer is not None else _DEFAULT_MIXER
-    n = m.n_motors
-    fv = as_vector(f, n, "f")
-    Bm = as_matrix(B, (6, n), "B")
-    table = _Table.of(curve)
-    out = fv.copy()
-    for grp in m._groups:
-        if grp.normal is None:
-            continue
-        d = np.zeros(n)
-        d[grp.motors] = m.sense[grp.motors] * grp.normal
-        leak = float(np.linalg.norm(Bm @ d))
-        if leak > 1e-9 * max(1.0, float(np.abs(Bm).max())):
-            msg = (f"B: the mixer's missing pattern on motors {(grp.motors + 1).tolist()} gives "
-                   f"the wrench {np.round(Bm @ d, 6).tolist()}, not 0: shifting along it would "
-                   "change the wrench (wrong motor order or geometry?)")  # fmt: skip
-            raise ValueError(msg)
-        w = m.sense[grp.motors] * fv[grp.motors]  # T200 thrusts; they move by z * normal
-        out[grp.motors] = fv[grp.motors] + _balance(w, grp.normal, table) * d[grp.motors]
-    out.setflags(write=False)
-    return out
+    return PilotInverse(curve, B, mixer=mixer).realizable_forces(f)
+
+
+class _ShiftGroup(NamedTuple):
+    """One mixer group with a missing output pattern, as plain floats (``PilotInverse``)."""
+
+    motors: tuple[int, ...]
+    normal: tuple[float, ...]  # n_i, non-zero entries only matter
+    sense: tuple[float, ...]
+    d: tuple[float, ...]  # sense_i n_i: the force pattern B maps to 0
+
+
+class PilotInverse:
+    """The inverse of one frame for one T200 curve and geometry, precomputed for the hot path.
+
+    Everything the inverse needs that does not depend on the forces is done here once: the
+    check that each group's missing pattern d = sense * n makes no wrench (B d = 0), the T200
+    curve as plain-float tables against motor output, the pseudo-inverses of the factors and
+    of the mixer's left null space. The per-wrench methods then work on plain floats (numpy's
+    per-call overhead dominates arrays of 4 and 8) and give what ``realizable_forces`` and
+    ``pilot_inputs_for_thrusts`` give (to ~1e-12; tests pin both against the former
+    array implementation). Pure; immutable after construction but for a memo of the maps for
+    motors asked for 0 N, filled as such sets are met (each the same whenever computed).
+
+    Args:
+        curve: the T200 curve at the supply voltage.
+        B: (6, n) configuration matrix of the motors, in the mixer's order.
+        mixer: the frame (default: VECTORED_6DOF with the BlueROV2 Heavy sense).
+
+    Raises:
+        ValueError: B of the wrong shape, or a group's missing pattern is not in the null
+            space of B (shifting along it would change the wrench).
+    """
+
+    __slots__ = ("_B", "_cand", "_curve", "_db", "_f_range", "_fac", "_fac_pinv", "_groups",
+                 "_idle_cache", "_left_null", "_mixer", "_n", "_neg", "_pos", "_pwm_neg",
+                 "_pwm_pos", "_sense", "_t_range")  # fmt: skip
+
+    def __init__(self, curve: T200Curve, B: npt.ArrayLike, *, mixer: Mixer | None = None) -> None:
+        m = mixer if mixer is not None else _DEFAULT_MIXER
+        n = m.n_motors
+        Bm = as_matrix(B, (6, n), "B")
+        Bm.setflags(write=False)
+        scale = 1e-9 * max(1.0, float(np.abs(Bm).max()))
+        groups = []
+        for grp in m._groups:
+            if grp.normal is None:
+                continue
+            d = np.zeros(n)
+            d[grp.motors] = m.sense[grp.motors] * grp.normal
+            if float(np.linalg.norm(Bm @ d)) > scale:
+                msg = (f"B: the mixer's missing pattern on motors {(grp.motors + 1).tolist()} "
+                       f"gives the wrench {np.round(Bm @ d, 6).tolist()}, not 0: shifting along "
+                       "it would change the wrench (wrong motor order or geometry?)")  # fmt: skip
+                raise ValueError(msg)
+            groups.append(_ShiftGroup(
+                motors=tuple(int(i) for i in grp.motors), normal=tuple(grp.normal.tolist()),
+                sense=tuple(m.sense[grp.motors].tolist()), d=tuple(d[grp.motors].tolist())))
+        table = _Table.of(curve)
+        t, o = table.t.tolist(), table.o.tolist()
+        zero = [k for k, v in enumerate(t) if v == 0.0]
+        self._mixer, self._curve, self._B, self._n = m, curve, Bm, n
+        self._groups = tuple(groups)
+        self._neg = _Piecewise(t[: zero[0] + 1], o[: zero[0] + 1])  # thrust < 0 -> output
+        self._pos = _Piecewise(t[zero[-1] :], o[zero[-1] :])  # thrust > 0 -> output
+        self._db = table.db
+        self._t_range = (t[0], t[-1])
+        self._cand = tuple(sorted(set(t)))  # thrusts where the inverse changes piece (or jumps)
+        # force_to_pwm's own tables (PWM, us), so that exact_inputs lands on its values
+        lo, hi = curve.deadband
+        n_lo = int(np.searchsorted(curve.pwm, lo))
+        n_hi = int(np.searchsorted(curve.pwm, hi))
+        self._pwm_neg = _Piecewise(curve.force[: n_lo + 1].tolist(), curve.pwm[: n_lo + 1].tolist())
+        self._pwm_pos = _Piecewise(curve.force[n_hi:].tolist(), curve.pwm[n_hi:].tolist())
+        self._f_range = (curve.f_min, curve.f_max)
+        self._sense = tuple(m.sense.tolist())
+        self._fac = m.factors
+        self._fac_pinv = np.linalg.pinv(m.factors)
+        U, _, _ = np.linalg.svd(m.factors)
+        self._left_null = U[:, 6:]  # (n, n - 6): output patterns the six inputs cannot make
+        # per set of idle motors (0 N asked), filled as met (a memo: the same maps whenever
+        # computed): the least-squares map from the busy motors' outputs to the idle ones'
+        # that keeps o in the mixer's range (N^T o = 0)
+        self._idle_cache: dict[tuple[bool, ...], tuple[npt.NDArray[np.bool_],
+                                                        npt.NDArray[np.float64],
+                                                        npt.NDArray[np.float64]]] = {}
+
+    @property
+    def mixer(self) -> Mixer:
+        """The frame."""
+        return self._mixer
+
+    @property
+    def curve(self) -> T200Curve:
+        """The T200 curve."""
+        return self._curve
+
+    def realizable_forces(self, f: npt.ArrayLike) -> Vec:
+        """``realizable_forces(f, curve, B, mixer=mixer)`` for this inverse's frame and curve.
+
+        Args:
+            f: (n,) forces along each e_i, N.
+
+        Returns:
+            (n,) read-only forces, N: f moved along each group's missing pattern.
+
+        Raises:
+            ValueError: f is not n finite numbers.
+        """
+        fv = as_vector(f, self._n, "f")
+        out = fv.tolist()
+        for grp in self._groups:
+            w = [s * out[i] for s, i in zip(grp.sense, grp.motors, strict=True)]
+            z = self._balance(w, grp.normal)
+            for i, di in zip(grp.motors, grp.d, strict=True):
+                out[i] += z * di
+        res = np.array(out)
+        res.setflags(write=False)
+        return res
+
+    def exact_inputs(self, f: npt.ArrayLike) -> Vec6 | None:
+        """The pilot inputs (6,) giving forces ``f`` (n,) exactly, when the mixer can, else None.
+
+        The fast path of ``pilot_inputs_for_thrusts`` for thrusts it can meet exactly (what
+        ``realizable_forces`` returns unless a thruster saturates): each motor's output is the
+        T200 curve's inverse, o_i = (PWM(sense_i f_i) - 1500) / 400 (``T200Curve.force_to_pwm``;
+        a motor asked for 0 N in its dead band, as near 1500 us as the others allow), and the
+        inputs u = factors+ o reproduce them when o is in the mixer's range. The same thrusts as
+        ``pilot_inputs_for_thrusts`` (idle motors may sit elsewhere in the dead band); None
+        defers every other case to it.
+        """
+        fl = as_vector(f, self._n, "f").tolist()
+        f_lo, f_hi = self._f_range
+        o = [0.0] * self._n
+        idle = [False] * self._n
+        for i, (s, fi) in enumerate(zip(self._sense, fl, strict=True)):
+            w = s * fi  # T200 thrust motor i must give
+            if not f_lo <= w <= f_hi:
+                return None
+            if -1e-9 < w < 1e-9:  # 0 N, up to the allocation's rounding
+                idle[i] = True
+            elif w < 0.0:
+                o[i] = (self._pwm_neg(w) - PWM_NEUTRAL) / PWM_RANGE
+            else:
+                o[i] = (self._pwm_pos(w) - PWM_NEUTRAL) / PWM_RANGE
+        ov = np.array(o)
+        if any(idle):
+            # A motor asked for 0 N may sit anywhere in the dead band: the outputs nearest 1500
+            # that put o in the mixer's range (left null space N: N^T o = 0), if inside it.
+            key = tuple(idle)
+            maps = self._idle_cache.get(key)
+            if maps is None:
+                mask = np.array(idle)
+                N = self._left_null
+                maps = self._idle_cache[key] = (mask, np.linalg.pinv(N[mask].T),
+                                                N[~mask].T.copy())  # fmt: skip
+            mask, P, N_busy = maps
+            ov[mask] = P @ -(N_busy @ ov[~mask])
+            lo, hi = self._db
+            oi = ov[mask]
+            if not ((oi >= lo) & (oi <= hi)).all():
+                return None
+        u: Vec6 = self._fac_pinv @ ov
+        if np.abs(u).max() > 1.0 or np.abs(self._fac @ u - ov).max() > 1e-9:
+            return None
+        return u
+
+    def pilot_inputs(self, f: npt.ArrayLike) -> Vec6:
+        """The pilot inputs (6,) for forces ``f`` (n,): ``exact_inputs``, else the least squares
+        of ``pilot_inputs_for_thrusts``."""
+        u = self.exact_inputs(f)
+        if u is None:
+            u = pilot_inputs_for_thrusts(f, self._curve, mixer=self._mixer).inputs
+        return u
+
+    def _g(self, z: float, w: list[float], n: tuple[float, ...]) -> tuple[float, float]:
+        """Left and right limits of g(z) = n . o(w + z n) (o the outputs giving each thrust)."""
+        g_lo = g_hi = 0.0
+        neg, pos = self._neg, self._pos
+        for wi, ni in zip(w, n, strict=True):
+            W = wi + z * ni
+            if W < 0.0:
+                a = b = neg(W)
+            elif W > 0.0:
+                a = b = pos(W)
+            else:  # 0 N: anywhere in the dead band
+                a, b = self._db
+            if ni > 0.0:
+                g_lo += ni * a
+                g_hi += ni * b
+            else:
+                g_lo += ni * b
+                g_hi += ni * a
+        return g_lo, g_hi
+
+    def _balance(self, w: list[float], n: tuple[float, ...]) -> float:
+        """z with n . o(w + z n) = 0, exactly (o the outputs giving each thrust).
+
+        g(z) = n . o(w + z n) is non-decreasing and piecewise linear between the candidates:
+        the z where a motor's thrust crosses a table entry (where g jumps if it crosses 0, its
+        output then anywhere in the dead band), the ends [z_lo, z_hi] of the range where every
+        thrust stays within the curve's, and 0. The root lies at the first candidate whose right
+        limit g_hi >= 0 (a jump straddles 0 there) or by linear interpolation from the candidate
+        before it; z_lo or z_hi when g keeps one sign. Found by walking the candidates from 0
+        (the root is rarely more than a piece or two away), after ``_WALK`` steps by a galloping
+        search over all of them.
+        """
+        t_lo, t_hi = self._t_range
+        act = [(wi, ni) for wi, ni in zip(w, n, strict=True) if ni != 0.0]
+        if not act:
+            return 0.0
+        z_lo, z_hi = -math.inf, math.inf
+        for wi, ni in act:
+            e0, e1 = (t_lo - wi) / ni, (t_hi - wi) / ni
+            z_lo = max(z_lo, min(e0, e1))
+            z_hi = min(z_hi, max(e0, e1))
+        if z_lo > z_hi:  # a target is already beyond the curve's range: no shift helps all
+            return 0.0
+        z = min(max(0.0, z_lo), z_hi)
+        g_lo, g_hi = self._g(z, w, n)
+        up = g_hi < 0.0
+        for _ in range(_WALK):
+            zn = self._next_candidate(z, act, up)
+            if zn is None or not z_lo <= zn <= z_hi:
+                zn = z_hi if up else z_lo
+                if zn == z:  # at the range's end: g keeps its sign over the whole range
+                    return zn
+            gn_lo, gn_hi = self._g(zn, w, n)
+            if up and gn_hi >= 0.0:  # bracket [z, zn]
+                return zn if gn_lo <= 0.0 else z + (0.0 - g_hi) * (zn - z) / (gn_lo - g_hi)
+            if not up and gn_hi < 0.0:  # bracket [zn, z]
+                return z if g_lo <= 0.0 else zn + (0.0 - gn_hi) * (z - zn) / (g_lo - gn_hi)
+            z, g_lo, g_hi = zn, gn_lo, gn_hi
+        return self._balance_all(w, n, act, z_lo, z_hi)
+
+    def _next_candidate(self, z: float, act: list[tuple[float, float]], up: bool) -> float | None:
+        """The nearest candidate (t - w_i) / n_i beyond z (above if ``up``), over all motors."""
+        T = self._cand
+        L = len(T)
+        best: float | None = None
+        for wi, ni in act:
+            W = wi + z * ni
+            if up == (ni > 0.0):  # the next thrust above W
+                k = bisect_right(T, W)
+                if k < L and not ((T[k] - wi) / ni > z if up else (T[k] - wi) / ni < z):
+                    k += 1  # W rounded onto or past T[k]
+            else:  # the next thrust below W
+                k = bisect_left(T, W) - 1
+                if k >= 0 and not ((T[k] - wi) / ni > z if up else (T[k] - wi) / ni < z):
+                    k -= 1
+            if 0 <= k < L:
+                c = (T[k] - wi) / ni
+                if best is None or (c < best if up else c > best):
+                    best = c
+        return best
+
+    def _balance_all(self, w: list[float], n: tuple[float, ...], act: list[tuple[float, float]],
+                     z_lo: float, z_hi: float) -> float:  # fmt: skip
+        """``_balance`` by a galloping search from 0 over every candidate at once."""
+        cands = {z_lo, z_hi, 0.0}
+        for wi, ni in act:
+            cands.update((t - wi) / ni for t in self._cand)
+        C = sorted(c for c in cands if z_lo <= c <= z_hi)
+        cache: dict[int, tuple[float, float]] = {}
+
+        def g(j: int) -> tuple[float, float]:
+            v = cache.get(j)
+            if v is None:
+                v = cache[j] = self._g(C[j], w, n)
+            return v
+
+        # the first index with g_hi(C[j]) >= 0 (g_hi is non-decreasing), galloping from z = 0
+        start = bisect_left(C, min(max(0.0, z_lo), z_hi))
+        last = len(C) - 1
+        if g(start)[1] >= 0.0:
+            lo, hi, step = start, start, 1  # g_hi(C[hi]) >= 0; search below
+            while lo > 0:
+                lo = max(0, hi - step)
+                if g(lo)[1] >= 0.0:
+                    hi, step = lo, 2 * step
+                else:
+                    break
+            if g(lo)[1] >= 0.0:  # everything from C[0] up: z_lo (a hit there, or g > 0)
+                return z_lo
+        else:
+            lo, hi, step = start, start, 1  # g_hi(C[lo]) < 0; search above
+            while True:
+                if lo == last:
+                    return z_hi  # g < 0 over the whole range
+                hi = min(last, lo + step)
+                if g(hi)[1] >= 0.0:
+                    break
+                lo, step = hi, 2 * step
+        while hi - lo > 1:  # g_hi(C[lo]) < 0 <= g_hi(C[hi])
+            mid = (lo + hi) // 2
+            if g(mid)[1] >= 0.0:
+                hi = mid
+            else:
+                lo = mid
+        g1 = g(hi)[0]
+        if g1 <= 0.0:  # the jump at C[hi] straddles 0
+            return C[hi]
+        g0 = g(lo)[1]
+        return C[lo] + (0.0 - g0) * (C[hi] - C[lo]) / (g1 - g0)
+
+
+class _Piecewise:
+    """np.interp for one x on a strictly increasing table (clamped at its ends), plain floats."""
+
+    __slots__ = ("_fp", "_slope", "_x0", "_x1", "_xp", "_y0", "_y1")
+
+    def __init__(self, xp: list[float], fp: list[float]) -> None:
+        self._xp, self._fp = xp, fp
+        self._slope = [(fp[k + 1] - fp[k]) / (xp[k + 1] - xp[k]) for k in range(len(xp) - 1)]
+        self._x0, self._x1, self._y0, self._y1 = xp[0], xp[-1], fp[0], fp[-1]
+
+    def __call__(self, x: float) -> float:
+        if x <= self._x0:
+            return self._y0
+        if x >= self._x1:
+            return self._y1
+        j = bisect_right(self._xp, x) - 1
+        return self._fp[j] + (x - self._xp[j]) * self._slope[j]
 
 
 class ManualControl(NamedTuple):
@@ -477,6 +798,8 @@ def inputs_from_rc_override(channels: npt.ArrayLike) -> Vec6:
 
 _DEFAULT_MIXER = Mixer()
 _HOPS = 32
+_WALK = 8
+"""Candidates ``PilotInverse._balance`` walks before it searches them all at once."""
 _STARTS = 3
 """Grid solutions (distinct basins) the local search starts from."""
 _START_MARGIN = 1.02
@@ -497,11 +820,15 @@ def _check_inputs(inputs: npt.ArrayLike) -> Vec6:
 
 
 def _mix(u: Vec6, m: Mixer) -> Vec:
-    rpt = m.factors[:, list(VERTICAL)] @ u[list(VERTICAL)]
-    yfl = m.factors[:, list(HORIZONTAL)] @ u[list(HORIZONTAL)]
-    rpt_max = max(1.0, float(np.abs(rpt).max()))
-    yfl_max = max(1.0, float(np.abs(yfl).max()))
-    return np.clip(rpt / rpt_max + yfl / yfl_max, -1.0, 1.0)
+    """ArduSub's mixer (module docstring) in plain floats: the same numbers as the matrix form
+    ``factors[:, VERTICAL] @ u[VERTICAL]`` (each row's three products summed in order)."""
+    roll, pitch, yaw, throttle, forward, lateral = u.tolist()
+    rpt = [a * roll + b * pitch + c * throttle for a, b, c in m._vertical]
+    yfl = [a * yaw + b * forward + c * lateral for a, b, c in m._horizontal]
+    rpt_max = max(1.0, max(abs(v) for v in rpt))
+    yfl_max = max(1.0, max(abs(v) for v in yfl))
+    return np.array([min(max(a / rpt_max + b / yfl_max, -1.0), 1.0)
+                     for a, b in zip(rpt, yfl, strict=True)])  # fmt: skip
 
 
 @dataclass(frozen=True, slots=True)
@@ -766,39 +1093,6 @@ def _min_plus(a: Vec, b: Vec) -> tuple[Vec, npt.NDArray[np.intp]]:
     tot = win + b[None, :]
     arg = np.argmin(tot, axis=1)
     return tot[np.arange(tot.shape[0]), arg], arg
-
-
-def _balance(w: Vec, n: Vec, table: _Table) -> float:
-    """z with n . o(w + z n) = 0, o(.) the outputs giving each thrust (exact; see caller).
-
-    g(z) = n . o(w + z n) is non-decreasing and piecewise linear between the z where a motor's
-    thrust crosses a table entry, jumping where one crosses 0 (its output may then be anywhere
-    in the dead band). z is kept where every thrust stays within the curve's range.
-    """
-    t_lo, t_hi = float(table.t[0]), float(table.t[-1])
-    act = n != 0.0
-    ends = np.stack([(t_lo - w[act]) / n[act], (t_hi - w[act]) / n[act]])
-    z_lo, z_hi = float(ends.min(axis=0).max()), float(ends.max(axis=0).min())
-    if z_lo > z_hi:  # a target is already beyond the curve's range: no shift helps all of them
-        return 0.0
-    z = (table.t[None, :] - w[act, None]) / n[act, None]
-    z = np.unique(np.concatenate([[z_lo, z_hi, 0.0], z.ravel()]))
-    z = z[(z >= z_lo) & (z <= z_hi)]
-    W = w[None, :] + z[:, None] * n[None, :]
-    a, b = table.target(W.ravel())
-    na, nb = (a.reshape(W.shape) * n), (b.reshape(W.shape) * n)
-    g_lo = np.minimum(na, nb).sum(axis=1)  # left limit of g at each z
-    g_hi = np.maximum(na, nb).sum(axis=1)  # right limit
-    hit = np.flatnonzero((g_lo <= 0.0) & (g_hi >= 0.0))
-    if hit.size:
-        return float(z[hit[0]])
-    if g_lo[0] > 0.0:
-        return z_lo
-    if g_hi[-1] < 0.0:
-        return z_hi
-    k = int(np.flatnonzero(g_hi < 0.0)[-1])  # root between z[k] (right limit) and z[k + 1]
-    g0, g1 = g_hi[k], g_lo[k + 1]
-    return float(z[k] + (0.0 - g0) * (z[k + 1] - z[k]) / (g1 - g0))
 
 
 def _cost(o: Vec, w: Vec, table: _Table) -> float:

@@ -56,10 +56,9 @@ from bridge.ardusub import (
     THROTTLE,
     YAW,
     Mixer,
+    PilotInverse,
     mix,
     motor_pwm,
-    pilot_inputs_for_thrusts,
-    realizable_forces,
 )
 from bridge.config import (
     BridgeConfig,
@@ -267,28 +266,32 @@ _RC_AXES: Final = list(RC_CHANNEL_AXES)
 """Pilot inputs carried by RC channels 1..6."""
 
 
-def _joystick_channel(v: Vec, scale: float, base: float) -> Vec:
-    """ArduSub's channel (us) for joystick values v: int(v scale + base) within 1100..1900."""
-    return np.clip(np.trunc(v * scale + base), 1100.0, 1900.0)
+def _joystick_channel(v: float, scale: float, base: float) -> float:
+    """ArduSub's channel (us) for a joystick value v: int(v scale + base) within 1100..1900."""
+    return min(max(float(math.trunc(v * scale + base)), 1100.0), 1900.0)
 
 
-def _reach(target: Vec, scale: float, base: float, lo: float, hi: float) -> Vec:
-    """The smallest integer v in [lo, hi] with int(v scale + base) >= target (us), per entry."""
-    v = np.clip(np.ceil((target - base) / scale - 1e-9), lo, hi)
-    short = (_joystick_channel(v, scale, base) < target) & (v < hi)  # float rounding at a step
-    return np.where(short, v + 1.0, v)
+def _reach(target: float, scale: float, base: float, lo: float, hi: float) -> float:
+    """The smallest integer v in [lo, hi] with int(v scale + base) >= target (us)."""
+    v = min(max(float(math.ceil((target - base) / scale - 1e-9)), lo), hi)
+    if _joystick_channel(v, scale, base) < target and v < hi:  # float rounding at a step
+        v += 1.0
+    return v
 
 
 class PilotMapper:
     """``pilot`` mode: ArduSub's MANUAL mode is the mixer (VECTORED_6DOF, 8 thrusters).
 
     tau -> ``allocate`` (limits as reached through ArduSub, ``Mixer.force_limits``) ->
-    ``realizable_forces`` (same wrench, forces the 6-input mixer can make) -> the pilot inputs:
-    ``reachable_inputs`` (the exact inverse, when the thrusts are reachable) or else
-    ``pilot_inputs_for_thrusts`` (least squares through the mixer and T200 curve) -> the
-    messages of the transport. The command's force, pwm and tau_achieved are recomputed from
-    the values actually sent (integer message fields, joystick gain, ArduSub's truncations)
-    through ``mix`` and the T200 curve: the record is what the vehicle will do.
+    ``PilotInverse.realizable_forces`` (same wrench, forces the 6-input mixer can make) -> the
+    pilot inputs: ``PilotInverse.exact_inputs`` (the exact inverse, when the thrusts are
+    reachable) or else ``pilot_inputs_for_thrusts`` (least squares through the mixer and T200
+    curve) -> the messages of the transport. The command's force, pwm and tau_achieved are
+    recomputed from the values actually sent (integer message fields, joystick gain, ArduSub's
+    truncations) through ArduSub's mixer and the T200 curve: the record is what the vehicle
+    will do. Everything that does not depend on tau is computed at construction (the
+    ``PilotInverse``); the per-wrench path is plain floats where numpy's per-call overhead
+    would dominate (about 0.1 ms a wrench when the thrusts are reachable).
     """
 
     def __init__(self, vehicle: VehicleParams, output: OutputSettings) -> None:
@@ -297,14 +300,10 @@ class PilotMapper:
         self._mixer = Mixer.vectored_6dof(self._B)
         f_min, f_max = self._mixer.force_limits(self._curve)
         self._alloc = Allocator.from_vehicle(vehicle, f_min=f_min, f_max=f_max)
-        self._factors_pinv = np.linalg.pinv(self._mixer.factors)
-        U, _, _ = np.linalg.svd(self._mixer.factors)
-        self._left_null = U[:, 6:]  # (8, 2): output patterns the six inputs cannot make
-        db = self._curve.deadband
-        self._dead_band = ((db[0] - PWM_NEUTRAL) / PWM_RANGE, (db[1] - PWM_NEUTRAL) / PWM_RANGE)
+        self._inverse = PilotInverse(self._curve, self._B, mixer=self._mixer)
         self._transport = output.pilot.transport
         self._gain = output.pilot.joystick_gain
-        self._encode: Callable[[Vec6], tuple[tuple[ActuatorMessage, ...], Vec6]] = {
+        self._encode: Callable[[list[float]], tuple[tuple[ActuatorMessage, ...], list[float]]] = {
             PilotTransport.MANUAL_CONTROL: self._manual_control,
             PilotTransport.RC_OVERRIDE: self._rc_override,
         }[self._transport]
@@ -319,88 +318,69 @@ class PilotMapper:
     def allocator(self) -> Allocator:
         return self._alloc
 
+    @property
+    def inverse(self) -> PilotInverse:
+        """The precomputed mixer inverse (frame, curve and geometry of this mapper)."""
+        return self._inverse
+
     def command(self, tau: Vec6) -> ActuatorCommand:
         t = as_vector(tau, 6, "tau")
         res = allocate(t, self._alloc)
-        f = realizable_forces(res.forces, self._curve, self._B, mixer=self._mixer)
-        u = self.reachable_inputs(f)
-        if u is None:
-            u = pilot_inputs_for_thrusts(f, self._curve, mixer=self._mixer).inputs
-        return self._build(u, t, tuple(bool(s) for s in res.saturated))
+        u = self._inverse.pilot_inputs(self._inverse.realizable_forces(res.forces))
+        return self._build(u, t, tuple(res.saturated.tolist()))
 
     def reachable_inputs(self, f: Vec) -> Vec6 | None:
-        """The pilot inputs giving forces ``f`` (8,) exactly, when the mixer can, else None.
-
-        The fast path of ``pilot_inputs_for_thrusts`` for thrusts it can meet exactly (what
-        ``realizable_forces`` returns unless a thruster saturates): each motor's output is the
-        T200 curve's inverse, o_i = (PWM(sense_i f_i) - 1500) / 400 (a motor asked for 0 N in its
-        dead band, as near 1500 us as the others allow), and the inputs u = factors+ o reproduce
-        them when o is in the mixer's range. The same thrusts as ``pilot_inputs_for_thrusts``
-        (tests pin it; idle motors may sit elsewhere in the dead band) in 0.03 ms instead of
-        0.3 ms; that function handles every other case.
-        """
-        w = self._mixer.sense * f  # T200 thrust each motor must give
-        if not ((w >= self._curve.f_min) & (w <= self._curve.f_max)).all():
-            return None
-        idle = np.abs(w) < 1e-9  # 0 N, up to the allocation's rounding
-        o = (self._curve.force_to_pwm(np.where(idle, 0.0, w)) - PWM_NEUTRAL) / PWM_RANGE
-        if idle.any():
-            # A motor asked for 0 N may sit anywhere in the dead band: the outputs nearest 1500
-            # that put o in the mixer's range (left null space N: N^T o = 0), if inside it.
-            N = self._left_null
-            o[idle] = np.linalg.lstsq(N[idle].T, -N[~idle].T @ o[~idle], rcond=None)[0]
-            lo, hi = self._dead_band
-            if not ((o[idle] >= lo) & (o[idle] <= hi)).all():
-                return None
-        u: Vec6 = self._factors_pinv @ o
-        if np.abs(u).max() > 1.0 or np.abs(self._mixer.factors @ u - o).max() > 1e-9:
-            return None
-        return u
+        """The pilot inputs giving forces ``f`` (8,) exactly, when the mixer can, else None
+        (``PilotInverse.exact_inputs``)."""
+        return self._inverse.exact_inputs(f)
 
     def neutral(self) -> ActuatorCommand:
         return self._neutral
 
     # Both transports aim at the RC channels ``rc_override_from_inputs`` gives, 1500 + rint(400 u)
-    # within 1100..1900 (round(1500 + a) = 1500 + rint(a): both round half to even), vectorised
-    # (the scalar helpers cost ~0.15 ms per command, on the wrench-to-MAVLink latency path).
+    # within 1100..1900 (round(1500 + a) = 1500 + rint(a): both round half to even), in plain
+    # floats (the scalar helpers cost ~0.15 ms per command, on the wrench-to-MAVLink latency path).
     # MANUAL_CONTROL reaches a channel through ArduSub's joystick arithmetic (joystick.cpp):
     # channel = int(1500 + 0.4 g v) for v = x, y, r and int(0.8 g z + int(1500 - 400 g)) for the
     # throttle, truncated to whole us; the smallest v that truncates onto the target is sent, and
     # "sent" is what ArduSub then feeds its mixer: (channel - 1500) / 400.
-    def _manual_control(self, u: Vec6) -> tuple[tuple[ActuatorMessage, ...], Vec6]:
+    def _manual_control(self, u: list[float]) -> tuple[tuple[ActuatorMessage, ...], list[float]]:
         g = self._gain
-        d = np.clip(np.rint(PWM_RANGE * u), -PWM_RANGE, PWM_RANGE)  # target channel - 1500
+        d = [min(max(float(round(PWM_RANGE * v)), -PWM_RANGE), PWM_RANGE) for v in u]
         s = 0.4 * g
-        xyr = _reach(d[_MC_AXES] + PWM_NEUTRAL, s, PWM_NEUTRAL, -1000.0, 1000.0)
+        x, y, r = (_reach(d[a] + PWM_NEUTRAL, s, PWM_NEUTRAL, -1000.0, 1000.0) for a in _MC_AXES)
         base = float(int(PWM_NEUTRAL - 400.0 * g))  # throttleBase, an int16 in ArduSub
-        z = _reach(np.array([d[THROTTLE] + PWM_NEUTRAL]), 0.8 * g, base, 0.0, 1000.0)
-        ch = np.empty(6)
-        ch[_MC_AXES] = _joystick_channel(xyr, s, PWM_NEUTRAL)
-        ch[THROTTLE] = _joystick_channel(z, 0.8 * g, base)[0]
-        ch[[PITCH, ROLL]] = d[[PITCH, ROLL]] + PWM_NEUTRAL
-        sent = (ch - PWM_NEUTRAL) / PWM_RANGE
-        x, y, r = (int(v) for v in xyr.tolist())
-        pitch, roll = (int(v) for v in ch[[PITCH, ROLL]].tolist())
+        z = _reach(d[THROTTLE] + PWM_NEUTRAL, 0.8 * g, base, 0.0, 1000.0)
+        ch = [0.0] * 6
+        ch[FORWARD] = _joystick_channel(x, s, PWM_NEUTRAL)
+        ch[LATERAL] = _joystick_channel(y, s, PWM_NEUTRAL)
+        ch[YAW] = _joystick_channel(r, s, PWM_NEUTRAL)
+        ch[THROTTLE] = _joystick_channel(z, 0.8 * g, base)
+        ch[PITCH] = d[PITCH] + PWM_NEUTRAL
+        ch[ROLL] = d[ROLL] + PWM_NEUTRAL
+        sent = [(c - PWM_NEUTRAL) / PWM_RANGE for c in ch]
         # MANUAL_CONTROL first: ArduSub writes its pitch/roll trims to channels 1, 2, which the
         # override right after it then replaces.
         msgs: tuple[ActuatorMessage, ...] = (
-            ManualControlOut(x=x, y=y, z=int(z[0]), r=r),
-            _rc({1: pitch, 2: roll}),
+            ManualControlOut(x=int(x), y=int(y), z=int(z), r=int(r)),
+            _rc({1: int(ch[PITCH]), 2: int(ch[ROLL])}),
         )
         return msgs, sent
 
-    def _rc_override(self, u: Vec6) -> tuple[tuple[ActuatorMessage, ...], Vec6]:
-        d = np.clip(np.rint(PWM_RANGE * u[_RC_AXES]), -PWM_RANGE, PWM_RANGE)  # channels 1..6 - 1500
-        sent = np.empty(6)
-        sent[_RC_AXES] = d / PWM_RANGE
-        channels = {c: int(PWM_NEUTRAL + v) for c, v in enumerate(d.tolist(), start=1)}
+    def _rc_override(self, u: list[float]) -> tuple[tuple[ActuatorMessage, ...], list[float]]:
+        sent = [0.0] * 6
+        channels = {}
+        for c, a in enumerate(_RC_AXES, start=1):
+            d = min(max(float(round(PWM_RANGE * u[a])), -PWM_RANGE), PWM_RANGE)  # channel - 1500
+            sent[a] = d / PWM_RANGE
+            channels[c] = int(PWM_NEUTRAL + d)
         return (_rc(channels),), sent
 
     def _build(self, u: Vec6, tau: Vec6, saturated: tuple[bool, ...], *,
                neutral: bool = False) -> ActuatorCommand:  # fmt: skip
-        msgs, sent = self._encode(np.clip(u, -1.0, 1.0))
+        msgs, sent = self._encode([min(max(v, -1.0), 1.0) for v in u.tolist()])
         check_actuator_messages(msgs)
-        pwm = motor_pwm(mix(np.clip(sent, -1.0, 1.0), self._mixer), quantize=True)
+        pwm = motor_pwm(mix(sent, self._mixer), quantize=True)
         force = self._mixer.sense * self._curve.pwm_to_force(pwm)
         tau_achieved = self._B @ force
         tau_req = np.array(tau, dtype=np.float64)
@@ -718,8 +698,10 @@ class BridgeCore:
     left the flight mode the bridge set (``require_mode``) -> neutral; controller's token
     absent -> neutral (and the cached wrench is dropped); no wrench yet, or none for
     ``wrench_timeout`` -> neutral; else active. Entering neutral sends neutral at once; the
-    current command is re-sent whenever ``1 / rate_hz`` passed without a send. A dry run decides
-    the same but sends nothing. Not thread-safe: the service holds a lock around every call.
+    current command is re-sent whenever ``1 / rate_hz`` passed without a send (1.5 / rate_hz
+    after a wrench's own send: wrenches at the stream's rate make the stream, a late one is
+    covered by a re-send, and the two do not both go out each period). A dry run decides the
+    same but sends nothing. Not thread-safe: the service holds a lock around every call.
     """
 
     def __init__(self, *, mapper: Mapper, output: OutputSettings, heartbeat_timeout: float,
@@ -743,7 +725,9 @@ class BridgeCore:
         self._cmd_stamp = -1
         self._rx_ns: int | None = None
         self._last_send_ns: int | None = None
+        self._resend_ns = self._period_ns  # re-send after this long without a send
         self._state_stamp_ns = 0
+        self._state_pub_ns: int | None = None
         self.output, self.reason = OutputState.STOPPED, Reason.NO_LINK
         self.commands_sent = 0
         self.wrenches = 0
@@ -776,9 +760,22 @@ class BridgeCore:
         return self._evaluate(now, changed)
 
     def on_wrench(self, stamp_ns: int, cmd: ActuatorCommand, now: int) -> Step:
-        """A decoded, mapped wrench: realise it at once when the output is active."""
+        """A decoded, mapped wrench: realise it at once when the output is active.
+
+        Dropped (counted): a wrench older than the last one (``stale_wrench``), and once states
+        are published, one that answers an old state (``wrench_for_old_state``): its stamp is
+        more than ``wrench_timeout`` behind the newest state's, or it is not newer than that
+        state and no state went out for ``wrench_timeout`` (wrenches that waited in a buffer
+        while this process was stopped or starved must not drive the vehicle).
+        """
         if stamp_ns < self._cmd_stamp:
             self.rejects.add("stale_wrench")
+            return _NOTHING
+        if self._state_pub_ns is not None and (
+                stamp_ns < self._state_stamp_ns - self._timeout_ns
+                or (stamp_ns <= self._state_stamp_ns
+                    and now - self._state_pub_ns > self._timeout_ns)):  # fmt: skip
+            self.rejects.add("wrench_for_old_state")
             return _NOTHING
         self.wrenches += 1
         if not self.controller_alive:
@@ -789,7 +786,11 @@ class BridgeCore:
         changed = self._transition(out, reason, now)
         if out is OutputState.ACTIVE:
             record = cmd.thruster_command(stamp_ns, dry_run=self.dry_run)
-            return self._send(cmd, now, publish=record, changed=changed)
+            step = self._send(cmd, now, publish=record, changed=changed)
+            # the next wrench is due one period on: re-send only if it is half a period late
+            # (not twice per period, the re-send racing the wrench)
+            self._resend_ns = self._period_ns + self._period_ns // 2
+            return step
         return Step(status_changed=changed)
 
     def on_controller(self, alive: bool, now: int) -> Step:
@@ -819,9 +820,11 @@ class BridgeCore:
         """Periodic: timeouts, the lost link, and re-sending at ``rate_hz``."""
         return self._evaluate(now, False)
 
-    def note_state(self, stamp_ns: int) -> None:
-        """A state was published (neutral records carry its stamp)."""
+    def note_state(self, stamp_ns: int, now: int) -> None:
+        """A state was published at ``now`` (neutral records carry its stamp; wrenches answering
+        much older ones are dropped, see ``on_wrench``)."""
         self._state_stamp_ns = stamp_ns
+        self._state_pub_ns = now
         self.states_published += 1
 
     @property
@@ -833,7 +836,7 @@ class BridgeCore:
         """When ``tick`` must run next, ns."""
         t = now + self._period_ns
         if self.output is not OutputState.STOPPED and self._last_send_ns is not None:
-            t = min(t, self._last_send_ns + self._period_ns)
+            t = min(t, self._last_send_ns + self._resend_ns)
         if self.output is OutputState.ACTIVE and self._rx_ns is not None:
             t = min(t, self._rx_ns + self._timeout_ns + 1)
         if self.link is LinkState.UP and self._hb_ns is not None:
@@ -916,7 +919,7 @@ class BridgeCore:
         else:
             assert self._cmd is not None
             cmd = self._cmd
-        if self._last_send_ns is None or now - self._last_send_ns >= self._period_ns:
+        if self._last_send_ns is None or now - self._last_send_ns >= self._resend_ns:
             return self._send(cmd, now, publish=None, changed=changed)
         return Step(status_changed=changed)
 
@@ -926,6 +929,7 @@ class BridgeCore:
     def _send(self, cmd: ActuatorCommand, now: int, *, publish: ThrusterCommand | None,
               changed: bool) -> Step:  # fmt: skip
         self._last_send_ns = now
+        self._resend_ns = self._period_ns
         if self.dry_run:
             return Step(publish=publish, status_changed=changed)
         self.commands_sent += 1
@@ -971,14 +975,22 @@ def mavutil_v2() -> Any:
     return mavutil
 
 
+STALL_S: Final = 0.5
+"""A MAVLink receive that returns this much later than its timeout, or comes this long after
+the previous one: this process was stopped or starved, and what queued meanwhile is stale."""
+
+
 class MavlinkLink:
     """A pymavlink connection (udpin, udpout, tcp, serial) speaking MAVLink 2 as a GCS.
 
     Sends are serialised by a lock (pymavlink's encoder is not thread-safe); ``receive`` is
-    called from one thread only.
+    called from one thread only. After a stall of the process (``STALL_S``: SIGSTOP, a frozen
+    VM, swapping) ``receive`` drops every message queued meanwhile instead of returning it:
+    seconds-old heartbeats and telemetry would otherwise come out in a burst, published as
+    states (the controller answering each) and mistaken for the vehicle's present.
     """
 
-    def __init__(self, settings: MavlinkSettings) -> None:
+    def __init__(self, settings: MavlinkSettings, *, clock: Clock | None = None) -> None:
         self._mavutil = mavutil_v2()
         try:
             self._conn = self._mavutil.mavlink_connection(
@@ -992,8 +1004,19 @@ class MavlinkLink:
         self._mav = self._conn.mav
         self._lock = threading.Lock()
         self._fd: int | None = getattr(self._conn, "fd", None)
+        self._clock: Clock = clock or MonotonicClock()
+        self._last_ns: int | None = None  # when receive last returned
+        self.stalls = 0
+        self.dropped_after_stall = 0
 
     def receive(self, timeout: float) -> list[Any]:
+        t_in = self._clock.now_ns()
+        try:
+            return self._receive(timeout, t_in)
+        finally:
+            self._last_ns = self._clock.now_ns()
+
+    def _receive(self, timeout: float, t_in: int) -> list[Any]:
         if self._fd is not None:
             try:
                 ready, _, _ = select.select([self._fd], [], [], timeout)
@@ -1001,6 +1024,18 @@ class MavlinkLink:
                 return []
             if not ready:
                 return []
+        stall_ns = int(STALL_S * 1e9)
+        late = self._clock.now_ns() - t_in - int(timeout * 1e9)
+        gap = t_in - self._last_ns if self._last_ns is not None else 0
+        if max(late, gap) > stall_ns:
+            dropped = 0
+            while dropped < 100_000 and self._conn.recv_msg() is not None:
+                dropped += 1
+            self.stalls += 1
+            self.dropped_after_stall += dropped
+            log.warning("this process stalled for %.1f s: dropped the %d MAVLink messages queued "
+                        "meanwhile", max(late, gap) / 1e9, dropped)  # fmt: skip
+            return []
         out: list[Any] = []
         for _ in range(256):  # bounded: never starve the caller
             m = self._conn.recv_msg()
@@ -1219,7 +1254,7 @@ class BridgeService:
         with self._lock:
             if not self.core.publishing_states:
                 return
-            self.core.note_state(st.stamp_ns)
+            self.core.note_state(st.stamp_ns, now)
         self._state_pub.put(st.to_bytes())
 
     def _on_local_position(self, m: Any, now: int) -> None:
@@ -1473,7 +1508,7 @@ class BridgeService:
         """
         if self._link is None:
             try:
-                self._link = MavlinkLink(self.cfg.mavlink)
+                self._link = MavlinkLink(self.cfg.mavlink, clock=self.clock)
             except LinkError as e:
                 log.error("%s", e)
                 return 1

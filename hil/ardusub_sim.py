@@ -28,8 +28,9 @@ What it copies from ArduSub (4.x, frame VECTORED_6DOF), as far as a MAVLink peer
   (changed by SET_MESSAGE_INTERVAL), time_boot_ms from the process start.
 
 Tests watch it through ``--monitor HOST:PORT`` (one JSON datagram per event, with its monotonic
-time: outputs changed, armed, disarmed, mode, failsafe, ignored input; ``SimMonitor`` receives
-them) and ``--summary FILE.json`` (counts and the final state, written at exit).
+time: outputs changed, armed, disarmed, mode, failsafe, ignored input, and with
+``--monitor-inputs`` every pilot input taken; ``SimMonitor`` receives them) and ``--summary
+FILE.json`` (counts and the final state, written at exit).
 """
 
 from __future__ import annotations
@@ -135,6 +136,7 @@ class SimConfig:
         initial_mode: custom_mode at boot (ArduSub boots in MANUAL, 19).
         outputs, passthrough_channels: see :class:`Outputs`.
         attitude_hz, position_hz, servo_hz, heartbeat_hz: telemetry rates, Hz (0: off).
+        monitor_inputs: also an "input" monitor event for every pilot input taken.
     """
 
     connection: str
@@ -158,6 +160,7 @@ class SimConfig:
     position_hz: float = 50.0
     servo_hz: float = 10.0
     heartbeat_hz: float = 1.0
+    monitor_inputs: bool = False
 
 
 # --- ArduSub's arithmetic (pure) ----------------------------------------------------------------
@@ -321,12 +324,15 @@ class ArduSubSim:
         v = self._rc[c - 1]
         return v if v else int(PWM_NEUTRAL)
 
-    def _pilot_input(self, now: int) -> None:
+    def _pilot_input(self, now: int, what: str) -> None:
+        gap = (now - self._last_pilot_ns) / 1e9 if self._last_pilot_ns is not None else None
         self._last_pilot_ns = now
         self.counts.pilot_inputs += 1
         if self._fs_active:
             self._fs_active = False
             log.info("pilot input back")
+        if self.cfg.monitor_inputs:
+            self._event("input", now, message=what, gap=gap)
 
     def _ignored(self, what: str, m: Any, now: int) -> None:
         self.counts.ignored_inputs += 1
@@ -358,7 +364,7 @@ class ArduSubSim:
         for i, v in enumerate(channels):
             self._rc[i], self._rc_ns[i] = v, now
         self.counts.actuator_messages += 1
-        self._pilot_input(now)
+        self._pilot_input(now, "MANUAL_CONTROL")
         self._update_outputs(now)
 
     def _on_rc_override(self, m: Any, now: int) -> None:
@@ -375,7 +381,7 @@ class ArduSubSim:
                 v = 0  # "release" for channels 9..18
             self._rc[c - 1], self._rc_ns[c - 1] = v, now
         self.counts.actuator_messages += 1
-        self._pilot_input(now)
+        self._pilot_input(now, "RC_CHANNELS_OVERRIDE")
         self._update_outputs(now)
 
     def _on_command_long(self, m: Any, now: int) -> None:
@@ -608,6 +614,17 @@ class SimMonitor:
             if pred(event):
                 return event
 
+    def drain(self) -> list[dict[str, Any]]:
+        """Every event received so far and not yet waited for (also kept in ``events``)."""
+        out = []
+        while True:
+            try:
+                out.append(self._q.get_nowait())
+            except queue.Empty:
+                break
+        self.events.extend(out)
+        return out
+
     def close(self) -> None:
         self._stop.set()
         self._reader.join(5)
@@ -644,6 +661,8 @@ def build_parser() -> argparse.ArgumentParser:
     add("--position-rate", type=float, default=50.0, help="LOCAL_POSITION_NED, Hz")
     add("--servo-rate", type=float, default=10.0, help="SERVO_OUTPUT_RAW, Hz")
     add("--monitor", metavar="HOST:PORT", help="send a JSON datagram per event here")
+    add("--monitor-inputs", action="store_true",
+        help="with --monitor: also an 'input' event for every pilot input taken")  # fmt: skip
     add("--summary", metavar="FILE.json", help="write counts and the final state at exit")
     add("-v", "--verbose", action="store_true")
     return p
@@ -680,6 +699,7 @@ def config_from_args(args: argparse.Namespace) -> SimConfig:
         initial_mode=args.initial_mode, outputs=Outputs(args.outputs),
         passthrough_channels=channels, attitude_hz=args.attitude_rate,
         position_hz=args.position_rate, servo_hz=args.servo_rate,
+        monitor_inputs=args.monitor_inputs,
     )  # fmt: skip
 
 

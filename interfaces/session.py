@@ -47,6 +47,11 @@ __all__ = [
 
 DEFAULT_LEASE_MS = 1000
 """Transport lease: a hung peer is detected in about 1 s (Zenoh's own default is 10 s)."""
+BLOCK_WAIT_US = 50_000
+"""Longest a put with congestion control BLOCK waits for room in one link's transmit queue before
+Zenoh closes that link (Zenoh's own default is 5 s). A peer that stops reading (a stopped or hung
+recorder) holds the loop's puts back for at most this long instead of up to the lease; a healthy
+peer never lets the queue and its socket buffers fill, so it loses nothing."""
 
 CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
 """How often a lost link is redialled (unless a --zenoh-config file says otherwise)."""
@@ -74,6 +79,8 @@ class SessionSettings:
             gone, and its liveliness tokens with it, after this long. Zenoh's default is 10 s;
             ours is 1 s, with keep-alives every lease / 4.
         secure: the secure profile (mutual TLS + access control); None: plain links.
+        block_wait_us: how long a blocking put may wait on a full link queue before Zenoh
+            closes that link, us (``BLOCK_WAIT_US``); None: Zenoh's or the config file's.
     """
 
     connect: tuple[str, ...] = ()
@@ -82,6 +89,7 @@ class SessionSettings:
     mode: str | None = "peer"
     multicast: bool | None = False
     lease_ms: int | None = DEFAULT_LEASE_MS
+    block_wait_us: int | None = BLOCK_WAIT_US
     secure: SecureSettings | None = None
 
 
@@ -122,6 +130,9 @@ def zenoh_config(settings: SessionSettings) -> object:
         conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
     if settings.lease_ms is not None:
         conf.insert_json5("transport/link/tx/lease", json.dumps(settings.lease_ms))
+    if settings.block_wait_us is not None:
+        conf.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
+                          json.dumps(settings.block_wait_us))  # fmt: skip
     if settings.secure is not None:
         _apply_secure(conf, settings.secure)
     return conf
@@ -213,6 +224,7 @@ def settings_from_args(args: argparse.Namespace) -> SessionSettings:
     return SessionSettings(
         connect=tuple(args.connect), listen=tuple(listen), config_file=args.zenoh_config,
         mode=mode, multicast=multicast, lease_ms=lease, secure=secure,
+        block_wait_us=None if from_file else BLOCK_WAIT_US,
     )  # fmt: skip
 
 

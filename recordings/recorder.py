@@ -15,7 +15,8 @@ stamped upstream, by a router, keeps that stamp); publish_time is the payload's 
 (for keys without a known type: the log time).
 
 Nothing is dropped on the way in: Zenoh queues the samples in a large channel, without taking
-Python's GIL, and one writer thread takes them every 20 ms and encodes the records (the
+Python's GIL (and on one Zenoh thread: :data:`ZENOH_RUNTIME`), and one writer thread takes them
+every 20 ms and packs the records into the chunk in progress (:class:`_McapWriter`) (the
 publishers send reliably with congestion control BLOCK, so a full channel would hold them back,
 never lose a sample). Every ``flush_interval`` (0.5 s) the chunk in progress is closed and
 flushed to the OS, so a recorder killed with SIGKILL loses at most that much and the rest of the
@@ -31,9 +32,11 @@ import argparse
 import json
 import logging
 import os
+import struct
 import sys
 import threading
 import time
+import zlib
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -71,6 +74,7 @@ from recordings.tf import (
 
 __all__ = [
     "EXIT_WRITE_FAILED",
+    "ZENOH_RUNTIME",
     "Recorder",
     "RecorderConfig",
     "RecorderStats",
@@ -96,6 +100,11 @@ _BATCH_INTERVAL_S: Final = 0.02
 """The writer thread wakes this often and writes whatever arrived."""
 _FIFO_CAPACITY: Final = 1 << 20
 """Samples Zenoh may hold for the writer thread (about 20 minutes of a 1 kHz loop's traffic)."""
+ZENOH_RUNTIME: Final = "(rx: (handover: app), net: (handover: app))"
+"""The recorder's Zenoh runtimes (``ZENOH_RUNTIME``, unless set already): the receive and network
+tasks on the one application thread instead of three threads handing each sample over; that
+halves the CPU Zenoh spends per received sample (measured 20 -> 8 us), CPU the lockstep loop
+needs on a small machine. The recorder only receives, so one thread is plenty."""
 
 
 def _item(sample: Any) -> tuple[int, str, bytes, Any]:
@@ -110,6 +119,183 @@ def _item(sample: Any) -> tuple[int, str, bytes, Any]:
     # NTP64 (uhlc) counts from the UNIX epoch
     log_ns = time.time_ns() if ts is None else ts.get_time_as_ntp64().as_nanos()
     return log_ns, str(sample.key_expr), sample.payload.to_bytes(), sample.kind
+
+
+_MESSAGE_HEAD: Final = struct.Struct("<BQHIQQ")
+"""An MCAP Message record up to its data: opcode 0x05, record length, channel id, sequence,
+log time, publish time."""
+_MESSAGE_OP: Final = 0x05
+_MESSAGE_INDEX_OP: Final = 0x07
+_MAGIC: Final = b"\x89MCAP0\r\n"
+
+
+class _McapWriter:
+    """A chunked, indexed MCAP writer whose per-message path is one ``struct.pack`` and two
+    appends to the chunk in progress (mcap's Writer spends ~5 us a message building a record
+    object and writing it field by field; this is most of the recorder's Python time).
+
+    The file is what ``mcap.writer.Writer`` writes with its defaults (https://mcap.dev/spec):
+    schemas, channels and messages in compressed chunks, each chunk followed by its message
+    indexes; on :meth:`finish` the data end and a summary with the schemas, channels,
+    statistics, chunk and metadata indexes, summary offsets and a footer with the summary CRC.
+    The records that are not per message are written with mcap's own record classes.
+    """
+
+    def __init__(self, stream: IO[bytes], *, chunk_size: int, compression: str) -> None:
+        self._out = stream
+        self._chunk_size = chunk_size
+        self._compression = "" if compression == "none" else compression
+        if compression == "zstd":
+            import zstandard
+
+            self._compress = zstandard.ZstdCompressor().compress
+        elif compression == "lz4":
+            import lz4.frame
+
+            self._compress = lz4.frame.compress
+        self._chunk = bytearray()
+        self._index: dict[int, list[int]] = {}  # channel id -> [log_time, offset, log_time, ...]
+        self._schemas: list[Any] = []
+        self._channels: list[Any] = []
+        self._chunk_indexes: list[Any] = []
+        self._metadata_indexes: list[Any] = []
+        self._counts: dict[int, int] = {}
+        self._t_first: int | None = None
+        self._t_last = 0
+
+    def _record(self, record: Any) -> bytes:
+        from mcap.data_stream import RecordBuilder
+
+        b = RecordBuilder()
+        record.write(b)
+        return bytes(b.end())  # type: ignore[no-untyped-call]
+
+    def start(self, profile: str, library: str) -> None:
+        from mcap.records import Header
+
+        self._out.write(_MAGIC + self._record(Header(profile=profile, library=library)))
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        from mcap.records import Metadata, MetadataIndex
+
+        self._close_chunk()
+        rec = self._record(Metadata(name=name, metadata=data))
+        offset = self._out.tell()
+        self._out.write(rec)
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=len(rec), name=name))
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        from mcap.records import Schema
+
+        schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
+        self._schemas.append(schema)
+        self._chunk += self._record(schema)
+        return int(schema.id)
+
+    def register_channel(
+        self, topic: str, message_encoding: str, schema_id: int, metadata: dict[str, str]
+    ) -> int:
+        from mcap.records import Channel
+
+        channel = Channel(id=len(self._channels) + 1, topic=topic, schema_id=schema_id,
+                          message_encoding=message_encoding, metadata=metadata)  # fmt: skip
+        self._channels.append(channel)
+        self._chunk += self._record(channel)
+        return int(channel.id)
+
+    def add_message(
+        self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0
+    ) -> None:
+        chunk = self._chunk
+        idx = self._index.get(channel_id)
+        if idx is None:
+            idx = self._index[channel_id] = []
+        idx += (log_time, len(chunk))
+        chunk += _MESSAGE_HEAD.pack(_MESSAGE_OP, 22 + len(data), channel_id,
+                                    sequence & 0xFFFFFFFF, log_time, publish_time)  # fmt: skip
+        chunk += data
+        if len(chunk) >= self._chunk_size:
+            self._close_chunk()
+
+    def _close_chunk(self) -> None:
+        """Write the chunk in progress and its message indexes (nothing if it has no message)."""
+        from mcap.records import Chunk, ChunkIndex
+
+        if not self._index:
+            return
+        data = bytes(self._chunk)
+        packed = self._compress(data) if self._compression else data
+        t0 = min(min(idx[0::2]) for idx in self._index.values())
+        t1 = max(max(idx[0::2]) for idx in self._index.values())
+        rec = self._record(Chunk(compression=self._compression, data=packed,
+                                 message_start_time=t0, message_end_time=t1,
+                                 uncompressed_crc=zlib.crc32(data),
+                                 uncompressed_size=len(data)))  # fmt: skip
+        chunk_at = self._out.tell()
+        offsets: dict[int, int] = {}
+        indexes = bytearray()
+        for cid, idx in self._index.items():
+            offsets[cid] = chunk_at + len(rec) + len(indexes)
+            n = len(idx)
+            indexes += struct.pack(f"<BQHI{n}Q", _MESSAGE_INDEX_OP, 6 + 8 * n, cid, 8 * n, *idx)
+            self._counts[cid] = self._counts.get(cid, 0) + n // 2
+        self._out.write(rec)
+        self._out.write(indexes)
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=t0, message_end_time=t1, chunk_start_offset=chunk_at,
+            chunk_length=len(rec), message_index_offsets=offsets,
+            message_index_length=len(indexes), compression=self._compression,
+            compressed_size=len(packed), uncompressed_size=len(data),
+        ))  # fmt: skip
+        self._t_first = t0 if self._t_first is None else min(self._t_first, t0)
+        self._t_last = max(self._t_last, t1)
+        self._chunk = bytearray()
+        self._index = {}
+
+    def flush(self) -> None:
+        """Close the chunk in progress and flush the file to the OS."""
+        self._close_chunk()
+        self._out.flush()
+
+    def finish(self) -> None:
+        """The last chunk, the data end, the summary and the footer (the stream stays open)."""
+        from mcap.opcode import Opcode
+        from mcap.records import DataEnd, Footer, Statistics, SummaryOffset
+
+        self._close_chunk()
+        self._out.write(self._record(DataEnd(data_section_crc=0)))
+        summary_start = self._out.tell()
+        summary = bytearray()
+        groups: list[Any] = []
+        stats = Statistics(
+            message_count=sum(self._counts.values()), schema_count=len(self._schemas),
+            channel_count=len(self._channels), attachment_count=0,
+            metadata_count=len(self._metadata_indexes), chunk_count=len(self._chunk_indexes),
+            message_start_time=self._t_first or 0, message_end_time=self._t_last,
+            channel_message_counts=dict(self._counts),
+        )  # fmt: skip
+        for opcode, records in (
+            (Opcode.SCHEMA, self._schemas),
+            (Opcode.CHANNEL, self._channels),
+            (Opcode.STATISTICS, [stats]),
+            (Opcode.CHUNK_INDEX, self._chunk_indexes),
+            (Opcode.METADATA_INDEX, self._metadata_indexes),
+        ):
+            start = len(summary)
+            for r in records:
+                summary += self._record(r)
+            groups.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + start,
+                                        group_length=len(summary) - start))  # fmt: skip
+        offsets_start = summary_start + len(summary)
+        for g in groups:
+            summary += self._record(g)
+        crc = zlib.crc32(summary)
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, offsets_start), crc)
+        self._out.write(summary)
+        footer = Footer(summary_start=summary_start, summary_offset_start=offsets_start,
+                        summary_crc=crc)  # fmt: skip
+        self._out.write(self._record(footer) + _MAGIC)
+        self._out.flush()
 
 
 @dataclass(frozen=True, slots=True)
@@ -201,8 +387,6 @@ class Recorder:
     """
 
     def __init__(self, config: RecorderConfig) -> None:
-        from mcap.writer import CompressionType, Writer
-
         self.cfg = config
         self.stats = RecorderStats()
         self.error: str | None = None
@@ -225,12 +409,9 @@ class Recorder:
         self._fifo: Any = None
         self._thread: threading.Thread | None = None
         self._stream = open_output(config.output)
-        compression = {
-            "zstd": CompressionType.ZSTD,
-            "lz4": CompressionType.LZ4,
-            "none": CompressionType.NONE,
-        }[config.compression]
-        self._writer = Writer(self._stream, chunk_size=config.chunk_size, compression=compression)
+        self._writer = _McapWriter(
+            self._stream, chunk_size=config.chunk_size, compression=config.compression
+        )
         self._finished = False
 
     # --- set-up ------------------------------------------------------------------------------
@@ -324,7 +505,7 @@ class Recorder:
         self._finished = True
         if self.error is None:
             try:
-                self._writer.finish()  # type: ignore[no-untyped-call]
+                self._writer.finish()
                 self._stream.flush()
             except OSError as e:
                 self._fail(f"cannot finish the recording {self.cfg.output}: {e.strerror or e}")
@@ -371,7 +552,7 @@ class Recorder:
                 if stopping:
                     return
                 if time.monotonic() >= next_flush:
-                    self._writer.flush()  # type: ignore[no-untyped-call]
+                    self._writer.flush()
                     self.stats.flushes += 1
                     log.debug("flushed: %d messages in all", self.stats.total)
                     next_flush = time.monotonic() + interval
@@ -731,6 +912,7 @@ def run_args(args: argparse.Namespace) -> int:
     from interfaces.errors import ConfigError
     from interfaces.session import settings_from_args, zenoh_config
 
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)  # read when Zenoh starts its runtimes
     try:
         cfg = config_from_args(args)
         conf: Any = zenoh_config(settings_from_args(args))

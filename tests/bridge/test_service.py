@@ -217,7 +217,7 @@ def test_manual_control_lands_on_the_channels_rc_override_would_set(
     u = u * scale
     m = make_mapper(cfg.vehicle, _with(cfg, pilot={"joystick_gain": gain}).output)
     assert isinstance(m, PilotMapper)
-    msgs, sent = m._manual_control(u)
+    msgs, sent = m._manual_control(u.tolist())
     mc, rc = msgs
     assert isinstance(mc, ManualControlOut) and isinstance(rc, RcOverrideOut)
     target = list(rc_override_from_inputs(u))  # the pure core's channels for these inputs
@@ -229,10 +229,10 @@ def test_manual_control_lands_on_the_channels_rc_override_would_set(
         assert got[axis] == min(max(target[axis], lo), cap) or (
             abs(target[axis] - 1500) > 400 * gain - 1 and abs(got[axis] - target[axis]) <= 400)
     assert got[0:2] == target[0:2]
-    assert sent.tolist() == inputs_from_rc_override(got).tolist()
-    (rc6,), sent6 = m._rc_override(u)
+    assert sent == inputs_from_rc_override(got).tolist()
+    (rc6,), sent6 = m._rc_override(u.tolist())
     assert isinstance(rc6, RcOverrideOut) and rc6.channels[:6] == tuple(target)
-    assert sent6.tolist() == inputs_from_rc_override(target).tolist()
+    assert sent6 == inputs_from_rc_override(target).tolist()
     assert manual_control_from_inputs(np.zeros(6), gain=gain) == (0, 0, 500, 0)
 
 
@@ -478,19 +478,24 @@ def test_the_stream_keeps_its_rate_with_or_without_wrenches(
     # 50 Hz of neutral: the pilot-input failsafe stays quiet
     cmd = pilot.command(np.array([0.0, 0, 5.0, 0, 0, 0]))
     assert core.on_wrench(1, cmd, 1000 * MS).send == cmd.messages
-    assert core.tick(1010 * MS).send == ()  # sent 10 ms ago
-    s = core.tick(1020 * MS)
-    assert s.send == cmd.messages and s.publish is None  # re-sent, not re-recorded
+    assert core.tick(1020 * MS).send == ()  # the next wrench is due now: not yet re-sent
+    assert core.deadline(1020 * MS) == 1030 * MS
+    s = core.tick(1030 * MS)
+    assert s.send == cmd.messages and s.publish is None  # half a period late: re-sent, not
+    assert core.tick(1040 * MS).send == ()  # re-recorded; then at the stream's rate again
+    assert core.tick(1050 * MS).send == cmd.messages
 
 
 def test_wrench_timeout_gives_neutral_at_once(cfg: BridgeConfig, pilot: PilotMapper) -> None:
     core = _serving(cfg, pilot)
     cmd = pilot.command(np.array([15.0, 0, 0, 0, 0, 0]))
     core.on_wrench(1, cmd, 100 * MS)
-    resent = _run(core, 100 * MS, 340 * MS)
-    assert [t // MS for t, s in resent] == list(range(120, 341, 20))  # re-sent at 50 Hz
+    resent = [(t, s) for t, s in _run(core, 100 * MS, 340 * MS) if s.send]
+    # re-sent at 50 Hz from half a period after the next wrench was due
+    assert [t // MS for t, s in resent] == list(range(130, 341, 20))
     assert all(s.send == cmd.messages for _, s in resent)
-    assert core.deadline(345 * MS) == 350 * MS + 1  # then the timeout, to the ns
+    assert core.deadline(345 * MS) == 350 * MS and core.tick(350 * MS).send == cmd.messages
+    assert core.deadline(350 * MS) == 350 * MS + 1  # then the timeout, to the ns
     s = core.tick(350 * MS + 1)
     assert (core.output, core.reason) == (OutputState.NEUTRAL, Reason.WRENCH_TIMEOUT)
     assert s.send == pilot.neutral().messages and s.status_changed
@@ -584,11 +589,67 @@ def test_a_wrench_older_than_the_last_is_dropped(cfg: BridgeConfig, pilot: Pilot
     assert core.on_wrench(20, b, 2 * MS).send == b.messages  # the same stamp again is fine
 
 
+def test_a_wrench_for_an_old_state_is_dropped(cfg: BridgeConfig, pilot: PilotMapper) -> None:
+    """Wrenches that waited (a stopped bridge, a full buffer) must not drive the vehicle."""
+    core = _serving(cfg, pilot)
+    cmd = pilot.command(np.array([15.0, 0, 0, 0, 0, 0]))
+    core.note_state(1000 * MS, 0)  # stamps: the autopilot's clock; times: ours
+    assert core.on_wrench(1000 * MS, cmd, 3 * MS).send == cmd.messages  # answers the newest
+    core.note_state(2000 * MS, 1000 * MS)
+    # 1 s behind the newest state (more than the 0.25 s wrench timeout): dropped
+    assert core.on_wrench(1020 * MS, cmd, 1001 * MS).send == ()
+    assert core.on_wrench(1760 * MS, cmd, 1002 * MS).send == cmd.messages  # 0.24 s behind: kept
+    # no state went out for longer than the timeout (this process was stopped): a wrench for
+    # the last one (or an older) is for an old state, whatever its own stamp says
+    assert core.on_wrench(2000 * MS, cmd, 1251 * MS).send == ()
+    assert core.rejects.count("wrench_for_old_state") == 2
+    core.note_state(2300 * MS, 1300 * MS)
+    assert core.on_wrench(2300 * MS, cmd, 1302 * MS).send == cmd.messages
+    assert core.rejects.count("stale_wrench") == 0
+
+
+def test_the_link_drops_what_queued_while_the_process_stalled(cfg: BridgeConfig) -> None:
+    from bridge.service import STALL_S, MavlinkLink
+    from hil.ardusub_sim import free_udp_port
+    from interfaces.clock import ManualClock
+
+    port = free_udp_port()
+    clock = ManualClock(10**12)
+    link = MavlinkLink(dataclasses.replace(cfg.mavlink, connection=f"udpin:127.0.0.1:{port}"),
+                       clock=clock)  # fmt: skip
+    vehicle = mavutil_v2().mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1)
+    try:
+        def send(n: int) -> None:
+            for k in range(n):
+                vehicle.mav.statustext_send(6, f"m{k}".encode())
+
+        def take(expect: int) -> list[Any]:
+            got: list[Any] = []
+            for _ in range(50):  # datagrams on loopback: in a few receives at most
+                got += link.receive(0.02)
+                if len(got) >= expect:
+                    break
+            return got
+
+        send(3)
+        assert [m.text for m in take(3)] == ["m0", "m1", "m2"]
+        send(5)  # on loopback, queued in the link's socket by the time sendto returns
+        clock.advance(int((STALL_S + 0.1) * 1e9))  # the receive thread did not run meanwhile
+        assert link.receive(0.02) == []
+        assert (link.stalls, link.dropped_after_stall) == (1, 5)
+        send(2)
+        assert [m.text for m in take(2)] == ["m0", "m1"]  # afterwards, as before
+        assert link.stalls == 1
+    finally:
+        vehicle.close()
+        link.close()
+
+
 def test_status_reports_link_vehicle_and_counters(cfg: BridgeConfig, pilot: PilotMapper) -> None:
     core = _serving(cfg, pilot)
     core.on_wrench(1, pilot.command(np.array([1.0, 0, 0, 0, 0, 0])), 10 * MS)
     core.rejects.add("truncated")
-    core.note_state(123)
+    core.note_state(123, 200 * MS)
     st_ = core.status(260 * MS)
     assert (st_.link, st_.output, st_.reason) == ("up", "active", "")
     assert (st_.vehicle_system, st_.armed, st_.custom_mode, st_.mode_ok) == (1, True, 19, True)

@@ -35,13 +35,13 @@ def monitor() -> Iterator[SimMonitor]:
 
 
 def _start(spawn: Any, net: Any, alive: Any, monitor: SimMonitor, tmp_path: Path,
-           *bridge_args: str) -> tuple[Any, Any, Any]:  # fmt: skip
+           *bridge_args: str, sim_args: tuple[str, ...] = ()) -> tuple[Any, Any, Any]:  # fmt: skip
     """sim and dp-service first, then the bridge once the controller is up: its first state is
     answered (the controller's schedule starts at the first state it sees)."""
     port = free_udp_port()
     sim = spawn("hil.ardusub_sim", "--connection", f"udpout:127.0.0.1:{port}", "--scenario",
                 "pitch90", "--initial-mode", "0", "--monitor", monitor.address, "--summary",
-                str(tmp_path / "sim.json"))  # fmt: skip
+                str(tmp_path / "sim.json"), *sim_args)  # fmt: skip
     dp = spawn("dp_service", *net.service_args(), "--scenario", "pitch90", "--rate", "50")
     alive.wait("controller")
     bridge = spawn("bridge", *net.service_args(), "--connection", f"udpin:127.0.0.1:{port}",
@@ -58,6 +58,29 @@ def _active(after_ns: int = 0) -> Callable[[dict[str, Any]], bool]:
     return lambda e: e["event"] == "outputs" and not e["neutral"] and e["t_ns"] >= after_ns
 
 
+def _hold(states: Any, hold_s: float) -> tuple[Any, Any, Any, list[Any]]:
+    """States until ``hold_s`` s after the first: (t s, attitude error deg, position error m)."""
+    _, first = states.next(timeout=30)
+    got = [first]
+    while got[-1].stamp_ns - first.stamp_ns < hold_s * 1e9:
+        got.append(states.next(timeout=10)[1])
+    t = np.array([(s.stamp_ns - first.stamp_ns) / 1e9 for s in got])
+    eta = np.array([s.eta for s in got])
+    q_d = quat_from_euler(0.0, np.pi / 2, 0.0)
+    att = np.array([np.degrees(quat_angle(e[3:], q_d)) for e in eta])
+    pos = np.linalg.norm(eta[:, :3], axis=1)  # the setpoint is the NED origin
+    return t, att, pos, got
+
+
+def _report(label: str, t: Any, att: Any, pos: Any, after_s: float) -> None:
+    late = t >= after_s
+    at = {s: (att[k], 100 * pos[k]) for s in (2, 5, 10, 15) if (k := np.searchsorted(t, s))
+          and k < t.size}  # fmt: skip
+    print(f"{label}: " + ", ".join(f"t={s}s {a:.2f} deg {p:.1f} cm" for s, (a, p) in at.items()))
+    print(f"  after {after_s:g} s: attitude error max {att[late].max():.3f} deg, position error "
+          f"max {100 * pos[late].max():.2f} cm; {t.size / t[-1]:.1f} states/s")  # fmt: skip
+
+
 def test_dp_service_holds_pitch90_through_the_bridge_and_disarms_on_exit(
     spawn: Any, net: Any, session: Any, alive: Any, inbox: Any, monitor: SimMonitor,
     tmp_path: Path,
@@ -67,21 +90,9 @@ def test_dp_service_holds_pitch90_through_the_bridge_and_disarms_on_exit(
     sim, _dp, bridge = _start(spawn, net, alive, monitor, tmp_path, "--arm")
     assert monitor.wait(lambda e: e["event"] == "mode", timeout=30)["custom_mode"] == 19
     assert monitor.wait(lambda e: e["event"] == "armed")["reason"] == "command"
-    _, first = states.next(timeout=30)
-    got = [first]
-    while got[-1].stamp_ns - first.stamp_ns < HOLD_S * 1e9:
-        got.append(states.next(timeout=10)[1])
-    t = np.array([(s.stamp_ns - first.stamp_ns) / 1e9 for s in got])
-    eta = np.array([s.eta for s in got])
-    q_d = quat_from_euler(0.0, np.pi / 2, 0.0)
-    att = np.array([np.degrees(quat_angle(e[3:], q_d)) for e in eta])
-    pos = np.linalg.norm(eta[:, :3], axis=1)  # the setpoint is the NED origin
+    t, att, pos, got = _hold(states, HOLD_S)
     late = t >= 20.0
-    at = {s: (att[k], 100 * pos[k]) for s in (2, 5, 10, 15) if (k := np.searchsorted(t, s))}
-    print("pitch90 over MAVLink: " + ", ".join(f"t={s}s {a:.2f} deg {p:.1f} cm"
-                                               for s, (a, p) in at.items()))  # fmt: skip
-    print(f"  after 20 s: attitude error max {att[late].max():.3f} deg, position error max "
-          f"{100 * pos[late].max():.2f} cm; {len(got) / t[-1]:.1f} states/s")  # fmt: skip
+    _report("pitch90 over MAVLink (pilot mode)", t, att, pos, 20.0)
     assert pos[0] == pytest.approx(1.0, abs=0.05) and att[0] == pytest.approx(90.0, abs=1.0)
     assert att[late].max() < ATTITUDE_BOUND_DEG
     assert pos[late].max() < POSITION_BOUND_M
@@ -109,6 +120,56 @@ def test_dp_service_holds_pitch90_through_the_bridge_and_disarms_on_exit(
     assert fig["gcs_heartbeats"] == pytest.approx(b["wall_time_s"], abs=2.0)  # ours, at 1 Hz
     assert fig["received"]["MANUAL_CONTROL"] == fig["received"]["RC_CHANNELS_OVERRIDE"]
     assert b["rejected_total"] == 0 and b["link_losses"] == 0
+
+
+THRUSTERS_HOLD_S = 16.0
+THRUSTERS_ATTITUDE_BOUND_DEG = 1.0
+THRUSTERS_POSITION_BOUND_M = 0.02
+"""thrusters mode: per-thruster PWM on RC channels 1..8, the sim's outputs passing them through
+(SERVOn_FUNCTION = RCIN1..8); pilot mode's bounds, judged over 14-16 s (measured: 0.005 deg and
+0.5 cm there; 1.2 deg and 48 cm at 2 s, 5 cm at 10 s, 0.3 cm at 15 s)."""
+
+
+def test_dp_service_holds_pitch90_in_thrusters_mode_through_passthrough_outputs(
+    spawn: Any, net: Any, session: Any, alive: Any, inbox: Any, monitor: SimMonitor,
+    tmp_path: Path,
+) -> None:
+    states = inbox(net.keys.state, VehicleState.from_bytes)
+    records = inbox(net.keys.thrusters, ThrusterCommand.from_bytes)
+    sim, _dp, bridge = _start(spawn, net, alive, monitor, tmp_path, "--arm", "--output-mode",
+                              "thrusters", sim_args=("--outputs", "passthrough"))  # fmt: skip
+    assert monitor.wait(lambda e: e["event"] == "armed", timeout=30)["reason"] == "command"
+    t, att, pos, got = _hold(states, THRUSTERS_HOLD_S)
+    late = t >= THRUSTERS_HOLD_S - 2.0
+    _report("pitch90 over MAVLink (thrusters mode, passthrough)", t, att, pos,
+            THRUSTERS_HOLD_S - 2.0)  # fmt: skip
+    assert pos[0] == pytest.approx(1.0, abs=0.05) and att[0] == pytest.approx(90.0, abs=1.0)
+    assert att[late].max() < THRUSTERS_ATTITUDE_BOUND_DEG
+    assert pos[late].max() < THRUSTERS_POSITION_BOUND_M
+    assert len(got) / t[-1] == pytest.approx(50.0, rel=0.05)
+    # what the vehicle drives is what the bridge recorded: the newest outputs event is the PWM of
+    # one of the newest records (whole us, each on its own channel)
+    recs = []
+    while not records.q.empty():
+        recs.append(records.q.get()[1])
+    outputs = [e for e in monitor.drain() if e["event"] == "outputs"]
+    assert len(recs) >= 0.95 * len(got) and outputs
+    assert any(list(r.pwm) == outputs[-1]["pwm"] for r in recs[-10:])
+    assert all(float(p).is_integer() and 1100 <= p <= 1900 for r in recs for p in r.pwm)
+    bridge.signal(signal.SIGINT)
+    assert monitor.wait(lambda e: e["event"] == "disarmed")["reason"] == "command"
+    assert bridge.wait(20) == 0, bridge.log()
+    sim.signal(signal.SIGTERM)
+    assert sim.wait(20) == 0
+    fig = json.loads((tmp_path / "sim.json").read_text())
+    b = json.loads((tmp_path / "bridge.json").read_text())
+    print(f"  bridge: wrench receipt -> sent p50 {b['wrench_to_send_us_p50']:.0f} us, p99 "
+          f"{b['wrench_to_send_us_p99']:.0f} us; sim: {fig['late_steps']} late physics steps")
+    assert fig["failsafes"] == 0 and fig["armed"] is False
+    assert fig["received"].get("MANUAL_CONTROL", 0) == 0  # RC overrides only
+    assert fig["received"]["RC_CHANNELS_OVERRIDE"] >= 0.95 * len(got)
+    assert b["rejected_total"] == 0 and b["link_losses"] == 0
+
 
 
 def test_a_dead_or_hung_controller_means_neutral_at_the_vehicle(

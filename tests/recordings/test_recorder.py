@@ -450,3 +450,94 @@ def test_config_checks_and_default_names(tmp_path: Path) -> None:
     assert RecorderConfig(output=tmp_path / "x.mcap").flush_interval <= 1.0  # SIGKILL loses <= 1 s
     p = default_output(tmp_path, "pitch90")
     assert p.parent == tmp_path and p.name.endswith("-pitch90.mcap") and len(p.stem) == 23
+
+
+class _Sample:
+    """What the recorder reads of a Zenoh sample (no timestamp: it is stamped on arrival)."""
+
+    timestamp = None
+
+    def __init__(self, key: str, data: bytes) -> None:
+        self.key_expr, self._data, self.kind = key, data, "put"
+
+    @property
+    def payload(self) -> Any:
+        return self
+
+    def to_bytes(self) -> bytes:
+        return self._data
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_the_file_is_indexed_and_checksummed_as_the_mcap_spec_says(
+    tmp_path: Path, compression: str
+) -> None:
+    from mcap.reader import make_reader
+    from mcap.records import Chunk, Message, MessageIndex
+    from mcap.stream_reader import StreamReader
+
+    from interfaces.keys import Keys
+    from recordings.recorder import Recorder
+
+    keys = Keys("idx/test")
+    out = tmp_path / f"{compression}.mcap"
+    # small chunks: the 600 states, 600 wrenches and their /tf span many of them
+    cfg = RecorderConfig(output=out, keys=keys, chunk_size=4096, compression=compression,
+                         metadata={"run": {"a": "1"}})  # fmt: skip
+    rec = Recorder(cfg)
+    rec.start()
+    for k in range(600):
+        rec.on_sample(_Sample(keys.state, _state(k).to_bytes()))
+        rec.on_sample(_Sample(keys.wrench, Wrench(stamp_ns=k, tau=np.full(6, 1.0 * k)).to_bytes()))
+    rec.close()
+    assert rec.error is None
+
+    with out.open("rb") as f:
+        records = list(StreamReader(f, validate_crcs=True).records)  # chunk CRCs checked
+    streamed = [(m.channel_id, m.log_time, m.publish_time, m.data) for m in records
+                if isinstance(m, Message)]  # fmt: skip
+    assert len(streamed) == 600 * 3 + 1  # state, wrench, /tf; and /tf_static once
+    with out.open("rb") as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert len(chunks) > 10 and {c.compression for c in chunks} == {
+        "" if compression == "none" else compression
+    }
+    with out.open("rb") as f:
+        reader = make_reader(f)  # the seeking reader: summary, chunk indexes, message indexes
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        st = summary.statistics
+        assert (st.message_count, st.chunk_count, st.channel_count, st.metadata_count) == (
+            len(streamed), len(chunks), 4, 1)  # fmt: skip
+        assert st.message_start_time == min(m[1] for m in streamed)
+        assert st.message_end_time == max(m[1] for m in streamed)
+        topics = {summary.channels[c].topic: n for c, n in st.channel_message_counts.items()}
+        assert topics == {"/idx/test/state": 600, "/idx/test/wrench": 600, "/tf": 600,
+                          "/tf_static": 1}  # fmt: skip
+        indexed = [(c.id, m.log_time, m.publish_time, m.data)
+                   for _, c, m in reader.iter_messages(log_time_order=False)]  # fmt: skip
+        assert indexed == streamed
+        assert [dict(m.metadata) for m in reader.iter_metadata()] == [{"a": "1"}]
+        # each message index points at the messages of its channel in the chunk
+        data = out.read_bytes()
+        n_indexed = 0
+        for ci in summary.chunk_indexes:
+            assert data[ci.chunk_start_offset] == 0x06
+            for cid, off in ci.message_index_offsets.items():
+                assert data[off] == 0x07
+                length = int.from_bytes(data[off + 1 : off + 9], "little")
+                mi = MessageIndex.read(_Stream(data[off + 9 : off + 9 + length]))
+                assert mi.channel_id == cid
+                n_indexed += len(mi.records)
+        assert n_indexed == len(streamed)
+
+
+class _Stream:
+    """mcap's ReadDataStream over bytes (for reading one record body)."""
+
+    def __new__(cls, data: bytes) -> Any:
+        import io
+
+        from mcap.data_stream import ReadDataStream
+
+        return ReadDataStream(io.BytesIO(data))
