@@ -23,6 +23,7 @@ import numpy as np
 from interfaces.arrays import Vec
 from interfaces.clock import Clock, MonotonicClock
 from interfaces.errors import EncodingError
+from interfaces.histogram import LatencyHistogram
 from interfaces.keys import Keys, Role
 from interfaces.messages import RejectCounter, pack_state, pack_wrench, unpack_wrench
 from interfaces.scenario import Mode
@@ -88,14 +89,13 @@ class PlantStats:
     stale_wrenches: int = 0
     late_periods: int = 0
     zero_thrust_periods: int = 0
-    latencies_ns: list[int] = field(default_factory=list)
+    latencies: LatencyHistogram = field(default_factory=LatencyHistogram)
     resends: int = 0
     overruns: int = 0
     wall_time_s: float = 0.0
 
     def as_dict(self, rejects: RejectCounter) -> dict[str, Any]:
-        lat = np.array(self.latencies_ns, dtype=np.float64) / 1e3
-        pct = (lambda p: float(np.percentile(lat, p)) if len(lat) else None)  # noqa: E731
+        pct = self.latencies.percentile_us
         return {
             "steps": self.steps, "wrenches": self.wrenches, "stale_wrenches": self.stale_wrenches,
             "late_periods": self.late_periods, "zero_thrust_periods": self.zero_thrust_periods,
@@ -169,7 +169,7 @@ class PlantService:
             self._wrench = w
             self._wrench_rx_ns = rx
             self.stats.wrenches += 1
-            self.stats.latencies_ns.append(rx - pub)
+            self.stats.latencies.add(rx - pub)
             if self._lockstep and not self._done.is_set():
                 self._lockstep_step(stamp, tau)
 
