@@ -316,6 +316,12 @@ class ControllerLoop:
 
     def _implausible(self, eta: list[float], nu: list[float]) -> str | None:
         s = self.settings
+        x, y, z = eta[0], eta[1], eta[2]
+        u, v, w, p, q, r = nu
+        # squared norms against squared bounds (an overflow to inf is beyond any bound too)
+        if (x * x + y * y + z * z <= s.max_position_m**2 and u * u + v * v + w * w <= s.max_speed**2
+                and p * p + q * q + r * r <= s.max_rate**2):  # fmt: skip
+            return None
         p, v, w = math.hypot(*eta[:3]), math.hypot(*nu[:3]), math.hypot(*nu[3:])  # no overflow
         if p > s.max_position_m:
             return f"|p| = {p:.3g} m > {s.max_position_m:g} m"

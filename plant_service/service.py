@@ -166,12 +166,12 @@ class PlantService:
             if pub is None:
                 self.stats.stale_wrenches += 1
                 return
+            if self._lockstep and not self._done.is_set():
+                self._lockstep_step(stamp, tau)  # first: the next state goes out sooner
             self._wrench = w
             self._wrench_rx_ns = rx
             self.stats.wrenches += 1
             self.stats.latencies.add(rx - pub)
-            if self._lockstep and not self._done.is_set():
-                self._lockstep_step(stamp, tau)
 
     def _on_controller(self, sample: Any) -> None:
         import zenoh
@@ -189,16 +189,15 @@ class PlantService:
         x = self._x
         payload = pack_state(stamp_ns, x[:7], x[7:])
         self._pub_ns[stamp_ns] = self.clock.now_ns()
+        self._pub.put(payload)
+        self.stats.steps = self._k + 1
         if len(self._pub_ns) > 64:  # answers that never came: forget the oldest
             for s in sorted(self._pub_ns)[:-64]:
                 del self._pub_ns[s]
-        self._pub.put(payload)
-        self.stats.steps = self._k + 1
 
     def _apply(self, tau: tuple[float, ...]) -> tuple[float, ...]:
         """What the thrusters can give of ``tau``: each axis clipped to the vehicle's limits."""
-        return tuple([min(max(t, lo), hi) for t, lo, hi in zip(tau, self._tau_min, self._tau_max,
-                                                               strict=True)])  # fmt: skip
+        return tuple(map(min, map(max, tau, self._tau_min), self._tau_max))  # min(max(t, lo), hi)
 
     def _advance(self, stamp: int, tau: tuple[float, ...], *, publish: bool = True) -> None:
         """Apply ``tau`` over one period from the state stamped ``stamp``; caller holds the lock."""
@@ -211,8 +210,11 @@ class PlantService:
         # In lockstep the applied wrench is published only when it differs from the command
         # (clipped): the rest is implied, and a message per step would cost a tenth of the loop.
         tau = self._apply(command)
-        self._advance(stamp, tau, publish=tau != command)
+        self._x = self._stepper.advance(self._x, tau)
+        self._k += 1
         self._publish(self._k * self.cfg.period_ns)
+        if tau != command:  # after the state: it is a side channel, the loop waits on the state
+            self._applied_pub.put(pack_wrench(stamp, tau))
         if self.cfg.steps is not None and self._k >= self.cfg.steps:
             self._done.set()
 
