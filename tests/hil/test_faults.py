@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from interfaces.messages import Setpoint, VehicleState, Wrench
+from plant_service.service import _MAX_BEHIND
 
 pytestmark = pytest.mark.integration
 
@@ -93,5 +94,8 @@ def test_plant_fault_is_noticed_and_a_new_plant_is_followed(how: str, spawn: Any
           f"periods after: median {np.median(periods):.2f} ms, min {periods.min():.2f} ms")  # fmt: skip
     assert gone_ms <= (200.0 if how == "kill" else 3 * LEASE_S * 1e3)
     assert np.median(periods) == pytest.approx(10.0, abs=1.0)
-    assert periods.min() > 2.0
+    # A catch-up burst after the ~1 s fault would be ~100 states at once; the plant skips
+    # instead. A hiccup of a period or two on this shared machine is caught up by design
+    # (plant_service.service._MAX_BEHIND), a few short periods at most.
+    assert (periods < 2.0).sum() <= _MAX_BEHIND
     assert ctrl.proc.poll() is None  # the controller never restarted
