@@ -279,7 +279,27 @@ def _reach(target: float, scale: float, base: float, lo: float, hi: float) -> fl
     return v
 
 
-class PilotMapper:
+class _Mapper:
+    """What both output mappers share: the geometry, the allocator and the neutral command
+    (subclasses set ``_B``, ``_alloc`` and ``_neutral`` in their constructor)."""
+
+    _B: np.ndarray  # (6, n) configuration matrix
+    _alloc: Allocator
+    _neutral: ActuatorCommand
+
+    @property
+    def n_thrusters(self) -> int:
+        return int(self._B.shape[1])
+
+    @property
+    def allocator(self) -> Allocator:
+        return self._alloc
+
+    def neutral(self) -> ActuatorCommand:
+        return self._neutral
+
+
+class PilotMapper(_Mapper):
     """``pilot`` mode: ArduSub's MANUAL mode is the mixer (VECTORED_6DOF, 8 thrusters).
 
     tau -> ``allocate`` (limits as reached through ArduSub, ``Mixer.force_limits``) ->
@@ -311,14 +331,6 @@ class PilotMapper:
         self._neutral = self._build(np.zeros(6), np.zeros(6), (False,) * n, neutral=True)
 
     @property
-    def n_thrusters(self) -> int:
-        return int(self._B.shape[1])
-
-    @property
-    def allocator(self) -> Allocator:
-        return self._alloc
-
-    @property
     def inverse(self) -> PilotInverse:
         """The precomputed mixer inverse (frame, curve and geometry of this mapper)."""
         return self._inverse
@@ -333,9 +345,6 @@ class PilotMapper:
         """The pilot inputs giving forces ``f`` (8,) exactly, when the mixer can, else None
         (``PilotInverse.exact_inputs``)."""
         return self._inverse.exact_inputs(f)
-
-    def neutral(self) -> ActuatorCommand:
-        return self._neutral
 
     # Both transports aim at the RC channels ``rc_override_from_inputs`` gives, 1500 + rint(400 u)
     # within 1100..1900 (round(1500 + a) = 1500 + rint(a): both round half to even), in plain
@@ -390,7 +399,7 @@ class PilotMapper:
                                neutral=neutral)  # fmt: skip
 
 
-class ThrusterMapper:
+class ThrusterMapper(_Mapper):
     """``thrusters`` mode: one PWM per thruster on its RC override channel (passthrough outputs).
 
     tau -> ``allocate`` (limits: the T200's range at the configured PWM range, through each
@@ -416,23 +425,12 @@ class ThrusterMapper:
         self._neutral = self._build(np.full(n, PWM_NEUTRAL), np.zeros(6), (False,) * n,
                                     neutral=True)  # fmt: skip
 
-    @property
-    def n_thrusters(self) -> int:
-        return int(self._B.shape[1])
-
-    @property
-    def allocator(self) -> Allocator:
-        return self._alloc
-
     def command(self, tau: Vec6) -> ActuatorCommand:
         t = as_vector(tau, 6, "tau")
         res = allocate(t, self._alloc)
         pwm = self._curve.force_to_pwm(self._sense * res.forces)
         pwm = np.clip(np.rint(pwm), self._pwm_min, self._pwm_max)
         return self._build(pwm, t, tuple(bool(s) for s in res.saturated))
-
-    def neutral(self) -> ActuatorCommand:
-        return self._neutral
 
     def _build(self, pwm: Vec, tau: Vec6, saturated: tuple[bool, ...], *,
                neutral: bool = False) -> ActuatorCommand:  # fmt: skip

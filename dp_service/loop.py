@@ -263,14 +263,10 @@ class ControllerLoop:
         else:
             dt = (stamp - self._last_stamp) / 1e9
             dt = min(max(dt, s.dt_min_factor * nominal), s.dt_max_factor * nominal)
-        if self._schedule:
-            t_rel = self._t_rel = (stamp - (self._t0_ns or 0)) / 1e9
-            while self._schedule and self._schedule[0].t <= t_rel + 1e-9:
-                self._set_eta_d(self._schedule.pop(0).eta_d)
-                log.info("scheduled setpoint at t=%.3f s: %s", t_rel,
-                         np.round(self._pose_d, 4).tolist())  # fmt: skip
-        else:
-            self._t_rel = (stamp - (self._t0_ns or 0)) / 1e9
+        t_rel = self._t_rel = (stamp - (self._t0_ns or 0)) / 1e9
+        while self._schedule and self._schedule[0].t <= t_rel + 1e-9:
+            self._set_eta_d(self._schedule.pop(0).eta_d)
+            log.info("scheduled setpoint at t=%.3f s: %s", t_rel, np.round(self._pose_d, 4).tolist())
         if self.eta_d is None:
             hold = np.array(eta)
             hold.setflags(write=False)

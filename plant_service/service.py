@@ -199,10 +199,10 @@ class PlantService:
         """What the thrusters can give of ``tau``: each axis clipped to the vehicle's limits."""
         return tuple(map(min, map(max, tau, self._tau_min), self._tau_max))  # min(max(t, lo), hi)
 
-    def _advance(self, stamp: int, tau: tuple[float, ...], *, publish: bool = True) -> None:
-        """Apply ``tau`` over one period from the state stamped ``stamp``; caller holds the lock."""
-        if publish:
-            self._applied_pub.put(pack_wrench(stamp, tau))
+    def _advance(self, stamp: int, tau: tuple[float, ...]) -> None:
+        """Realtime: publish the applied ``tau`` and apply it over one period from the state
+        stamped ``stamp``; caller holds the lock."""
+        self._applied_pub.put(pack_wrench(stamp, tau))
         self._x = self._stepper.advance(self._x, tau)
         self._k += 1
 
