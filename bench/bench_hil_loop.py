@@ -48,8 +48,9 @@ def _pong(port: int) -> None:
         done = threading.Event()
 
         def on_ping(sample: zenoh.Sample) -> None:
-            if len(sample.payload) == 1:
+            if len(sample.payload) == 1:  # the end: no reply (the session is about to close)
                 done.set()
+                return
             pub.put(reply)
 
         _sub = s.declare_subscriber("bench/ping", on_ping)
@@ -164,7 +165,7 @@ def hil_loop(steps: int, rate_hz: float, mode: str, workdir: Path) -> dict[str, 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=20_000, help="round trips in (a) and states in (b)")
-    ap.add_argument("--rounds", type=int, default=3, help="alternating (a), (b) rounds; the ratio is their median")
+    ap.add_argument("--rounds", type=int, default=5, help="alternating (a), (b) rounds; the ratio is their median")
     ap.add_argument("--realtime-seconds", type=float, default=60.0, help="length of (c); 0 skips it")
     ap.add_argument("--pong", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()

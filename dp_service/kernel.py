@@ -30,7 +30,10 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-__all__ = ["OUT", "P_SIZE", "law", "warm"]
+from interfaces import wirekernel
+from interfaces.wirekernel import UNIT_EPS, odometry_values, wrench_bytes
+
+__all__ = ["D_SIZE", "LOOP_SIZE", "OUT", "P_SIZE", "answer_odometry", "law", "warm"]
 
 _MD, _K1, _K2, _GT, _GD, _TMIN, _TMAX, _THMIN, _THMAX, _TDMAX, _ETA_MIN = (
     0, 6, 12, 18, 30, 36, 42, 48, 60, 72, 78)  # fmt: skip
@@ -44,6 +47,9 @@ OUT = {"tau": slice(0, 6), "tau_u": slice(6, 12), "theta": slice(12, 24), "tau_d
        "projected": 63, "frozen": slice(64, 70), "singular": 70}  # fmt: skip
 """Where each output is in the returned array."""
 _N_OUT = 71
+D_SIZE = 11
+"""The loop's constants after the law's outputs in ``answer_odometry``'s state (layout there)."""
+LOOP_SIZE = _N_OUT + D_SIZE
 
 _F64 = npt.NDArray[np.float64]
 _I64 = npt.NDArray[np.int64]
@@ -245,3 +251,59 @@ def warm() -> None:
     for a in (P, off):  # as ControllerConfig holds them: numba types read-only arrays apart
         a.setflags(write=False)
     law(P, off, X, 0.01)
+    S = np.zeros(LOOP_SIZE)
+    S[_N_OUT + 3] = 1.0
+    S[_N_OUT + 7 : _N_OUT + 11] = 1.0
+    x = np.zeros(13)
+    x[3] = 1.0
+    answer_odometry(wirekernel.odometry_bytes(0, x).tobytes(), P, off, S, 0.01)
+    wirekernel.warm()
+
+
+@njit(cache=True)
+def answer_odometry(data: bytes, P: _F64, off: _I64, S: _F64, h: float) -> tuple[_F64, npt.NDArray[np.uint8]]:  # pragma: no cover
+    """dp-service's usual answer in one call: an Odometry payload in, its WrenchStamped out.
+
+    S, the loop's state (LOOP_SIZE,): the last step's outputs as ``law`` returns them (only
+    Theta_hat+ and tau_d_hat+ are read) | eta_d with its quaternion normalised (7) |
+    max |p|^2, max |v|^2, max |omega|^2 | the quaternion norm tolerance. h: dt, s.
+
+    The state is read as ``interfaces.messages.unpack_state`` reads it (the wire quaternion
+    normalised when |q|^2 is further than UNIT_EPS from 1, refused beyond the tolerance), taken
+    only if plausible (``ControllerLoop._implausible``), normalised again as
+    ``controller.step_values`` does, and the law's tau is encoded as ``pack_wrench`` does.
+
+    Returns:
+        (S+, payload): the new state (the law's outputs, then S's constants) and the wrench
+        payload stamped as the state. An empty payload when this path does not apply (another
+        layout, a bad quaternion, an implausible state, a non-finite tau): the caller then
+        answers the general way, which names and counts what is wrong, and S+ means nothing.
+    """
+    stamp, v = odometry_values(data)
+    if stamp < 0:
+        return S, np.zeros(0, dtype=np.uint8)
+    d = _N_OUT
+    x, y, z, w, qx, qy, qz = v[0], v[1], v[2], v[3], v[4], v[5], v[6]
+    n2 = qx * qx + qy * qy + qz * qz + w * w
+    if not abs(n2 - 1.0) <= UNIT_EPS:
+        n = math.sqrt(n2)
+        if abs(n - 1.0) > S[d + 10]:
+            return S, np.zeros(0, dtype=np.uint8)
+        w, qx, qy, qz = w / n, qx / n, qy / n, qz / n
+    u, vv, ww, p, q, r = v[7], v[8], v[9], v[10], v[11], v[12]
+    if not (x * x + y * y + z * z <= S[d + 7] and u * u + vv * vv + ww * ww <= S[d + 8]
+            and p * p + q * q + r * r <= S[d + 9]):  # fmt: skip
+        return S, np.zeros(0, dtype=np.uint8)
+    norm = math.sqrt(w * w + qx * qx + qy * qy + qz * qz)
+    X = np.empty(38)
+    X[0:18] = S[12:30]
+    X[18], X[19], X[20] = x, y, z
+    X[21], X[22], X[23], X[24] = w / norm, qx / norm, qy / norm, qz / norm
+    X[25:31] = v[7:13]
+    X[31:38] = S[d : d + 7]
+    o = law(P, off, X, h)
+    payload = wrench_bytes(stamp, o[0:6].copy())
+    out = np.empty(LOOP_SIZE)
+    out[:d] = o
+    out[d:] = S[d:]
+    return out, payload

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,22 +17,30 @@ from pathlib import Path
 import numpy as np
 
 from dp_service import kernel
-from dp_service.controller import (
-    ControllerConfig,
-    Diagnostics,
-    Estimates,
-    RawDiagnostics,
-    diagnostics,
-    step_values,
-)
+from dp_service.controller import ControllerConfig, Diagnostics, Estimates, diagnostics
+from dp_service.controller import _normalised as normalised_pose
 from interfaces.arrays import Vec
-from interfaces.errors import ConfigError
-from interfaces.messages import ControllerStatus, RejectCounter, Setpoint, VehicleState, Wrench
+from interfaces.errors import ConfigError, EncodingError
+from interfaces.messages import (
+    ControllerStatus,
+    RejectCounter,
+    Setpoint,
+    VehicleState,
+    Wrench,
+    pack_status,
+    pack_wrench,
+    unpack_state,
+)
+from interfaces.quaternion import QUAT_NORM_TOLERANCE
 from interfaces.scenario import SetpointStep
+from interfaces.wirekernel import ODOMETRY_SIZE
 
 __all__ = ["ControllerLoop", "LoopSettings", "SetpointLimits", "StepOutput"]
 
 log = logging.getLogger("dp-service")
+
+_SEC_NANOSEC = struct.Struct("<iI").unpack_from  # header.stamp, after the CDR header
+_D = kernel.LOOP_SIZE - kernel.D_SIZE  # where the constants start in the loop's state array
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,8 +153,13 @@ class StepOutput:
 class ControllerLoop:
     """Mutable shell state around the pure step; not thread-safe (the service holds a lock).
 
-    ``answer`` is the hot path (plain floats in and out, what dp-service and ``hil replay``
-    call); ``on_state`` is the same with messages.
+    ``answer_payload`` is dp-service's hot path (an Odometry payload in, the WrenchStamped
+    payload out), ``answer`` the same on plain floats (what ``hil replay`` calls), and
+    ``on_state`` the same with messages. The numbers the law carries from one step to the next
+    (the estimates, the last outputs, eta_d) live in one array, ``_S``, in the layout of
+    ``kernel.answer_odometry``: the usual state is answered in that one compiled call, and the
+    rest (the first state, a re-sent one, a scheduled setpoint, anything rejected) by
+    ``answer``, with the same results bit for bit.
     """
 
     controller: ControllerConfig
@@ -161,33 +175,46 @@ class ControllerLoop:
     _schedule: list[SetpointStep] = field(default_factory=list)
     _t0_ns: int | None = None
     _last_stamp: int | None = None
-    _last_tau: list[float] | None = None
-    _last_raw: RawDiagnostics | None = None
     _rejected_run: list[int] = field(default_factory=list)
     _t_rel: float = 0.0
-    _theta: list[float] = field(default_factory=lambda: [0.0] * 12)
-    _tau_d: list[float] = field(default_factory=lambda: [0.0] * 6)
     _estimates: Estimates | None = None
-    _pose_d: list[float] = field(default_factory=list)
     _wrench: Wrench | None = None
+    _S: Vec = field(default_factory=lambda: np.zeros(kernel.LOOP_SIZE))
+    _max_jump_ns: float = 0.0
+    _dt_min: float = 0.0
+    _dt_max: float = 0.0
 
     def __post_init__(self) -> None:
         kernel.warm()  # load the compiled law now, not on the first state
         self._schedule = list(self.settings.schedule)
+        s = self.settings
+        nominal = 1.0 / s.rate_hz
+        self._dt_min, self._dt_max = s.dt_min_factor * nominal, s.dt_max_factor * nominal
+        self._max_jump_ns = s.max_stamp_jump_s * 1e9
+        S = np.zeros(kernel.LOOP_SIZE)
+        S[_D + 3] = 1.0  # eta_d, until there is one: only ever read once there is
+        S[_D + 7 : _D + 11] = (s.max_position_m**2, s.max_speed**2, s.max_rate**2, QUAT_NORM_TOLERANCE)
+        self._S = S
         if self.eta_d is not None:
             self._set_eta_d(self.eta_d)
+
+    @property
+    def last_stamp(self) -> int | None:
+        """The stamp of the last new state answered, ns (None before the first)."""
+        return self._last_stamp
 
     @property
     def estimates(self) -> Estimates:
         """Theta_hat and tau_d_hat now (one object until the next step)."""
         if self._estimates is None:
-            self._estimates = Estimates(self._theta, self._tau_d)
+            self._estimates = Estimates(self._S[12:24], self._S[24:30])
         return self._estimates
 
     @estimates.setter
     def estimates(self, value: Estimates) -> None:
-        self._theta = value.theta_hat.tolist()
-        self._tau_d = value.tau_d_hat.tolist()
+        S = self._S.copy()  # a new array: the state is replaced, never changed in place
+        S[12:24], S[24:30] = value.theta_hat, value.tau_d_hat
+        self._S = S
         self._estimates = value
 
     def reset(self) -> None:
@@ -196,7 +223,9 @@ class ControllerLoop:
 
     def _set_eta_d(self, eta_d: Vec) -> None:
         self.eta_d = eta_d
-        self._pose_d = eta_d.tolist()
+        S = self._S.copy()
+        S[_D : _D + 7] = normalised_pose(eta_d.tolist())  # as step_values normalises it
+        self._S = S
 
     def on_setpoint(self, sp: Setpoint) -> str | None:
         """An operator's setpoint: applies at once and cancels what is left of the schedule.
@@ -226,8 +255,46 @@ class ControllerLoop:
 
     def _last_wrench(self, stamp: int) -> Wrench:
         if self._wrench is None or self._wrench.stamp_ns != stamp:
-            self._wrench = Wrench(stamp_ns=stamp, tau=self._last_tau)
+            self._wrench = Wrench(stamp_ns=stamp, tau=self._S[:6])
         return self._wrench
+
+    def answer_payload(self, data: bytes) -> bytes | None:
+        """The WrenchStamped payload answering an Odometry payload, stamped as it; None when
+        the state is rejected (counted under ``rejects``, reason in ``last_rejection``).
+
+        The same answer as ``answer`` on the decoded state, bit for bit: a new state in the
+        usual layout, on the current timeline and with no scheduled setpoint due, in one call
+        (``kernel.answer_odometry``); the rest through ``unpack_state`` and ``answer``.
+        """
+        last = self._last_stamp
+        if last is not None and len(data) == ODOMETRY_SIZE and not self._rejected_run:
+            sec, nanosec = _SEC_NANOSEC(data, 4)
+            stamp = sec * 1_000_000_000 + nanosec
+            jump = stamp - last
+            if 0 < jump <= self._max_jump_ns:
+                t_rel = (stamp - (self._t0_ns or 0)) / 1e9
+                sched = self._schedule
+                if not sched or sched[0].t > t_rel + 1e-9:
+                    dt = min(max(jump / 1e9, self._dt_min), self._dt_max)
+                    P, off = self.controller._kernel
+                    S, payload = kernel.answer_odometry(data, P, off, self._S, dt)
+                    if payload.size:
+                        self._S = S
+                        self._last_stamp = stamp
+                        self._t_rel = t_rel
+                        self._estimates = None
+                        self.last_dt = dt
+                        self.fresh = True
+                        self.steps += 1
+                        return payload.tobytes()
+        try:
+            stamp, eta, nu = unpack_state(data)
+        except EncodingError as e:
+            self.rejects.add(e.reason)
+            self.last_rejection = str(e)
+            return None
+        tau = self.answer(stamp, eta, nu)
+        return None if tau is None else pack_wrench(stamp, tau)
 
     def answer(self, stamp: int, eta: list[float], nu: list[float]) -> list[float] | None:
         """The wrench for one state, as 6 floats (a list the caller must not change); None when
@@ -241,9 +308,9 @@ class ControllerLoop:
         if implausible is not None:
             return self._reject("implausible_state", implausible)
         if self._last_stamp is not None:
-            if stamp == self._last_stamp and self._last_tau is not None:
+            if stamp == self._last_stamp:
                 self.fresh = False
-                return self._last_tau
+                return self._S[:6].tolist()
             jump = stamp - self._last_stamp
             if jump <= 0 or jump > s.max_stamp_jump_s * 1e9:
                 if not self._resync(stamp):
@@ -255,29 +322,30 @@ class ControllerLoop:
                 self._t0_ns = stamp - round(self._t_rel * 1e9)  # scenario time goes on
         if self._rejected_run:
             self._rejected_run.clear()
-        nominal = 1.0 / s.rate_hz
         if self._last_stamp is None:
             if self._t0_ns is None:
                 self._t0_ns = stamp
-            dt = nominal
+            dt = 1.0 / s.rate_hz
         else:
-            dt = (stamp - self._last_stamp) / 1e9
-            dt = min(max(dt, s.dt_min_factor * nominal), s.dt_max_factor * nominal)
+            dt = min(max((stamp - self._last_stamp) / 1e9, self._dt_min), self._dt_max)
         t_rel = self._t_rel = (stamp - (self._t0_ns or 0)) / 1e9
         while self._schedule and self._schedule[0].t <= t_rel + 1e-9:
             self._set_eta_d(self._schedule.pop(0).eta_d)
-            log.info("scheduled setpoint at t=%.3f s: %s", t_rel, np.round(self._pose_d, 4).tolist())
+            log.info("scheduled setpoint at t=%.3f s: %s", t_rel, np.round(self.eta_d, 4).tolist())
         if self.eta_d is None:
             hold = np.array(eta)
             hold.setflags(write=False)
             self._set_eta_d(hold)
             log.info("no setpoint: holding the current pose %s", [round(v, 4) for v in eta])
-        tau, self._theta, self._tau_d, self._last_raw = step_values(
-            self.controller, self._theta, self._tau_d, eta, nu, self._pose_d, dt
-        )
+        S = self._S
+        P, off = self.controller._kernel
+        # the law's inputs as kernel.answer_odometry builds them from the payload
+        X = np.array(S[12:30].tolist() + normalised_pose(eta) + nu + S[_D : _D + 7].tolist())
+        S = np.concatenate([kernel.law(P, off, X, dt), S[_D:]])
+        tau: list[float] = S[:6].tolist()
+        self._S = S
         self._estimates = None
         self._last_stamp = stamp
-        self._last_tau = tau
         self.last_dt = dt
         self.fresh = True
         self.steps += 1
@@ -285,10 +353,11 @@ class ControllerLoop:
 
     def diagnostics(self) -> Diagnostics:
         """The named signals of the last new step (new arrays each call)."""
-        if self._last_raw is None:
+        if self.steps == 0:
             msg = "no step yet: diagnostics exist after the first answered state"
             raise RuntimeError(msg)
-        return diagnostics(self._last_raw)
+        c = self.controller
+        return diagnostics((self._S[:_D].tolist(), c.tau_min is not None, c.freeze_on_saturation))
 
     def _reject(self, reason: str, detail: str) -> None:
         """Count a rejected state and remember why (the service logs it)."""
@@ -326,6 +395,22 @@ class ControllerLoop:
         if w > s.max_rate:
             return f"|omega| = {w:.3g} rad/s > {s.max_rate:g} rad/s"
         return None
+
+    def status_payload(self, compute_ns: int) -> bytes:
+        """``status(last_stamp, diagnostics(), compute_ns).to_bytes()``, byte for byte, from the
+        last step's outputs without building the message (dp-service's status)."""
+        if self._last_stamp is None or self.steps == 0:
+            msg = "no step yet: a status exists after the first answered state"
+            raise RuntimeError(msg)
+        o = self._S[:_D].tolist()
+        c = self.controller
+        sat = [v != 0.0 for v in o[57:63]] if c.tau_min is not None else [False] * 6
+        frozen = [v != 0.0 for v in o[64:70]] if c.freeze_on_saturation else [False] * 6
+        floats = o[30:42] + [o[54] + o[55], o[56]] + o[12:30] + o[6:12]
+        reasons, counts = self.rejects.as_lists()
+        return pack_status(self._last_stamp, floats, [*sat, o[63] != 0.0, *frozen, o[70] != 0.0],
+                           (compute_ns, self.steps, self.rejects.total), tuple(reasons), tuple(counts),
+                           self.eta_d is not None)  # fmt: skip
 
     def status(self, stamp_ns: int, diag: Diagnostics, compute_ns: int) -> ControllerStatus:
         """The status message after a step."""

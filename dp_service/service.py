@@ -19,7 +19,7 @@ from dp_service.controller import ControllerConfig
 from dp_service.loop import ControllerLoop, LoopSettings
 from interfaces.errors import EncodingError
 from interfaces.keys import Keys, Role
-from interfaces.messages import Setpoint, pack_wrench, unpack_state
+from interfaces.messages import Setpoint
 from interfaces.throttle import ThrottledLog
 
 __all__ = ["DpService", "DpServiceConfig"]
@@ -113,20 +113,13 @@ class DpService:
 
     def _on_state(self, sample: Any) -> None:
         t_start = time.perf_counter_ns()
-        try:
-            stamp, eta, nu = unpack_state(sample.payload.to_bytes())
-        except EncodingError as e:
-            with self._lock:
-                self.loop.rejects.add(e.reason)
-                self._reject_log.warning("rejected state: %s", e)
-            return
+        data = sample.payload.to_bytes()
         with self._lock:
             loop = self.loop
-            tau = loop.answer(stamp, eta, nu)
-            if tau is None:
+            payload = loop.answer_payload(data)
+            if payload is None:
                 self._reject_log.warning("rejected state: %s", loop.last_rejection)
                 return
-            self._wrench_pub.put(pack_wrench(stamp, tau))
+            self._wrench_pub.put(payload)
             if loop.fresh and loop.steps % self.cfg.status_every == 0:
-                status = loop.status(stamp, loop.diagnostics(), time.perf_counter_ns() - t_start)
-                self._status_pub.put(status.to_bytes())
+                self._status_pub.put(loop.status_payload(time.perf_counter_ns() - t_start))

@@ -74,6 +74,7 @@ __all__ = [
     "Wrench",
     "message_type",
     "pack_state",
+    "pack_status",
     "pack_wrench",
     "unpack_state",
     "unpack_wrench",
@@ -734,6 +735,50 @@ def pack_wrench(stamp_ns: int, tau: Sequence[float]) -> bytes:
     return Wrench(stamp_ns=stamp_ns, tau=tau).to_bytes()
 
 
+def pack_status(
+    stamp_ns: int,
+    floats: list[float],
+    flags: list[bool],
+    counts: tuple[int, int, int],
+    reject_reasons: tuple[str, ...],
+    reject_counts: tuple[int, ...],
+    has_setpoint: bool,
+) -> bytes:
+    """``ControllerStatus(...).to_bytes()`` of these fields, byte for byte, without building
+    the message (dp-service's status after a step, from values it made itself).
+
+    floats: z1 (6), z2 (6), lyapunov_v, eta_e, theta_hat (12), tau_d_hat (6),
+    tau_unsaturated (6); flags: saturated (6), projected, adaptation_frozen (6), singular;
+    counts: compute_time_ns, steps, rejected_total. Anything the encoder cannot take as it
+    is (a non-finite float, a bad stamp or count) goes through ``ControllerStatus``, which
+    raises ValueError naming the field.
+    """
+    total = sum(floats)
+    if (len(floats) == 38 and len(flags) == 14 and total - total == 0.0 and type(stamp_ns) is int
+            and 0 <= stamp_ns <= MAX_STAMP_NS and all(0 <= c < 2**64 for c in counts)):  # fmt: skip
+        return _status_bytes(stamp_ns, floats, flags, counts, reject_reasons, reject_counts, has_setpoint, "")
+    f = floats
+    return ControllerStatus(
+        stamp_ns=stamp_ns, z1=f[0:6], z2=f[6:12], lyapunov_v=f[12], eta_e=f[13], theta_hat=f[14:26],
+        tau_d_hat=f[26:32], tau_unsaturated=f[32:38], saturated=tuple(flags[0:6]), projected=flags[6],
+        adaptation_frozen=tuple(flags[7:13]), singular=flags[13], compute_time_ns=counts[0], steps=counts[1],
+        rejected_total=counts[2], reject_reasons=reject_reasons, reject_counts=reject_counts,
+        has_setpoint=has_setpoint,
+    ).to_bytes()  # fmt: skip
+
+
+def _status_bytes(stamp_ns: int, floats: list[float], flags: list[bool], counts: Sequence[int],
+                  reject_reasons: Sequence[str], reject_counts: Sequence[int], has_setpoint: bool,
+                  frame_id: str) -> bytes:  # fmt: skip
+    w = CdrWriter()
+    w.header(stamp_ns, _raw(frame_id))
+    w.block(_STATUS_BLOCK, [*floats, *flags, *counts])
+    w.string_sequence([_raw(r) for r in reject_reasons])
+    w.uint64_sequence(list(reject_counts))
+    w.boolean(has_setpoint)
+    return w.to_bytes()
+
+
 def unpack_wrench(data: bytes) -> tuple[int, tuple[float, ...]]:
     """(stamp_ns, tau) of a WrenchStamped payload, checked as ``Wrench.from_bytes`` checks it."""
     fast = _WRENCH_FIXED.unpack(data)
@@ -853,31 +898,11 @@ class ControllerStatus(Message):
 
     def to_bytes(self) -> bytes:
         """dp_hil_msgs/msg/ControllerStatus in CDR."""
-        w = CdrWriter()
-        w.header(self.stamp_ns, _raw(self.frame_id))
-        w.block(
-            _STATUS_BLOCK,
-            [
-                *self.z1.tolist(),
-                *self.z2.tolist(),
-                self.lyapunov_v,
-                self.eta_e,
-                *self.theta_hat.tolist(),
-                *self.tau_d_hat.tolist(),
-                *self.tau_unsaturated.tolist(),
-                *self.saturated,
-                self.projected,
-                *self.adaptation_frozen,
-                self.singular,
-                self.compute_time_ns,
-                self.steps,
-                self.rejected_total,
-            ],
-        )
-        w.string_sequence([_raw(r) for r in self.reject_reasons])
-        w.uint64_sequence(list(self.reject_counts))
-        w.boolean(self.has_setpoint)
-        return w.to_bytes()
+        floats = [*self.z1.tolist(), *self.z2.tolist(), self.lyapunov_v, self.eta_e,
+                  *self.theta_hat.tolist(), *self.tau_d_hat.tolist(), *self.tau_unsaturated.tolist()]  # fmt: skip
+        flags = [*self.saturated, self.projected, *self.adaptation_frozen, self.singular]
+        return _status_bytes(self.stamp_ns, floats, flags, (self.compute_time_ns, self.steps, self.rejected_total),
+                             self.reject_reasons, self.reject_counts, self.has_setpoint, self.frame_id)  # fmt: skip
 
     @classmethod
     def _decode(cls, data: bytes) -> Self:

@@ -142,6 +142,12 @@ class PeriodStepper:
         self._K = plant_model(params).kernel_constants
         kernel.warm()  # load the compiled kernel now, not in a service's first period
 
+    def lockstep_constants(self, tau_min: npt.ArrayLike, tau_max: npt.ArrayLike) -> tuple[Vec, Vec]:
+        """(L, K) for ``kernel.lockstep_period``: this stepper's period with the wrench clipped
+        to [tau_min, tau_max] (6,, N and N m), and the plant's constants."""
+        lo, hi = as_vector(tau_min, 6, "tau_min"), as_vector(tau_max, 6, "tau_max")
+        return kernel.lockstep_constants(self._c, lo, hi, self._n, self._h, self._h_last), self._K
+
     def advance(self, x: Sequence[float], tau: Sequence[float]) -> list[float]:
         """The state one period later as 13 new floats. ``x`` (13 floats, |q| = 1) and ``tau``
         (6 finite floats, body frame N and N m) are trusted: the caller checked them (decoders

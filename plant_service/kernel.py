@@ -23,13 +23,18 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-__all__ = ["K_SIZE", "derivative", "rk4_period", "warm"]
+from interfaces import wirekernel
+from interfaces.wirekernel import odometry_bytes, wrench_bytes, wrench_values
+
+__all__ = ["K_SIZE", "L_SIZE", "R_SIZE", "derivative", "lockstep_constants", "lockstep_period",
+           "R_CLIPPED", "rk4_period", "warm"]
 
 _M_RB, _M_A, _M_INV, _D_LIN, _D_QUAD, _W_B, _RGB = 0, 36, 72, 108, 114, 120, 121
 K_SIZE = 124
 """Length of the constants array."""
 
 _F64 = npt.NDArray[np.float64]
+_U8 = npt.NDArray[np.uint8]
 
 
 @njit(cache=True)
@@ -141,6 +146,63 @@ def rk4_period(  # pragma: no cover - compiled
     return _rk4_step(s, tau, v_c_n, K, h_last)
 
 
+# L, the lockstep constants (``lockstep_constants``): v_c_n (3) | tau_min (6) | tau_max (6) |
+# n | h | h_last.
+_L_VC, _L_MIN, _L_MAX, _L_N, _L_H, _L_HLAST = 0, 3, 9, 15, 16, 17
+L_SIZE = 18
+R_SIZE = 20
+"""Length of ``lockstep_period``'s float output: x+ (13) | tau applied (6) | clipped."""
+R_CLIPPED = 19
+
+
+def lockstep_constants(current: _F64, tau_min: _F64, tau_max: _F64, n: int, h: float,
+                       h_last: float) -> _F64:  # fmt: skip
+    """The read-only L array of ``lockstep_period``."""
+    L = np.concatenate([current, tau_min, tau_max, [float(n), h, h_last]])
+    L.setflags(write=False)
+    return L
+
+
+@njit(cache=True)
+def lockstep_period(data: bytes, s: _F64, L: _F64, K: _F64, stamp: int,
+                    next_stamp: int) -> tuple[_F64, _U8]:  # fmt: skip  # pragma: no cover
+    """One lockstep period from the wrench payload to the next state's payload.
+
+    The wrench must be in the fixed layout (``interfaces.wirekernel``) and stamped ``stamp``.
+    It is clipped axis by axis to [tau_min, tau_max] (``min(max(t, lo), hi)``, as the service's
+    ``_apply``), held over one period of n RK4 steps from s (13,) as ``rk4_period``, and the
+    state at the end is encoded with ``next_stamp``.
+
+    Returns:
+        (r, payload): r = x+ (13) | tau applied (6) | clipped (1.0 if any axis was) and the
+        Odometry payload; an empty payload when this path does not apply (another layout or
+        stamp, a state ``pack_state`` would not take in one call): the caller then does the
+        period the general way.
+    """
+    r = np.empty(R_SIZE)
+    got, command = wrench_values(data)
+    if got != stamp:
+        return r, np.zeros(0, dtype=np.uint8)
+    tau = np.empty(6)
+    clipped = 0.0
+    for i in range(6):
+        t = command[i]
+        v = t
+        if L[_L_MIN + i] > v:
+            v = L[_L_MIN + i]
+        if L[_L_MAX + i] < v:
+            v = L[_L_MAX + i]
+        if v != t:
+            clipped = 1.0
+        tau[i] = v
+    x = rk4_period(s[:13].copy(), tau, L[_L_VC:_L_VC + 3].copy(), K, int(L[_L_N]), L[_L_H], L[_L_HLAST])
+    payload = odometry_bytes(next_stamp, x)
+    r[:13] = x
+    r[13:19] = tau
+    r[R_CLIPPED] = clipped
+    return r, payload
+
+
 def warm() -> None:
     """Compile (or load from the on-disk cache) every kernel now rather than on first use."""
     K = np.zeros(K_SIZE)
@@ -150,3 +212,6 @@ def warm() -> None:
     s = np.zeros(13)
     s[3] = 1.0
     rk4_period(s, np.zeros(6), np.zeros(3), K, 1, 1e-3, 1e-3)
+    L = lockstep_constants(np.zeros(3), np.full(6, -1.0), np.ones(6), 1, 1e-3, 1e-3)
+    lockstep_period(wrench_bytes(0, np.zeros(6)).tobytes(), s, L, K, 0, 1)
+    wirekernel.warm()

@@ -29,6 +29,7 @@ from interfaces.messages import RejectCounter, pack_state, pack_wrench, unpack_w
 from interfaces.scenario import Mode
 from interfaces.throttle import ThrottledLog
 from interfaces.vehicle import VehicleParams
+from plant_service import kernel
 from plant_service.integrate import PeriodStepper
 
 __all__ = ["PlantConfig", "PlantService", "PlantStats"]
@@ -110,7 +111,10 @@ class PlantService:
     """The simulated vehicle. ``run()`` blocks until the run ends or ``stop`` is set.
 
     In lockstep the whole step happens in the wrench callback (integrate, publish the next
-    state): a hand-off to another thread would cost more than the step itself.
+    state): a hand-off to another thread would cost more than the step itself. The usual
+    step, a wrench in the fixed layout answering the last state, is one compiled call from
+    the wrench's bytes to the next state's (``kernel.lockstep_period``); anything else takes
+    the general path, which decodes, names and counts what is wrong.
     """
 
     def __init__(self, config: PlantConfig, session: Any, *, clock: Clock | None = None) -> None:
@@ -126,7 +130,9 @@ class PlantService:
                                       h=config.plant_step)  # fmt: skip
         self._tau_min = config.vehicle.tau_min.tolist()
         self._tau_max = config.vehicle.tau_max.tolist()
-        self._x: list[float] = [*config.eta0.tolist(), *config.nu0.tolist()]
+        self._L, self._K = self._stepper.lockstep_constants(config.vehicle.tau_min, config.vehicle.tau_max)
+        self._period_ns = config.period_ns
+        self._x = np.concatenate([config.eta0, config.nu0])  # x = [p_n, q, nu]: its first 13 floats
         self._k = 0
         self._lockstep = config.mode is Mode.LOCKSTEP
         self._done = threading.Event()
@@ -149,13 +155,18 @@ class PlantService:
     def state(self) -> Vec:
         """The current state x = [p_n, q, nu] (13,)."""
         with self._lock:
-            return np.array(self._x)
+            return np.array(self._x[:13])
 
     # --- Zenoh callbacks (Zenoh's threads) -------------------------------------------------
     def _on_wrench(self, sample: Any) -> None:
         rx = self.clock.now_ns()
+        data = sample.payload.to_bytes()
+        if self._lockstep:
+            with self._lock:
+                if self._lockstep_period(data, rx):
+                    return
         try:
-            stamp, tau = w = unpack_wrench(sample.payload.to_bytes())
+            stamp, tau = w = unpack_wrench(data)
         except EncodingError as e:
             with self._lock:
                 self.rejects.add(e.reason)
@@ -184,9 +195,37 @@ class PlantService:
             self._controller_alive.clear()
 
     # --- the loop ----------------------------------------------------------------------------
+    def _lockstep_period(self, data: bytes, rx: int) -> bool:
+        """The usual lockstep step in one compiled call: ``data`` is the wrench for the last
+        state. False, with nothing changed, when it is anything else (the general path then
+        takes it); caller holds the lock."""
+        if self._done.is_set():
+            return False
+        period = self._period_ns
+        stamp = self._k * period
+        r, payload = kernel.lockstep_period(data, self._x, self._L, self._K, stamp, stamp + period)
+        if not payload.size:
+            return False
+        pub = self._pub_ns.pop(stamp, None)
+        if pub is None:  # not published (cannot happen in lockstep): let the general path count it
+            return False
+        self._x = r
+        self._k += 1
+        self._pub_ns[stamp + period] = self.clock.now_ns()
+        self._pub.put(payload.tobytes())
+        stats = self.stats
+        stats.steps = self._k + 1
+        if r[kernel.R_CLIPPED]:  # after the state, as in _lockstep_step
+            self._applied_pub.put(pack_wrench(stamp, tuple(r[13:19].tolist())))
+        if self.cfg.steps is not None and self._k >= self.cfg.steps:
+            self._done.set()
+        stats.wrenches += 1
+        stats.latencies.add(rx - pub)
+        return True
+
     def _publish(self, stamp_ns: int) -> None:
         """Publish the current state with ``stamp_ns``; caller holds the lock."""
-        x = self._x
+        x = self._x[:13].tolist()
         payload = pack_state(stamp_ns, x[:7], x[7:])
         self._pub_ns[stamp_ns] = self.clock.now_ns()
         self._pub.put(payload)
@@ -203,14 +242,14 @@ class PlantService:
         """Realtime: publish the applied ``tau`` and apply it over one period from the state
         stamped ``stamp``; caller holds the lock."""
         self._applied_pub.put(pack_wrench(stamp, tau))
-        self._x = self._stepper.advance(self._x, tau)
+        self._x = np.array(self._stepper.advance(self._x[:13], tau))
         self._k += 1
 
     def _lockstep_step(self, stamp: int, command: tuple[float, ...]) -> None:
         # In lockstep the applied wrench is published only when it differs from the command
         # (clipped): the rest is implied, and a message per step would cost a tenth of the loop.
         tau = self._apply(command)
-        self._x = self._stepper.advance(self._x, tau)
+        self._x = np.array(self._stepper.advance(self._x[:13], tau))
         self._k += 1
         self._publish(self._k * self.cfg.period_ns)
         if tau != command:  # after the state: it is a side channel, the loop waits on the state
