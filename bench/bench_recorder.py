@@ -6,8 +6,10 @@ R times each, and prints the plant's loop rate (states/s over the run, from its 
 both, their medians and the ratio with/without. Target: ratio >= 0.9.
 The default, pitch90 at 1 kHz with a 1 ms RK4 step (one plant step per message), is the
 services benchmark's heaviest message load (bench/bench_hil_loop.py (b)); ``--rate 100`` gives
-the default 100 Hz scenario. Usage:
-``.venv/bin/python bench/bench_recorder.py [--runs R] [--duration S] [--rate HZ]``.
+the default 100 Hz scenario. The recorder runs as ``hil run`` starts it (``--receive-nice``
+5 by default: the whole recorder a little nicer than the loop); ``--receive-nice 0`` measures
+it at the loop's priority. Usage:
+``.venv/bin/python bench/bench_recorder.py [--runs R] [--duration S] [--rate HZ] [--receive-nice N]``.
 """
 
 from __future__ import annotations
@@ -24,7 +26,8 @@ from hil.run import RunOptions, run_scenario
 from interfaces.scenario import load_scenario
 
 
-def _rate(recording: Path | None, logs: Path, duration: float, rate_hz: float) -> tuple[float, int]:
+def _rate(recording: Path | None, logs: Path, duration: float, rate_hz: float,
+          recorder_args: list[str]) -> tuple[float, int]:  # fmt: skip
     sc = dataclasses.replace(
         load_scenario("pitch90"),
         duration=duration,
@@ -32,7 +35,8 @@ def _rate(recording: Path | None, logs: Path, duration: float, rate_hz: float) -
         plant_step=min(0.001, 1.0 / rate_hz),
     )
     opts = RunOptions(
-        port=0, namespace=f"bench/{uuid.uuid4().hex[:8]}", log_dir=logs, recording=recording
+        port=0, namespace=f"bench/{uuid.uuid4().hex[:8]}", log_dir=logs, recording=recording,
+        extra_args={"recorder": recorder_args},
     )
     res = run_scenario(sc, opts)
     if res.recorder_error:
@@ -46,15 +50,18 @@ def main() -> int:
     p.add_argument("--runs", type=int, default=5, help="runs of each kind (default 5)")
     p.add_argument("--duration", type=float, default=10.0, help="simulated s per run (default 10)")
     p.add_argument("--rate", type=float, default=1000.0, help="state rate, Hz (default 1000)")
+    p.add_argument("--receive-nice", type=int, default=None, metavar="N",
+                   help="the recorder's --receive-nice (default: the recorder's own default)")
     args = p.parse_args()
+    rec_args = [] if args.receive_nice is None else ["--receive-nice", str(args.receive_nice)]
     without: list[float] = []
     with_rec: list[float] = []
     with tempfile.TemporaryDirectory(prefix="dp-hil-bench-recorder-") as d:
         tmp = Path(d)
-        _rate(None, tmp, 1.0, args.rate)  # warm-up (imports, page cache)
+        _rate(None, tmp, 1.0, args.rate, rec_args)  # warm-up (imports, page cache)
         for i in range(args.runs):
-            r0, n = _rate(None, tmp, args.duration, args.rate)
-            r1, _ = _rate(tmp / f"run{i}.mcap", tmp, args.duration, args.rate)
+            r0, n = _rate(None, tmp, args.duration, args.rate, rec_args)
+            r1, _ = _rate(tmp / f"run{i}.mcap", tmp, args.duration, args.rate, rec_args)
             without.append(r0)
             with_rec.append(r1)
             size = (tmp / f"run{i}.mcap").stat().st_size / 1e6
@@ -64,8 +71,11 @@ def main() -> int:
                 flush=True,
             )
     m0, m1 = statistics.median(without), statistics.median(with_rec)
+    from recordings.recorder import RECEIVE_NICE
+
+    nice = RECEIVE_NICE if args.receive_nice is None else args.receive_nice
     print(
-        f"lockstep loop at {args.rate:g} Hz, median of {args.runs}: without recorder "
+        f"lockstep loop at {args.rate:g} Hz, recorder --receive-nice {nice}, median of {args.runs}: without recorder "
         f"{m0:.0f} states/s, with recorder {m1:.0f} states/s; ratio {m1 / m0:.3f} "
         "(target >= 0.9)"
     )

@@ -100,6 +100,8 @@ _BATCH_INTERVAL_S: Final = 0.02
 """The writer thread wakes this often and writes whatever arrived."""
 _FIFO_CAPACITY: Final = 1 << 20
 """Samples Zenoh may hold for the writer thread (about 20 minutes of a 1 kHz loop's traffic)."""
+RECEIVE_NICE: Final = 5
+"""How much nicer ``hil record`` and ``hil run``'s recorder run by default (``--receive-nice``)."""
 ZENOH_RUNTIME: Final = "(rx: (handover: app), net: (handover: app))"
 """The recorder's Zenoh runtimes (``ZENOH_RUNTIME``, unless set already): the receive and network
 tasks on the one application thread instead of three threads handing each sample over; that
@@ -814,8 +816,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="run the writer thread (encoding, compression, disk) N steps nicer (default 10), "
         "so that on a busy machine the control loop's processes get the CPU first; it catches "
-        "up from its queue. Zenoh's receive threads, which stamp the log times, keep their "
-        "priority (0: no change)",
+        "up from its queue (0: no change)",
+    )
+    w.add_argument(
+        "--receive-nice",
+        type=int,
+        default=RECEIVE_NICE,
+        metavar="N",
+        help=f"run the whole recorder, Zenoh's receive thread included, N steps nicer (default "
+        f"{RECEIVE_NICE}): when both CPUs are busy the control loop's processes then get them "
+        "first (a 1 kHz lockstep loop keeps about 95 %% of its rate with the recorder instead of "
+        "about 80 %% on 2 cores), and the log times, stamped on arrival, may be some 100 us "
+        "later at p99. 0 keeps the receive thread at normal priority for the most exact log times",
     )
     add_zenoh_arguments(p, identity="recorder")
 
@@ -868,7 +880,7 @@ def config_from_args(args: argparse.Namespace) -> RecorderConfig:
         drain_timeout=args.drain_timeout,
         tf=not args.no_tf,
         schedule=schedule,
-        writer_nice=args.nice,
+        writer_nice=max(0, args.nice - max(0, args.receive_nice)),  # on top of the process's
     )
 
 
@@ -918,10 +930,23 @@ def run_args(args: argparse.Namespace) -> int:
         conf: Any = zenoh_config(settings_from_args(args))
         # Zenoh then stamps each sample on arrival: the log time (see _item).
         conf.insert_json5("timestamping/enabled", "true")
+        if args.receive_nice > 0:
+            _lower_priority(args.receive_nice)  # before the session: its threads inherit it
         return run(cfg, conf, stop_on_signals())
     except (RecordingSetupError, ConfigError, ValueError, FileNotFoundError) as e:
         print(f"recorder: {e}", file=sys.stderr, flush=True)
         return EXIT_SETUP_FAILED
+
+
+def _lower_priority(n: int) -> None:
+    """Make every thread of this process ``n`` steps nicer (Linux sets nice per thread)."""
+    task = Path("/proc/self/task")
+    tids = [int(t.name) for t in task.iterdir()] if task.is_dir() else [os.getpid()]
+    for tid in tids:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + n)
+        except OSError as e:  # e.g. the thread has just ended
+            log.warning("cannot lower the priority of thread %d: %s", tid, e)
 
 
 def recorder_command(
