@@ -258,6 +258,41 @@ def warm() -> None:
     x[3] = 1.0
     answer_odometry(wirekernel.odometry_bytes(0, x).tobytes(), P, off, S, 0.01)
     wirekernel.warm()
+    wirekernel.refresh(answer_odometry, _answer_agrees, "dp_service.kernel.answer_odometry")
+
+
+def _answer_agrees() -> bool:
+    """``answer_odometry`` on probe states (one needing its quaternion normalised) gives the bytes
+    of the Python path: ``unpack_state``, normalise, ``law``, ``pack_wrench``."""
+    from interfaces.messages import _ODOMETRY_CODEC, pack_wrench, unpack_state
+
+    P = np.zeros(P_SIZE + 1)
+    P[_MD : _MD + 6] = 2.0
+    P[_K1 : _K1 + 6] = 1.0
+    P[_K2 : _K2 + 6] = 3.0
+    P[_GD : _GD + 6] = 0.5
+    P[_ETA_MIN] = 0.05
+    off = np.zeros((1, 2), dtype=np.int64)
+    for a in (P, off):
+        a.setflags(write=False)
+    S = np.zeros(LOOP_SIZE)
+    S[24:30] = 0.25
+    eta_d = [0.5, -0.2, 1.0, math.cos(0.3), 0.0, math.sin(0.3), 0.0]
+    S[_N_OUT : _N_OUT + 7] = eta_d
+    S[_N_OUT + 7 : _N_OUT + 11] = (1e8, 400.0, 400.0, 1e-3)
+    for scale in (1.0, 1.0 + 2e-7):
+        qw, qx, qy, qz = 0.9 * scale, 0.3 * scale, -0.2 * scale, math.sqrt(0.06) * scale
+        values = [1.0, 2.0, 3.0, qx, qy, qz, qw, *([0.0] * 36), 0.1, 0.2, 0.3, 0.01, 0.02, 0.03, *([0.0] * 36)]
+        data = _ODOMETRY_CODEC.encode(5_000_000_123, (b"ned\0", b"base_link_frd\0"), values)
+        S_new, payload = answer_odometry(data, P, off, S, 0.01)
+        stamp, eta, nu = unpack_state(data)
+        w, x, y, z = eta[3:]
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        X = np.array(S[12:30].tolist() + [*eta[:3], w / n, x / n, y / n, z / n] + nu + eta_d)
+        o = law(P, off, X, 0.01)
+        if payload.tobytes() != pack_wrench(stamp, o[:6].tolist()) or S_new[:_N_OUT].tolist() != o.tolist():
+            return False
+    return True
 
 
 @njit(cache=True)

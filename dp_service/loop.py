@@ -183,6 +183,7 @@ class ControllerLoop:
     _max_jump_ns: float = 0.0
     _dt_min: float = 0.0
     _dt_max: float = 0.0
+    _stepped: bool = False  # the compiled path runs only after a first step by ``answer``
 
     def __post_init__(self) -> None:
         kernel.warm()  # load the compiled law now, not on the first state
@@ -222,10 +223,9 @@ class ControllerLoop:
         self.estimates = Estimates.zero()
 
     def _set_eta_d(self, eta_d: Vec) -> None:
-        self.eta_d = eta_d
         S = self._S.copy()
         S[_D : _D + 7] = normalised_pose(eta_d.tolist())  # as step_values normalises it
-        self._S = S
+        self.eta_d, self._S = eta_d, S
 
     def on_setpoint(self, sp: Setpoint) -> str | None:
         """An operator's setpoint: applies at once and cancels what is left of the schedule.
@@ -344,6 +344,7 @@ class ControllerLoop:
         S = np.concatenate([kernel.law(P, off, X, dt), S[_D:]])
         tau: list[float] = S[:6].tolist()
         self._S = S
+        self._stepped = True
         self._estimates = None
         self._last_stamp = stamp
         self.last_dt = dt
@@ -353,7 +354,7 @@ class ControllerLoop:
 
     def diagnostics(self) -> Diagnostics:
         """The named signals of the last new step (new arrays each call)."""
-        if self.steps == 0:
+        if not self._stepped:
             msg = "no step yet: diagnostics exist after the first answered state"
             raise RuntimeError(msg)
         c = self.controller
@@ -399,7 +400,7 @@ class ControllerLoop:
     def status_payload(self, compute_ns: int) -> bytes:
         """``status(last_stamp, diagnostics(), compute_ns).to_bytes()``, byte for byte, from the
         last step's outputs without building the message (dp-service's status)."""
-        if self._last_stamp is None or self.steps == 0:
+        if self._last_stamp is None or not self._stepped:
             msg = "no step yet: a status exists after the first answered state"
             raise RuntimeError(msg)
         o = self._S[:_D].tolist()

@@ -17,18 +17,26 @@ and never writes bytes the Python codecs would not.
 
 The layouts are literals here, not computed from ``interfaces.messages``: numba freezes global
 arrays into its on-disk cache, and a literal changes this file, which is what invalidates the
-cache. ``warm()``, which every service calls before its first message, checks that they match
-``interfaces.messages``' own.
+cache. ``warm()``, which every service calls before its first message, checks that they and the
+constants match ``interfaces.messages``' own. numba's cache notices a change only in a
+function's own file, so the compiled calls elsewhere that use these functions check themselves
+against the Python codecs when they are loaded (``refresh``) and are recompiled if they differ.
 """
 
 from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-__all__ = ["ODOMETRY_SIZE", "WRENCH_SIZE", "check_layouts", "odometry_bytes", "odometry_values",
-           "warm", "wrench_bytes", "wrench_values"]
+__all__ = ["ODOMETRY_SIZE", "WRENCH_SIZE", "check_constants", "odometry_bytes", "odometry_values",
+           "refresh", "warm", "wrench_bytes", "wrench_values"]
+
+log = logging.getLogger("dp-hil")
 
 _U8 = npt.NDArray[np.uint8]
 _F64 = npt.NDArray[np.float64]
@@ -181,23 +189,51 @@ def wrench_bytes(stamp_ns: int, tau: _F64) -> _U8:  # pragma: no cover - compile
     return out
 
 
-def check_layouts(odometry: object, wrench: object) -> None:
-    """Raise RuntimeError unless these layouts are ``interfaces.messages``' fixed ones."""
-    for name, layout, size, blob, first in (("Odometry", odometry, ODOMETRY_SIZE, ODOMETRY_BLOB, _ODOM_POSE),
-                                            ("WrenchStamped", wrench, WRENCH_SIZE, WRENCH_BLOB, _WRENCH_TAU)):  # fmt: skip
-        got = (getattr(layout, "size", None), getattr(layout, "_blob", None), getattr(layout, "_end", None))
-        want = (size, blob.tobytes(), first)
-        if got != want:
-            msg = (f"interfaces/wirekernel.py: the compiled {name} layout {want} differs from "
-                   f"interfaces.messages' {got}: update the literals there")  # fmt: skip
+def check_constants(odometry: Any = None, wrench: Any = None) -> None:
+    """Raise RuntimeError unless the literals here are ``interfaces.messages``' layouts (or the
+    ones given) and constants."""
+    from interfaces import cdr, messages
+
+    odometry = messages._ODOMETRY_FIXED if odometry is None else odometry
+    wrench = messages._WRENCH_FIXED if wrench is None else wrench
+    checks = [
+        ("the Odometry layout", (ODOMETRY_SIZE, ODOMETRY_BLOB.tobytes(), _ODOM_POSE,
+                                 ((_ODOM_COV1, _ODOM_TWIST), (_ODOM_COV2, ODOMETRY_SIZE)))),
+        ("the WrenchStamped layout", (WRENCH_SIZE, WRENCH_BLOB.tobytes(), _WRENCH_TAU, ())),
+    ]  # fmt: skip
+    got = [tuple(getattr(lay, a, None) for a in ("size", "_blob", "_end"))
+           + (tuple((z[0], z[1]) for z in getattr(lay, "_zeros", ())),) for lay in (odometry, wrench)]  # fmt: skip
+    for (what, want), have in zip(checks, got, strict=True):
+        if have != want:
+            msg = f"interfaces/wirekernel.py: {what} {want} differs from interfaces.messages' {have}"
+            raise RuntimeError(msg + ": update the literals there")
+    for name, mine, theirs in (("UNIT_EPS", UNIT_EPS, messages._UNIT_EPS),
+                               ("MAX_STAMP_NS", MAX_STAMP_NS, cdr.MAX_STAMP_NS)):  # fmt: skip
+        if mine != theirs:
+            msg = f"interfaces/wirekernel.py: {name} = {mine!r} differs from {theirs!r}: update it"
             raise RuntimeError(msg)
 
 
-def warm() -> None:
-    """Check the layouts, and compile (or load from the cache) the readers and writers now."""
-    from interfaces import messages
+def refresh(dispatcher: Any, agrees: Callable[[], bool], what: str) -> None:
+    """Make sure a compiled function that calls the readers or writers runs today's.
 
-    check_layouts(messages._ODOMETRY_FIXED, messages._WRENCH_FIXED)
+    numba's disk cache notices only changes in a function's own file: one in another file that
+    calls into this one would keep its cached copy of them after this file changed. ``agrees``
+    runs it on probe messages against the Python codecs; if they differ it is recompiled (which
+    rewrites its cache too) and checked again.
+    """
+    if agrees():
+        return
+    log.warning("%s: the cached compiled code predates interfaces/wirekernel.py: recompiling", what)
+    dispatcher.recompile()
+    if not agrees():
+        msg = f"{what}: the compiled path disagrees with the Python codecs even after recompiling"
+        raise RuntimeError(msg)
+
+
+def warm() -> None:
+    """Check the layouts and constants, and compile (or load) the readers and writers now."""
+    check_constants()
     x = np.zeros(13)
     x[3] = 1.0
     odometry_values(odometry_bytes(0, x).tobytes())

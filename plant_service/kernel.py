@@ -215,3 +215,27 @@ def warm() -> None:
     L = lockstep_constants(np.zeros(3), np.full(6, -1.0), np.ones(6), 1, 1e-3, 1e-3)
     lockstep_period(wrench_bytes(0, np.zeros(6)).tobytes(), s, L, K, 0, 1)
     wirekernel.warm()
+    wirekernel.refresh(lockstep_period, _lockstep_agrees, "plant_service.kernel.lockstep_period")
+
+
+def _lockstep_agrees() -> bool:
+    """``lockstep_period`` on a probe wrench (one axis clipped) gives the bytes of the Python
+    path: ``unpack_wrench``, clip, ``rk4_period``, ``pack_state``."""
+    from interfaces.messages import pack_state, pack_wrench, unpack_wrench
+
+    K = np.zeros(K_SIZE)
+    for i in range(6):
+        K[_M_INV + 7 * i] = 0.5
+        K[_D_LIN + i] = 2.0
+    K.setflags(write=False)
+    lo, hi = np.full(6, -5.0), np.full(6, 5.0)
+    L = lockstep_constants(np.array([0.1, 0.0, 0.0]), lo, hi, 2, 1e-3, 5e-4)
+    s = np.array([1.0, 2.0, 3.0, 0.9, 0.3, -0.2, math.sqrt(0.06), 0.1, 0.2, 0.3, 0.01, 0.02, 0.03])
+    command = [1.0, -2.0, 7.0, 0.5, -0.25, 0.125]
+    stamp, next_stamp = 3_000_000_000_123, 3_000_001_500_123
+    r, payload = lockstep_period(pack_wrench(stamp, command), s, L, K, stamp, next_stamp)
+    _, tau = unpack_wrench(pack_wrench(stamp, command))
+    applied = [min(max(t, a), b) for t, a, b in zip(tau, lo.tolist(), hi.tolist(), strict=True)]
+    x = rk4_period(s.copy(), np.array(applied), np.array([0.1, 0.0, 0.0]), K, 2, 1e-3, 5e-4).tolist()
+    return (payload.tobytes() == pack_state(next_stamp, x[:7], x[7:]) and r[:13].tolist() == x
+            and r[13:19].tolist() == applied and r[R_CLIPPED] == 1.0)  # fmt: skip

@@ -814,9 +814,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=int,
         default=10,
         metavar="N",
-        help="run the writer thread (encoding, compression, disk) N steps nicer (default 10), "
-        "so that on a busy machine the control loop's processes get the CPU first; it catches "
-        "up from its queue (0: no change)",
+        help="run the writer thread (encoding, compression, disk) N steps nicer than normal "
+        "(default 10; at least --receive-nice), so that on a busy machine the control loop's "
+        "processes get the CPU first; it catches up from its queue (0: no change)",
     )
     w.add_argument(
         "--receive-nice",
@@ -825,8 +825,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help=f"run the whole recorder, Zenoh's receive thread included, N steps nicer (default "
         f"{RECEIVE_NICE}): when both CPUs are busy the control loop's processes then get them "
-        "first (a 1 kHz lockstep loop keeps about 95 %% of its rate with the recorder instead of "
-        "about 80 %% on 2 cores), and the log times, stamped on arrival, may be some 100 us "
+        "first (on 2 cores a 1 kHz lockstep loop keeps about 93 %% of its rate with the recorder "
+        "instead of about 81 %%), and the log times, stamped on arrival, may be some 100-200 us "
         "later at p99. 0 keeps the receive thread at normal priority for the most exact log times",
     )
     add_zenoh_arguments(p, identity="recorder")

@@ -127,9 +127,10 @@ def test_the_compiled_answer_is_the_general_one_bit_for_bit(config: str, seed: i
     compiled = [0]
     real = kernel.answer_odometry
 
-    def counted(*args: object) -> object:
-        compiled[0] += 1
-        return real(*args)
+    def counted(*args: object) -> tuple[np.ndarray, np.ndarray]:
+        S, payload = real(*args)
+        compiled[0] += payload.size > 0  # answered by the compiled path, not declined
+        return S, payload
 
     monkeypatch.setattr(kernel, "answer_odometry", counted)
     answered = 0
@@ -154,7 +155,7 @@ def test_the_compiled_answer_is_the_general_one_bit_for_bit(config: str, seed: i
             status = ref.status(ref.last_stamp, ref.diagnostics(), 1234).to_bytes()  # type: ignore[arg-type]
             assert fast.status_payload(1234) == status
     assert answered > 1500
-    assert compiled[0] > 0.9 * answered  # the usual state did take the compiled path
+    assert compiled[0] > 0.8 * answered  # the usual state was answered by the compiled path
 
 
 def test_answer_is_the_pure_law_with_dt_from_stamps() -> None:

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from interfaces import messages, wirekernel
 from interfaces.cdr import MAX_STAMP_NS
-from interfaces.errors import EncodingError
+from interfaces.errors import EncodingError, RejectReason
 from interfaces.messages import Wrench, pack_state, pack_wrench, unpack_state, unpack_wrench
 from interfaces.quaternion import quat_from_euler
 
@@ -79,8 +79,9 @@ def test_readers_never_accept_what_the_python_decoders_reject_nor_read_it_differ
         stamp, v = py_read(payload)
         try:
             ref = unpack_state(payload) if kind == "state" else unpack_wrench(payload)
-        except EncodingError:
+        except EncodingError as e:
             if kind == "state" and stamp >= 0:  # a bad quaternion: the reader leaves that check to its caller
+                assert e.reason is RejectReason.BAD_QUATERNION
                 assert abs(math.hypot(*v[3:7].tolist()) - 1.0) > 1e-3
                 continue
             assert stamp == -1, payload.hex()
@@ -96,7 +97,61 @@ def test_readers_never_accept_what_the_python_decoders_reject_nor_read_it_differ
     assert n_read > 100  # the hostile set has valid payloads in the usual layout, and they were read
 
 
-def test_layouts_match_the_messages_and_a_mismatch_is_refused() -> None:
-    wirekernel.check_layouts(messages._ODOMETRY_FIXED, messages._WRENCH_FIXED)
-    with pytest.raises(RuntimeError, match="update the literals"):
-        wirekernel.check_layouts(messages._WRENCH_FIXED, messages._WRENCH_FIXED)
+def test_layouts_and_constants_match_the_messages_and_a_mismatch_is_refused(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    wirekernel.check_constants()
+    with pytest.raises(RuntimeError, match="the Odometry layout"):
+        wirekernel.check_constants(odometry=messages._WRENCH_FIXED)
+    monkeypatch.setattr(messages, "_UNIT_EPS", 1e-14)
+    with pytest.raises(RuntimeError, match="UNIT_EPS"):
+        wirekernel.check_constants()
+
+
+class _Stale:
+    """A compiled function whose cached code is stale until recompiled (or for good)."""
+
+    def __init__(self, *, fixable: bool) -> None:
+        self.fresh, self.fixable, self.recompiled = False, fixable, 0
+
+    def recompile(self) -> None:
+        self.recompiled += 1
+        self.fresh = self.fixable
+
+
+def test_refresh_recompiles_stale_code_and_refuses_code_that_still_disagrees(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    ok = _Stale(fixable=True)
+    ok.fresh = True
+    wirekernel.refresh(ok, lambda: ok.fresh, "f")
+    assert ok.recompiled == 0
+    stale = _Stale(fixable=True)
+    wirekernel.refresh(stale, lambda: stale.fresh, "f")
+    assert stale.recompiled == 1 and "predates interfaces/wirekernel.py" in caplog.text
+    broken = _Stale(fixable=False)
+    with pytest.raises(RuntimeError, match="even after recompiling"):
+        wirekernel.refresh(broken, lambda: broken.fresh, "f")
+
+
+def test_the_services_probes_catch_a_compiled_path_that_differs(monkeypatch: pytest.MonkeyPatch) -> None:
+    from dp_service import kernel as dp_kernel
+    from plant_service import kernel as plant_kernel
+
+    assert dp_kernel._answer_agrees() and plant_kernel._lockstep_agrees()
+    real_dp, real_plant = dp_kernel.answer_odometry, plant_kernel.lockstep_period
+
+    def dp_off_by_a_bit(*args: object) -> tuple[np.ndarray, np.ndarray]:
+        S, payload = real_dp(*args)
+        payload = payload.copy()
+        payload[-1] ^= 1  # the last bit of tau[5]
+        return S, payload
+
+    def plant_declines(*args: object) -> tuple[np.ndarray, np.ndarray]:
+        r, _ = real_plant(*args)
+        return r, np.zeros(0, dtype=np.uint8)
+
+    monkeypatch.setattr(dp_kernel, "answer_odometry", dp_off_by_a_bit)
+    monkeypatch.setattr(plant_kernel, "lockstep_period", plant_declines)
+    assert not dp_kernel._answer_agrees()
+    assert not plant_kernel._lockstep_agrees()

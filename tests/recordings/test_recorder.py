@@ -557,14 +557,13 @@ def test_the_recorder_runs_nicer_than_the_loop_and_its_writer_nicer_still(
     tmp_path: Path, net: Net, session: Any, alive: Alive, recorders: Callable[..., Recorder],
     flags: tuple[str, ...], lowest: int,
 ) -> None:  # fmt: skip
-    if not Path("/proc/self/task").is_dir():
-        pytest.skip("per-thread priorities are read from /proc (Linux)")
+    base = os.getpriority(os.PRIO_PROCESS, 0)  # the recorder starts at the test's own nice
     rec = recorders("-o", str(tmp_path / "nice.mcap"), *net.service_args(), *flags)
     alive.wait("recorder")
     _pub(session, net.keys.wrench).put(Wrench(stamp_ns=1, tau=np.zeros(6)).to_bytes())
     rec.wait_line(lambda s: "recording /" in s and "/wrench" in s)  # the writer thread is running
     nices = _thread_nices(rec.proc.pid)
-    assert min(nices) == lowest  # every thread, Zenoh's receive thread included
-    assert max(nices) == 10  # the writer thread: --nice 10 in all, whatever the process has
+    assert min(nices) == min(base + lowest, 19)  # every thread, Zenoh's receive thread included
+    assert max(nices) == min(base + 10, 19)  # the writer thread: --nice 10 in all, not on top
     rec.proc.send_signal(signal.SIGINT)
     assert rec.proc.wait(30) == 0
