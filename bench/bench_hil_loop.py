@@ -145,7 +145,8 @@ def hil_loop(steps: int, rate_hz: float, mode: str, workdir: Path) -> dict[str, 
     common = ["--scenario", str(scen), "--namespace", ns]
     logs = [open(workdir / f"{m}.log", "w") for m in ("dp", "plant")]  # noqa: SIM115
     ctrl = subprocess.Popen([sys.executable, "-m", "dp_service", *common, "--listen",
-                             f"tcp/127.0.0.1:{port}"], stdout=logs[0], stderr=logs[0], env=env)  # fmt: skip
+                             f"tcp/127.0.0.1:{port}"],
+                            stdout=logs[0], stderr=logs[0], env=env)  # fmt: skip
     plant = subprocess.Popen([sys.executable, "-m", "plant_service", *common, "--connect",
                               f"tcp/127.0.0.1:{port}", "--summary", str(summary)],
                              stdout=logs[1], stderr=logs[1], env=env)  # fmt: skip
@@ -163,10 +164,14 @@ def hil_loop(steps: int, rate_hz: float, mode: str, workdir: Path) -> dict[str, 
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--steps", type=int, default=20_000, help="round trips in (a) and states in (b)")
-    ap.add_argument("--rounds", type=int, default=5, help="alternating (a), (b) rounds; the ratio is their median")
-    ap.add_argument("--realtime-seconds", type=float, default=60.0, help="length of (c); 0 skips it")
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--steps", type=int, default=20_000,
+                    help="round trips in (a) and states in (b)")
+    ap.add_argument("--rounds", type=int, default=5,
+                    help="alternating (a), (b) rounds; the ratio is their median")
+    ap.add_argument("--realtime-seconds", type=float, default=60.0,
+                    help="length of (c); 0 skips it")
     ap.add_argument("--pong", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.pong:
@@ -179,11 +184,12 @@ def main() -> int:
     ratios, rates_a, rates_b = [], [], []
     for r in range(1, args.rounds + 1):
         rate_a, p50, p99 = ping_pong(args.steps)
-        print(f"round {r}: (a) raw Zenoh ping-pong, main thread waits: {rate_a:8.0f} round trips/s  "
-              f"(RTT p50 {p50:.0f} us, p99 {p99:.0f} us)")  # fmt: skip
+        print(f"round {r}: (a) raw Zenoh ping-pong, main thread waits: {rate_a:8.0f} "
+              f"round trips/s  (RTT p50 {p50:.0f} us, p99 {p99:.0f} us)")  # fmt: skip
         b = hil_loop(args.steps, 1000.0, "lockstep", work)
-        print(f"round {r}: (b) lockstep HIL loop, 1 kHz, 1 RK4 step per state: {b['rate_hz']:8.0f} steps/s  "
-              f"(state->wrench p50 {b['latency_us_p50']:.0f} us, p99 {b['latency_us_p99']:.0f} us); "
+        print(f"round {r}: (b) lockstep HIL loop, 1 kHz, 1 RK4 step per state: "
+              f"{b['rate_hz']:8.0f} steps/s  (state->wrench p50 {b['latency_us_p50']:.0f} us, "
+              f"p99 {b['latency_us_p99']:.0f} us); "
               f"(b)/(a) = {b['rate_hz'] / rate_a:.3f}")  # fmt: skip
         ratios.append(b["rate_hz"] / rate_a)
         rates_a.append(rate_a)
@@ -193,16 +199,19 @@ def main() -> int:
     print(f"    ratio (b)/(a): median {statistics.median(ratios):.3f}, per round "
           f"{', '.join(f'{x:.3f}' for x in ratios)} (target >= 0.8)")
     rate_a2, p50, p99 = ping_pong(args.steps, chained=True)
-    print(f"(a') raw Zenoh ping-pong, chained callbacks: {rate_a2:8.0f} round trips/s  (RTT p50 {p50:.0f} us, p99 {p99:.0f} us)")
+    print(f"(a') raw Zenoh ping-pong, chained callbacks: {rate_a2:8.0f} round trips/s  "
+          f"(RTT p50 {p50:.0f} us, p99 {p99:.0f} us)")
     b2 = hil_loop(min(args.steps, 5000), 100.0, "lockstep", work)
-    print(f"    for reference, the default 100 Hz with 10 RK4 steps per state: {b2['rate_hz']:.0f} steps/s")
+    print(f"    for reference, the default 100 Hz with 10 RK4 steps per state: "
+          f"{b2['rate_hz']:.0f} steps/s")
     if args.realtime_seconds > 0:
         steps = int(args.realtime_seconds * 500)
         c = hil_loop(steps, 500.0, "realtime", work)
         late = c["late_periods"] / c["steps"]
         print(f"(c) realtime 500 Hz for {args.realtime_seconds:g} s: {c['steps']} periods, late "
               f"{c['late_periods']} ({late * 100:.3f} %; target < 0.5 %), state->wrench latency "
-              f"p50 {c['latency_us_p50']:.0f} us, p99 {c['latency_us_p99']:.0f} us (target p99 < 1000 us), "
+              f"p50 {c['latency_us_p50']:.0f} us, p99 {c['latency_us_p99']:.0f} us "
+              f"(target p99 < 1000 us), "
               f"zero-thrust periods {c['zero_thrust_periods']}")  # fmt: skip
     return 0
 

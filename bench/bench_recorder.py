@@ -9,7 +9,8 @@ services benchmark's heaviest message load (bench/bench_hil_loop.py (b)); ``--ra
 the default 100 Hz scenario. The recorder runs as ``hil run`` starts it (``--receive-nice``
 5 by default: the whole recorder a little nicer than the loop); ``--receive-nice 0`` measures
 it at the loop's priority. Usage:
-``.venv/bin/python bench/bench_recorder.py [--runs R] [--duration S] [--rate HZ] [--receive-nice N]``.
+``.venv/bin/python bench/bench_recorder.py [--runs R] [--duration S] [--rate HZ]
+[--receive-nice N]``.
 """
 
 from __future__ import annotations
@@ -75,7 +76,8 @@ def main() -> int:
 
     nice = RECEIVE_NICE if args.receive_nice is None else args.receive_nice
     print(
-        f"lockstep loop at {args.rate:g} Hz, recorder --receive-nice {nice}, median of {args.runs}: without recorder "
+        f"lockstep loop at {args.rate:g} Hz, recorder --receive-nice {nice}, median of "
+        f"{args.runs}: without recorder "
         f"{m0:.0f} states/s, with recorder {m1:.0f} states/s; ratio {m1 / m0:.3f} "
         "(target >= 0.9)"
     )

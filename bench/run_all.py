@@ -31,7 +31,8 @@ QUICK = {
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("names", nargs="*", metavar="NAME", help=f"only these, of: {', '.join(ORDER)}")
     ap.add_argument("--quick", action="store_true", help="shorter runs of the slow benchmarks")
     args = ap.parse_args(argv)
@@ -51,7 +52,8 @@ def main(argv: list[str] | None = None) -> int:
         if code != 0:
             failed.append(name)
     print(f"\n{len(names) - len(failed)} of {len(names)} benchmarks ran in "
-          f"{time.monotonic() - t_all:.0f} s" + (f"; FAILED: {', '.join(failed)}" if failed else ""))
+          f"{time.monotonic() - t_all:.0f} s"
+          + (f"; FAILED: {', '.join(failed)}" if failed else ""))
     return 1 if failed else 0
 
 

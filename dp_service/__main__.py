@@ -23,16 +23,20 @@ log = logging.getLogger("dp-service")
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="dp-service",
-        description="Adaptive backstepping quaternion DP controller: answers each nav_msgs/Odometry "
-        "on {ns}/state with a geometry_msgs/WrenchStamped on {ns}/wrench.",
+        description="Adaptive backstepping quaternion DP controller: answers each "
+        "nav_msgs/Odometry on {ns}/state with a geometry_msgs/WrenchStamped on {ns}/wrench.",
     )
-    p.add_argument("--config", help="controller config name or .toml (default: the scenario's, else bluerov2_heavy)")
-    p.add_argument("--scenario", help="scenario name or .toml: its controller config and setpoint schedule")
-    p.add_argument("--rate", type=float, help="nominal state rate, Hz, for the first dt and the dt clamp (default: scenario's, else 100)")
+    p.add_argument("--config", help="controller config name or .toml "
+                   "(default: the scenario's, else bluerov2_heavy)")
+    p.add_argument("--scenario",
+                   help="scenario name or .toml: its controller config and setpoint schedule")
+    p.add_argument("--rate", type=float, help="nominal state rate, Hz, for the first dt and the "
+                   "dt clamp (default: scenario's, else 100)")
     p.add_argument("--status-rate", type=float, default=50.0, metavar="HZ",
-                   help="publish {ns}/controller/status at about this rate (every round(rate/HZ)-th "
-                   "state; default 50 Hz; 0: every state)")
-    p.add_argument("-n", "--namespace", default="hil/bluerov2", help="key-expression namespace (default hil/bluerov2)")
+                   help="publish {ns}/controller/status at about this rate "
+                   "(every round(rate/HZ)-th state; default 50 Hz; 0: every state)")
+    p.add_argument("-n", "--namespace", default="hil/bluerov2",
+                   help="key-expression namespace (default hil/bluerov2)")
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_arguments(p, identity="controller")
     return p
@@ -70,7 +74,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     with zenoh.open(conf) as session:
         svc = DpService(cfg, session)
-        log.info("controller up on %s (%d scheduled setpoints)", cfg.keys.namespace, len(cfg.loop.schedule))
+        log.info("controller up on %s (%d scheduled setpoints)", cfg.keys.namespace,
+                 len(cfg.loop.schedule))
         stop.wait()
         log.info("stopping after %d steps, %d rejected inputs", svc.steps, svc.rejects.total)
     return 0

@@ -180,8 +180,8 @@ class ControllerConfig:
             [float(M_arr[i, j]) for i, j in off],
         ]).astype(np.float64)  # fmt: skip
         off_arr = np.array(off, dtype=np.int64).reshape(-1, 2)
-        for arr in (P, off_arr):
-            arr.setflags(write=False)
+        for a in (P, off_arr):
+            a.setflags(write=False)
         values: dict[str, Any] = {
             "M": M_arr, "K1": K1_arr, "K2": K2_arr, "gamma_theta": gt_arr, "gamma_d": gd_arr,
             "tau_min": tmin, "tau_max": tmax, "theta_min": th_min, "theta_max": th_max,

@@ -156,11 +156,30 @@ class Diagnostics:
 
 _NO_FLAGS = np.zeros(6, dtype=np.bool_)
 _NO_FLAGS.setflags(write=False)
-_OUT = kernel.OUT
-_TAU, _TAU_U, _THETA, _TAU_D = _OUT["tau"], _OUT["tau_u"], _OUT["theta"], _OUT["tau_d"]
-_Z1, _Z2, _ALPHA, _ALPHA_DOT = _OUT["z1"], _OUT["z2"], _OUT["alpha"], _OUT["alpha_dot"]
-_SAT, _FROZEN = _OUT["saturated"], _OUT["frozen"]
-_V1, _V2, _ETA_E, _PROJ, _SING = (_OUT[k] for k in ("V1", "V2", "eta_e", "projected", "singular"))
+
+
+def _span(key: str) -> slice:
+    """Where the vector output ``key`` is in the kernel's output (``kernel.OUT``)."""
+    at = kernel.OUT[key]
+    if not isinstance(at, slice):
+        msg = f"kernel.OUT[{key!r}]: expected a slice, got {at!r}"
+        raise TypeError(msg)
+    return at
+
+
+def _index(key: str) -> int:
+    """Where the scalar output ``key`` is in the kernel's output (``kernel.OUT``)."""
+    at = kernel.OUT[key]
+    if not isinstance(at, int):
+        msg = f"kernel.OUT[{key!r}]: expected an int, got {at!r}"
+        raise TypeError(msg)
+    return at
+
+
+_TAU, _TAU_U, _THETA, _TAU_D = _span("tau"), _span("tau_u"), _span("theta"), _span("tau_d")
+_Z1, _Z2, _ALPHA, _ALPHA_DOT = _span("z1"), _span("z2"), _span("alpha"), _span("alpha_dot")
+_SAT, _FROZEN = _span("saturated"), _span("frozen")
+_V1, _V2, _ETA_E, _PROJ, _SING = (_index(k) for k in ("V1", "V2", "eta_e", "projected", "singular"))
 
 
 def step(
@@ -328,7 +347,8 @@ def _law(
     """The law on checked floats (unit quaternions): the compiled ``kernel.law``, named."""
     P, off = config._kernel
     o: list[float] = kernel.law(P, off, np.array(th + tau_d_hat + pose + vel + pose_d), h).tolist()
-    return o[_TAU], o[_THETA], o[_TAU_D], (o, config.tau_min is not None, config.freeze_on_saturation)
+    return (o[_TAU], o[_THETA], o[_TAU_D],
+            (o, config.tau_min is not None, config.freeze_on_saturation))  # fmt: skip
 
 
 # --- the same formulas as numpy matrices (for tests, tools and readers) ------------------------

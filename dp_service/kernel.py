@@ -282,21 +282,25 @@ def _answer_agrees() -> bool:
     S[_N_OUT + 7 : _N_OUT + 11] = (1e8, 400.0, 400.0, 1e-3)
     for scale in (1.0, 1.0 + 2e-7):
         qw, qx, qy, qz = 0.9 * scale, 0.3 * scale, -0.2 * scale, math.sqrt(0.06) * scale
-        values = [1.0, 2.0, 3.0, qx, qy, qz, qw, *([0.0] * 36), 0.1, 0.2, 0.3, 0.01, 0.02, 0.03, *([0.0] * 36)]
+        values = [1.0, 2.0, 3.0, qx, qy, qz, qw, *([0.0] * 36), 0.1, 0.2, 0.3, 0.01, 0.02, 0.03,
+                  *([0.0] * 36)]  # fmt: skip
         data = _ODOMETRY_CODEC.encode(5_000_000_123, (b"ned\0", b"base_link_frd\0"), values)
         S_new, payload = answer_odometry(data, P, off, S, 0.01)
         stamp, eta, nu = unpack_state(data)
         w, x, y, z = eta[3:]
         n = math.sqrt(w * w + x * x + y * y + z * z)
-        X = np.array(S[12:30].tolist() + [*eta[:3], w / n, x / n, y / n, z / n] + nu + eta_d)
+        X = np.array([*S[12:30].tolist(), *eta[:3], w / n, x / n, y / n, z / n, *nu, *eta_d])
         o = law(P, off, X, 0.01)
-        if payload.tobytes() != pack_wrench(stamp, o[:6].tolist()) or S_new[:_N_OUT].tolist() != o.tolist():
+        if (payload.tobytes() != pack_wrench(stamp, o[:6].tolist())
+                or S_new[:_N_OUT].tolist() != o.tolist()):  # fmt: skip
             return False
     return True
 
 
 @njit(cache=True)
-def answer_odometry(data: bytes, P: _F64, off: _I64, S: _F64, h: float) -> tuple[_F64, npt.NDArray[np.uint8]]:  # pragma: no cover
+def answer_odometry(  # pragma: no cover
+    data: bytes, P: _F64, off: _I64, S: _F64, h: float
+) -> tuple[_F64, npt.NDArray[np.uint8]]:
     """dp-service's usual answer in one call: an Odometry payload in, its WrenchStamped out.
 
     S, the loop's state (LOOP_SIZE,): the last step's outputs as ``law`` returns them (only

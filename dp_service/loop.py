@@ -88,14 +88,16 @@ class SetpointLimits:
         known = {"z_min", "z_max", "radius_max", "tilt_max_deg"}
         for key, v in table.items():
             if key not in known:
-                msg = f"{path}: [setpoint_limits] {key}: unknown key (expected one of {sorted(known)})"
+                msg = (f"{path}: [setpoint_limits] {key}: unknown key "
+                       f"(expected one of {sorted(known)})")
                 raise ConfigError(msg)
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 msg = f"{path}: [setpoint_limits] {key}: expected a finite number, got {v!r}"
                 raise ConfigError(msg)
         lim = cls(**{k: float(v) for k, v in table.items()})
         if lim.z_min is not None and lim.z_max is not None and lim.z_min >= lim.z_max:
-            msg = f"{path}: [setpoint_limits] z_min: expected z_min < z_max = {lim.z_max}, got {lim.z_min}"
+            msg = (f"{path}: [setpoint_limits] z_min: expected z_min < z_max = {lim.z_max}, "
+                   f"got {lim.z_min}")
             raise ConfigError(msg)
         for key in ("radius_max", "tilt_max_deg"):
             v = getattr(lim, key)
@@ -194,7 +196,8 @@ class ControllerLoop:
         self._max_jump_ns = s.max_stamp_jump_s * 1e9
         S = np.zeros(kernel.LOOP_SIZE)
         S[_D + 3] = 1.0  # eta_d, until there is one: only ever read once there is
-        S[_D + 7 : _D + 11] = (s.max_position_m**2, s.max_speed**2, s.max_rate**2, QUAT_NORM_TOLERANCE)
+        S[_D + 7 : _D + 11] = (s.max_position_m**2, s.max_speed**2, s.max_rate**2,
+                               QUAT_NORM_TOLERANCE)  # fmt: skip
         self._S = S
         if self.eta_d is not None:
             self._set_eta_d(self.eta_d)
@@ -306,16 +309,19 @@ class ControllerLoop:
         s = self.settings
         implausible = self._implausible(eta, nu)
         if implausible is not None:
-            return self._reject("implausible_state", implausible)
+            self._reject("implausible_state", implausible)
+            return None
         if self._last_stamp is not None:
             if stamp == self._last_stamp:
                 self.fresh = False
-                return self._S[:6].tolist()
+                resent: list[float] = self._S[:6].tolist()
+                return resent
             jump = stamp - self._last_stamp
             if jump <= 0 or jump > s.max_stamp_jump_s * 1e9:
                 if not self._resync(stamp):
                     reason = "stamp_not_increasing" if jump <= 0 else "stamp_jump"
-                    return self._reject(reason, f"stamp {stamp} ns after {self._last_stamp} ns")
+                    self._reject(reason, f"stamp {stamp} ns after {self._last_stamp} ns")
+                    return None
                 log.warning("the state timeline restarted (stamp %d ns after %d ns; a restarted "
                             "vehicle side?): following it", stamp, self._last_stamp)  # fmt: skip
                 self._last_stamp = None
@@ -330,8 +336,9 @@ class ControllerLoop:
             dt = min(max((stamp - self._last_stamp) / 1e9, self._dt_min), self._dt_max)
         t_rel = self._t_rel = (stamp - (self._t0_ns or 0)) / 1e9
         while self._schedule and self._schedule[0].t <= t_rel + 1e-9:
-            self._set_eta_d(self._schedule.pop(0).eta_d)
-            log.info("scheduled setpoint at t=%.3f s: %s", t_rel, np.round(self.eta_d, 4).tolist())
+            scheduled = self._schedule.pop(0).eta_d
+            self._set_eta_d(scheduled)
+            log.info("scheduled setpoint at t=%.3f s: %s", t_rel, np.round(scheduled, 4).tolist())
         if self.eta_d is None:
             hold = np.array(eta)
             hold.setflags(write=False)
@@ -407,11 +414,11 @@ class ControllerLoop:
         c = self.controller
         sat = [v != 0.0 for v in o[57:63]] if c.tau_min is not None else [False] * 6
         frozen = [v != 0.0 for v in o[64:70]] if c.freeze_on_saturation else [False] * 6
-        floats = o[30:42] + [o[54] + o[55], o[56]] + o[12:30] + o[6:12]
+        floats = [*o[30:42], o[54] + o[55], o[56], *o[12:30], *o[6:12]]
         reasons, counts = self.rejects.as_lists()
         return pack_status(self._last_stamp, floats, [*sat, o[63] != 0.0, *frozen, o[70] != 0.0],
-                           (compute_ns, self.steps, self.rejects.total), tuple(reasons), tuple(counts),
-                           self.eta_d is not None)  # fmt: skip
+                           (compute_ns, self.steps, self.rejects.total), tuple(reasons),
+                           tuple(counts), self.eta_d is not None)  # fmt: skip
 
     def status(self, stamp_ns: int, diag: Diagnostics, compute_ns: int) -> ControllerStatus:
         """The status message after a step."""

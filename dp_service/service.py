@@ -83,8 +83,8 @@ class DpService:
         if payload not in RESET_PAYLOADS:
             with self._lock:
                 self.loop.rejects.add("bad_reset")
-                self._reject_log.warning("rejected reset: payload must be empty or b'reset', got %d bytes",
-                                         len(payload))  # fmt: skip
+                self._reject_log.warning("rejected reset: payload must be empty or b'reset', "
+                                         "got %d bytes", len(payload))  # fmt: skip
             return
         self.reset(f"put on {sample.key_expr}")
 
@@ -109,7 +109,8 @@ class DpService:
         with self._lock:
             why = self.loop.on_setpoint(sp)
             if why is not None:
-                self._reject_log.warning("refused setpoint %s: %s", np.round(sp.eta_d, 4).tolist(), why)
+                self._reject_log.warning("refused setpoint %s: %s",
+                                         np.round(sp.eta_d, 4).tolist(), why)
 
     def _on_state(self, sample: Any) -> None:
         t_start = time.perf_counter_ns()

@@ -7,7 +7,6 @@ import dataclasses
 import logging
 import sys
 from collections.abc import Sequence
-
 from pathlib import Path
 
 from interfaces.errors import ConfigError
@@ -23,8 +22,8 @@ def _fmt_s(v: float | None) -> str:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     """In-process closed loop of a scenario; prints the summary."""
-    from interfaces.scenario import load_scenario
     from hil.sim import simulate
+    from interfaces.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
     if args.duration is not None:
@@ -35,11 +34,14 @@ def cmd_sim(args: argparse.Namespace) -> int:
     res = simulate(sc)
     m = res.metrics()
     n_sing = int(res.singular.sum())
-    print(f"  simulated {sc.duration:g} s ({sc.steps} control steps) in {res.wall_time_s:.2f} s wall")
+    print(f"  simulated {sc.duration:g} s ({sc.steps} control steps) in "
+          f"{res.wall_time_s:.2f} s wall")
     print(f"  final position error  {m.final_position_error_m * 100:8.3f} cm   "
-          f"settled (< {sc.position_tol_m * 100:g} cm) after {_fmt_s(m.position_settling_s)}")  # fmt: skip
+          f"settled (< {sc.position_tol_m * 100:g} cm) "
+          f"after {_fmt_s(m.position_settling_s)}")  # fmt: skip
     print(f"  final attitude error  {m.final_attitude_error_deg:8.4f} deg  "
-          f"settled (< {sc.attitude_tol_deg:g} deg) after {_fmt_s(m.attitude_settling_s)}")  # fmt: skip
+          f"settled (< {sc.attitude_tol_deg:g} deg) "
+          f"after {_fmt_s(m.attitude_settling_s)}")  # fmt: skip
     print(f"  max errors {m.max_position_error_m:.3f} m, {m.max_attitude_error_deg:.1f} deg; "
           f"thrust saturated {res.saturated.mean() * 100:.1f} % of steps; "
           f"singularity bound used in {n_sing} steps; all finite: {m.finite}")  # fmt: skip
@@ -60,8 +62,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.rate:
         sc = dataclasses.replace(sc, rate_hz=args.rate)
     print(f"scenario {sc.name}: {sc.description}")
-    print(f"  plant {sc.vehicle}, controller {sc.controller}, {sc.duration:g} s at {sc.rate_hz:g} Hz, "
-          f"{sc.mode.value}, as separate processes over Zenoh")  # fmt: skip
+    print(f"  plant {sc.vehicle}, controller {sc.controller}, {sc.duration:g} s at "
+          f"{sc.rate_hz:g} Hz, {sc.mode.value}, as separate processes over Zenoh")  # fmt: skip
     opts = RunOptions(port=args.port, namespace=args.namespace, log_dir=Path(args.log_dir),
                       secure=args.secure,
                       progress=sys.stderr,
@@ -78,12 +80,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(f"  {steps} states in {res.wall_time_s:.2f} s wall"
           + (f"; loop {ps['rate_hz']:.0f} steps/s" if ps.get("rate_hz") else ""))  # fmt: skip
     print(f"  final position error  {m.final_position_error_m * 100:8.3f} cm   "
-          f"settled (< {sc.position_tol_m * 100:g} cm) after {_fmt_s(m.position_settling_s)}")  # fmt: skip
+          f"settled (< {sc.position_tol_m * 100:g} cm) "
+          f"after {_fmt_s(m.position_settling_s)}")  # fmt: skip
     print(f"  final attitude error  {m.final_attitude_error_deg:8.4f} deg  "
-          f"settled (< {sc.attitude_tol_deg:g} deg) after {_fmt_s(m.attitude_settling_s)}")  # fmt: skip
+          f"settled (< {sc.attitude_tol_deg:g} deg) "
+          f"after {_fmt_s(m.attitude_settling_s)}")  # fmt: skip
     if ps.get("latency_us_p50") is not None:
-        print(f"  state-to-wrench latency p50 {ps['latency_us_p50']:.0f} us, p99 {ps['latency_us_p99']:.0f} us; "
-              f"late periods {ps.get('late_periods', 0)}, zero-thrust periods {ps.get('zero_thrust_periods', 0)}")  # fmt: skip
+        print(f"  state-to-wrench latency p50 {ps['latency_us_p50']:.0f} us, "
+              f"p99 {ps['latency_us_p99']:.0f} us; "
+              f"late periods {ps.get('late_periods', 0)}, "
+              f"zero-thrust periods {ps.get('zero_thrust_periods', 0)}")  # fmt: skip
     rej_c = st.rejected_total if st else 0
     print(f"  rejected messages: controller {rej_c}, plant {ps.get('rejected_total', 0)}")
     print(f"  logs: {', '.join(str(p) for p in res.logs.values())}")
@@ -150,6 +156,7 @@ def cmd_setpoint(args: argparse.Namespace) -> int:
     """Publish one setpoint into a running system."""
     import math
 
+    import numpy as np
     import zenoh
 
     from interfaces.keys import Keys
@@ -159,7 +166,7 @@ def cmd_setpoint(args: argparse.Namespace) -> int:
 
     keys = Keys(args.namespace)
     q = quat_from_euler(*(math.radians(a) for a in (args.roll, args.pitch, args.yaw)))
-    eta_d = [args.x, args.y, args.z, *q.tolist()]
+    eta_d = np.array([args.x, args.y, args.z, *q.tolist()])
     msg = Setpoint(stamp_ns=0, eta_d=eta_d)
     settings = settings_from_args(args)
     with zenoh.open(zenoh_config(settings)) as session:
@@ -205,7 +212,8 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=("lockstep", "realtime"), help="override the scenario's mode")
     p.add_argument("--rate", type=float, help="override the scenario's state rate, Hz")
     p.add_argument("--port", type=int, default=7447,
-                   help="loopback port the run listens on; `hil setpoint --connect tcp/127.0.0.1:PORT` "
+                   help="loopback port the run listens on; "
+                   "`hil setpoint --connect tcp/127.0.0.1:PORT` "
                    "reaches it (default 7447; 0 picks a free one)")  # fmt: skip
     p.add_argument("-n", "--namespace", default="hil/bluerov2", help="key-expression namespace")
     p.add_argument("--log-dir", default="recordings/logs", help="where the services' logs go")
@@ -233,8 +241,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_flags(d)
     d.set_defaults(func=cmd_run, scenario="pitch90")
 
-    r = sub.add_parser("run", help="run a scenario as separate processes (plant-service, dp-service) over Zenoh")
-    r.add_argument("scenario", help="built-in scenario name (see `hil scenarios`) or path to a .toml")
+    r = sub.add_parser("run", help="run a scenario as separate processes "
+                       "(plant-service, dp-service) over Zenoh")
+    r.add_argument("scenario",
+                   help="built-in scenario name (see `hil scenarios`) or path to a .toml")
     _add_run_flags(r)
     r.set_defaults(func=cmd_run)
 
@@ -243,7 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
                        ("pitch", "deg"), ("yaw", "deg")):  # fmt: skip
         sp.add_argument(name, type=float, help=unit)
     sp.add_argument("-n", "--namespace", default="hil/bluerov2")
-    sp.add_argument("--wait", type=float, default=5.0, help="how long to wait for the controller, s")
+    sp.add_argument("--wait", type=float, default=5.0,
+                    help="how long to wait for the controller, s")
     add_zenoh_arguments(sp, identity="operator")
     sp.set_defaults(func=cmd_setpoint)
 

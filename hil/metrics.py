@@ -15,17 +15,19 @@ __all__ = ["RunMetrics", "attitude_errors_deg", "position_errors", "settling_tim
 
 def position_errors(eta: npt.NDArray[np.float64], eta_d: npt.NDArray[np.float64]) -> Vec:
     """|p - p_d| in m per sample; eta and eta_d are (N, 7)."""
-    return np.linalg.norm(eta[:, :3] - eta_d[:, :3], axis=1)
+    e_p: Vec = np.linalg.norm(eta[:, :3] - eta_d[:, :3], axis=1)
+    return e_p
 
 
 def attitude_errors_deg(eta: npt.NDArray[np.float64], eta_d: npt.NDArray[np.float64]) -> Vec:
     """Smallest rotation angle between q and q_d in deg per sample (sign-invariant)."""
-    d = np.abs(np.einsum("ij,ij->i", eta[:, 3:], eta_d[:, 3:]))
+    d: Vec = np.abs(np.einsum("ij,ij->i", eta[:, 3:], eta_d[:, 3:]))
     return np.degrees(2.0 * np.arccos(np.clip(d, 0.0, 1.0)))
 
 
 def settling_time(t: Vec, err: Vec, tol: float, t_from: float = 0.0) -> float | None:
-    """First time (s, measured from ``t_from``) after which ``err`` stays below ``tol``; None if never."""
+    """First time (s, measured from ``t_from``) after which ``err`` stays below ``tol``; None if
+    never."""
     mask = t >= t_from
     tt, ee = t[mask], err[mask]
     if len(ee) == 0 or ee[-1] >= tol:
@@ -50,7 +52,8 @@ class RunMetrics:
 
     @classmethod
     def compute(cls, t: Vec, eta: npt.NDArray[np.float64], eta_d: npt.NDArray[np.float64], *,
-                t_from: float, position_tol: float, attitude_tol_deg: float) -> RunMetrics:  # fmt: skip
+                t_from: float, position_tol: float,
+                attitude_tol_deg: float) -> RunMetrics:  # fmt: skip
         e_p = position_errors(eta, eta_d)
         e_q = attitude_errors_deg(eta, eta_d)
         finite = bool(np.isfinite(eta).all())

@@ -8,6 +8,7 @@ it stop the others and exit non-zero naming it.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
@@ -27,7 +28,7 @@ from hil.metrics import RunMetrics
 from interfaces.errors import EncodingError
 from interfaces.keys import Keys, Role
 from interfaces.messages import ControllerStatus, VehicleState
-from interfaces.scenario import Mode, Scenario
+from interfaces.scenario import Scenario
 from interfaces.session import SessionSettings, free_tcp_port, zenoh_config
 
 __all__ = ["RunFailed", "RunOptions", "RunResult", "run_scenario"]
@@ -38,7 +39,7 @@ EXIT_PROCESS_DIED = 3
 EXIT_NOT_SETTLED = 1
 
 
-class RunFailed(RuntimeError):
+class RunFailed(RuntimeError):  # noqa: N818 - public name (hil.run.__all__), renaming breaks callers
     """A service died or never came up; the message names it."""
 
 
@@ -242,7 +243,8 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
     port = opts.port or free_tcp_port()
     if not _port_free(port):
         other = free_tcp_port()
-        log.warning("port %d is in use (another Zenoh router or run?): using %d instead", port, other)
+        log.warning("port %d is in use (another Zenoh router or run?): using %d instead",
+                    port, other)
         port = other
     run_id = time.strftime("%Y%m%d-%H%M%S") + f"-{scenario.name}"
     opts.log_dir.mkdir(parents=True, exist_ok=True)
@@ -271,7 +273,8 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
             for c in children:
                 code = c.proc.poll()
                 if code is not None:
-                    msg = f"{c.name} exited with code {code} before the run ended; its log ({c.log_path}):\n{c.tail()}"
+                    msg = (f"{c.name} exited with code {code} before the run ended; "
+                           f"its log ({c.log_path}):\n{c.tail()}")
                     raise RunFailed(msg)
 
         try:
@@ -290,12 +293,14 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
                             *opts.extra_args.get("plant", [])], opts.secure),
                            opts.log_dir / f"{run_id}-plant-service.log")  # fmt: skip
             children.append(plant)
-            watcher.wait_alive({Role.CONTROLLER.value, Role.PLANT.value}, opts.startup_timeout, check)
+            watcher.wait_alive({Role.CONTROLLER.value, Role.PLANT.value}, opts.startup_timeout,
+                               check)
             log.info("both services live on %s (rendezvous tcp/127.0.0.1:%d)", keys.namespace, port)
             _follow(scenario, watcher, plant, ctrl, opts.progress)
             code = plant.proc.wait()
             if code != 0:
-                msg = f"plant-service exited with code {code}; its log ({plant.log_path}):\n{plant.tail()}"
+                msg = (f"plant-service exited with code {code}; "
+                       f"its log ({plant.log_path}):\n{plant.tail()}")
                 raise RunFailed(msg)
             if ctrl.proc.poll() is not None:
                 check()
@@ -379,10 +384,8 @@ def _follow(scenario: Scenario, watcher: _Watcher, plant: _Child, ctrl: _Child,
             msg = (f"dp-service exited with code {ctrl.proc.returncode} during the run; "
                    f"its log ({ctrl.log_path}):\n{ctrl.tail()}")  # fmt: skip
             raise RunFailed(msg)
-        try:
+        with contextlib.suppress(subprocess.TimeoutExpired):
             plant.proc.wait(0.1)
-        except subprocess.TimeoutExpired:
-            pass
         now = time.monotonic()
         if out is not None and now - last_print >= (0.5 if tty else 5.0):
             last_print = now
@@ -398,7 +401,8 @@ def _follow(scenario: Scenario, watcher: _Watcher, plant: _Child, ctrl: _Child,
             e_p = float(np.linalg.norm(st[:3] - eta_d[:3]))
             e_q = float(np.degrees(2 * np.arccos(min(1.0, abs(float(st[3:7] @ eta_d[3:]))))))
             line = (f"  [{t_sim:6.1f}/{scenario.duration:g} s] position error {e_p:7.3f} m, "
-                    f"attitude error {e_q:6.2f} deg, {n} states, {n / (now - t_start):6.0f} states/s")  # fmt: skip
+                    f"attitude error {e_q:6.2f} deg, {n} states, "
+                    f"{n / (now - t_start):6.0f} states/s")  # fmt: skip
             out.write(("\r" + line) if tty else (line + "\n"))
             out.flush()
     if tty and out is not None:

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from dp_service.controller import ControllerConfig, Estimates, step
 from dp_service.configs import load_controller_config
+from dp_service.controller import ControllerConfig, Estimates, step
 from hil.metrics import RunMetrics
 from interfaces.scenario import Scenario
 from interfaces.vehicle import VehicleParams, load_vehicle
@@ -63,7 +63,7 @@ def simulate(
     veh = plant or load_vehicle(scenario.vehicle)
     n = scenario.steps + 1
     dt = 1.0 / scenario.rate_hz
-    t = np.arange(n) * dt
+    t = np.arange(n, dtype=np.float64) * dt
     eta = np.empty((n, 7))
     nu = np.empty((n, 6))
     eta_d = np.empty((n, 7))

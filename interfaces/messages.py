@@ -31,7 +31,7 @@ import operator
 import struct
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, fields
-from typing import Any, ClassVar, Final, Self
+from typing import Any, ClassVar, Final, Self, cast
 
 import numpy as np
 
@@ -707,7 +707,8 @@ def pack_state(stamp_ns: int, eta: Sequence[float], nu: Sequence[float]) -> byte
         total = x + y + z + u + v + wz + p + q + r
         if total - total == 0.0 and abs(w * w + qx * qx + qy * qy + qz * qz - 1.0) <= _UNIT_EPS:
             return _ODOMETRY_FIXED.pack(stamp_ns, (x, y, z, qx, qy, qz, w, u, v, wz, p, q, r))
-    return VehicleState(stamp_ns=stamp_ns, eta=eta, nu=nu).to_bytes()
+    # the constructor takes any sequence of numbers and converts (or refuses) it
+    return VehicleState(stamp_ns=stamp_ns, eta=cast(Vec, eta), nu=cast(Vec6, nu)).to_bytes()
 
 
 def unpack_state(data: bytes) -> tuple[int, list[float], list[float]]:
@@ -732,7 +733,7 @@ def pack_wrench(stamp_ns: int, tau: Sequence[float]) -> bytes:
         total = sum(tau)
         if total - total == 0.0:
             return _WRENCH_FIXED.pack(stamp_ns, tau)
-    return Wrench(stamp_ns=stamp_ns, tau=tau).to_bytes()
+    return Wrench(stamp_ns=stamp_ns, tau=cast(Vec6, tau)).to_bytes()  # converted (or refused) there
 
 
 def pack_status(
@@ -756,14 +757,17 @@ def pack_status(
     total = sum(floats)
     if (len(floats) == 38 and len(flags) == 14 and total - total == 0.0 and type(stamp_ns) is int
             and 0 <= stamp_ns <= MAX_STAMP_NS and all(0 <= c < 2**64 for c in counts)):  # fmt: skip
-        return _status_bytes(stamp_ns, floats, flags, counts, reject_reasons, reject_counts, has_setpoint, "")
+        return _status_bytes(stamp_ns, floats, flags, counts, reject_reasons, reject_counts,
+                             has_setpoint, "")  # fmt: skip
     f = floats
+    # the constructor takes any sequence of numbers and converts (or refuses) it
     return ControllerStatus(
-        stamp_ns=stamp_ns, z1=f[0:6], z2=f[6:12], lyapunov_v=f[12], eta_e=f[13], theta_hat=f[14:26],
-        tau_d_hat=f[26:32], tau_unsaturated=f[32:38], saturated=tuple(flags[0:6]), projected=flags[6],
-        adaptation_frozen=tuple(flags[7:13]), singular=flags[13], compute_time_ns=counts[0], steps=counts[1],
-        rejected_total=counts[2], reject_reasons=reject_reasons, reject_counts=reject_counts,
-        has_setpoint=has_setpoint,
+        stamp_ns=stamp_ns, z1=cast(Vec6, f[0:6]), z2=cast(Vec6, f[6:12]), lyapunov_v=f[12],
+        eta_e=f[13], theta_hat=cast(Vec, f[14:26]), tau_d_hat=cast(Vec6, f[26:32]),
+        tau_unsaturated=cast(Vec6, f[32:38]), saturated=tuple(flags[0:6]), projected=flags[6],
+        adaptation_frozen=tuple(flags[7:13]), singular=flags[13], compute_time_ns=counts[0],
+        steps=counts[1], rejected_total=counts[2], reject_reasons=reject_reasons,
+        reject_counts=reject_counts, has_setpoint=has_setpoint,
     ).to_bytes()  # fmt: skip
 
 
@@ -899,10 +903,13 @@ class ControllerStatus(Message):
     def to_bytes(self) -> bytes:
         """dp_hil_msgs/msg/ControllerStatus in CDR."""
         floats = [*self.z1.tolist(), *self.z2.tolist(), self.lyapunov_v, self.eta_e,
-                  *self.theta_hat.tolist(), *self.tau_d_hat.tolist(), *self.tau_unsaturated.tolist()]  # fmt: skip
+                  *self.theta_hat.tolist(), *self.tau_d_hat.tolist(),
+                  *self.tau_unsaturated.tolist()]  # fmt: skip
         flags = [*self.saturated, self.projected, *self.adaptation_frozen, self.singular]
-        return _status_bytes(self.stamp_ns, floats, flags, (self.compute_time_ns, self.steps, self.rejected_total),
-                             self.reject_reasons, self.reject_counts, self.has_setpoint, self.frame_id)  # fmt: skip
+        return _status_bytes(self.stamp_ns, floats, flags,
+                             (self.compute_time_ns, self.steps, self.rejected_total),
+                             self.reject_reasons, self.reject_counts, self.has_setpoint,
+                             self.frame_id)  # fmt: skip
 
     @classmethod
     def _decode(cls, data: bytes) -> Self:

@@ -1,4 +1,5 @@
-"""Unit-quaternion and rotation math (Fossen 2021, Ch. 2), scalar first: q = [eta, eps1, eps2, eps3].
+"""Unit-quaternion and rotation math (Fossen 2021, Ch. 2), scalar first:
+q = [eta, eps1, eps2, eps3].
 
 q is the body-to-NED rotation q_b^n throughout the project. On the wire (ROS messages) the order
 is x, y, z, w; conversion happens only in the codecs.
@@ -65,7 +66,8 @@ def rotation_matrix(q: Vec) -> Mat3:
 
 
 def quat_from_euler(phi: float, theta: float, psi: float) -> Vec:
-    """Unit quaternion from zyx Euler angles roll phi, pitch theta, yaw psi in rad (Fossen Eq. 2.83)."""
+    """Unit quaternion from zyx Euler angles roll phi, pitch theta, yaw psi in rad
+    (Fossen Eq. 2.83)."""
     cr, sr = math.cos(phi / 2), math.sin(phi / 2)
     cp, sp = math.cos(theta / 2), math.sin(theta / 2)
     cy, sy = math.cos(psi / 2), math.sin(psi / 2)
@@ -99,7 +101,8 @@ def quat_angle(q_a: Vec, q_b: Vec) -> float:
 
 
 def check_unit_quaternion(q: Vec, name: str) -> Vec:
-    """Return q normalised, or raise ValueError naming ``name`` if it is zero or far from unit norm."""
+    """Return q normalised, or raise ValueError naming ``name`` if it is zero or far from unit
+    norm."""
     n = math.sqrt(float(np.dot(q, q)))
     if abs(n - 1.0) > QUAT_NORM_TOLERANCE:
         msg = (

@@ -19,7 +19,8 @@ from interfaces.arrays import Vec
 from interfaces.errors import ConfigError, load_toml
 from interfaces.quaternion import check_unit_quaternion, quat_from_euler
 
-__all__ = ["Mode", "Scenario", "SetpointStep", "builtin_scenarios", "load_scenario", "scenario_path"]
+__all__ = ["Mode", "Scenario", "SetpointStep", "builtin_scenarios", "load_scenario",
+           "scenario_path"]
 
 
 class Mode(Enum):
@@ -88,7 +89,7 @@ class Scenario:
     @property
     def steps(self) -> int:
         """Number of control periods in the run."""
-        return int(round(self.duration * self.rate_hz))
+        return round(self.duration * self.rate_hz)
 
     def to_toml(self) -> str:
         """The scenario as TOML that ``from_toml`` reads back to an equal scenario (floats exact).
@@ -125,12 +126,14 @@ class Scenario:
     def from_toml(cls, path: str | Path) -> Scenario:
         """Load and validate a scenario file; ConfigError names the file and the field."""
         p = Path(path)
-        data = load_toml(p, "scenario file", f"built-in scenarios: {', '.join(builtin_scenarios())}")
+        data = load_toml(p, "scenario file",
+                         f"built-in scenarios: {', '.join(builtin_scenarios())}")
         return cls.from_dict(data, path=str(p))
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], *, path: str = "<dict>") -> Scenario:
-        """Build from the TOML layout; relative vehicle/controller paths resolve next to ``path``."""
+        """Build from the TOML layout; relative vehicle/controller paths resolve next to
+        ``path``."""
 
         def err(field: str, expected: str, got: object) -> ConfigError:
             return ConfigError(f"{path}: {field}: expected {expected}, got {got!r}")

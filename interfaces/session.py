@@ -23,6 +23,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from interfaces.errors import ConfigError
 from interfaces.security import (
@@ -32,6 +33,9 @@ from interfaces.security import (
     check_tls_endpoints,
     secure_profile,
 )
+
+if TYPE_CHECKING:
+    import zenoh
 
 __all__ = [
     "DEFAULT_LEASE_MS",
@@ -93,7 +97,7 @@ class SessionSettings:
     secure: SecureSettings | None = None
 
 
-def zenoh_config(settings: SessionSettings) -> object:
+def zenoh_config(settings: SessionSettings) -> zenoh.Config:
     """Build a ``zenoh.Config`` from ``settings`` (zenoh is imported here, not at module import).
 
     With ``settings.secure`` the secure profile goes on last (over a config file's TLS and access
@@ -138,16 +142,16 @@ def zenoh_config(settings: SessionSettings) -> object:
     return conf
 
 
-def _apply_secure(conf: object, secure: SecureSettings) -> None:
-    mode = json.loads(conf.get_json("mode"))  # type: ignore[attr-defined]
+def _apply_secure(conf: zenoh.Config, secure: SecureSettings) -> None:
+    mode = json.loads(conf.get_json("mode"))
     for what in ("connect", "listen"):
-        endpoints = json.loads(conf.get_json(f"{what}/endpoints"))  # type: ignore[attr-defined]
+        endpoints = json.loads(conf.get_json(f"{what}/endpoints"))
         if isinstance(endpoints, dict):  # Zenoh's per-mode form {"peer": [...], "router": [...]}
             endpoints = endpoints.get(mode) or []
         check_tls_endpoints(endpoints, what)
     check_cert_files(secure)
     for path, value in secure_profile(secure).items():
-        conf.insert_json5(path, json.dumps(value))  # type: ignore[attr-defined]
+        conf.insert_json5(path, json.dumps(value))
     _log_tls_warnings()
     log.info("secure: mutual TLS as %r (%s, CA %s); access control on %s, default deny",
              secure.identity, secure.cert_path, secure.ca_path,
@@ -191,7 +195,8 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, identity: str | None
                    help="enable multicast scouting (off by default so runs never cross-connect)")
     g.add_argument("--lease-ms", type=int, default=None, metavar="MS",
                    help="transport lease: a hung peer is declared gone after this long "
-                   f"(default {DEFAULT_LEASE_MS}, or the --zenoh-config file's; Zenoh's own is 10000)")
+                   f"(default {DEFAULT_LEASE_MS}, or the --zenoh-config file's; "
+                   "Zenoh's own is 10000)")
     g.add_argument("--secure", metavar="DIR",
                    help="mutual TLS and access control with the certificates in DIR (ca.pem, "
                    "IDENTITY.pem, IDENTITY-key.pem; test ones: scripts/make-test-certs.sh DIR); "
@@ -216,7 +221,8 @@ def settings_from_args(args: argparse.Namespace) -> SessionSettings:
     # A flag overrides the config file only when given; without a file the defaults apply.
     mode = args.zenoh_mode or (None if from_file else "peer")
     multicast = True if args.multicast else (None if from_file else False)
-    lease = args.lease_ms if args.lease_ms is not None else (None if from_file else DEFAULT_LEASE_MS)
+    lease = (args.lease_ms if args.lease_ms is not None
+             else (None if from_file else DEFAULT_LEASE_MS))  # fmt: skip
     listen: Sequence[str] = args.listen or ((default,) if mode == "peer" else ())
     if secure is not None:
         check_tls_endpoints(args.connect, "--connect")

@@ -175,12 +175,13 @@ class VehicleParams:
                 e = ur.vector("direction", 3)
                 n = float(np.linalg.norm(e))
                 if abs(n - 1.0) > 0.01:
-                    msg = f"{path}: [thrusters.unit[{i}]] direction: expected a unit vector, got norm {n:.4g}"
+                    msg = (f"{path}: [thrusters.unit[{i}]] direction: expected a unit vector, "
+                           f"got norm {n:.4g}")
                     raise ConfigError(msg)
                 thrusters.append(
                     Thruster(position=ur.vector("position", 3), direction=e / n,
-                             f_min=curve.f_min, f_max=curve.f_max)  # fmt: skip
-                )
+                             f_min=curve.f_min, f_max=curve.f_max)
+                )  # fmt: skip
         return cls(
             name=str(r.get("name", Path(path).stem)),
             m=m, W=W, B=B, I_g=I_g,
@@ -246,7 +247,8 @@ def _actuation(thrusters: tuple[Thruster, ...], where: str) -> tuple[Any, Vec6, 
             res = linprog(sign * B[k], A_eq=B[others], b_eq=np.zeros(5), bounds=bounds,
                           method="highs")  # fmt: skip
             if not res.success:
-                msg = f"{where}: [thrusters] could not compute the wrench limit of axis {k}: {res.message}"
+                msg = (f"{where}: [thrusters] could not compute the wrench limit of axis {k}: "
+                       f"{res.message}")
                 raise ConfigError(msg)
             out[k] = float(B[k] @ res.x)
     for arr in (B, tau_min, tau_max):
@@ -310,7 +312,8 @@ class _Reader:
             return np.array(default, dtype=np.float64)
         v = self.data[key]
         ok = (isinstance(v, list) and len(v) == n
-              and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v))  # fmt: skip
+              and all(isinstance(x, int | float) and not isinstance(x, bool)
+                      for x in v))  # fmt: skip
         if not ok or not all(math.isfinite(x) for x in v):
             msg = f"{self._name(key)}: expected a list of {n} finite numbers, got {v!r}"
             raise ConfigError(msg)

@@ -51,12 +51,14 @@ UNIT_EPS = 4e-15
 # nav_msgs/msg/Odometry: header (stamp, "ned"), child "base_link_frd", pose (x y z, qx qy qz qw),
 # covariance 36, twist (u v w, p q r), covariance 36.
 ODOMETRY_SIZE = 724
-ODOMETRY_BLOB = np.frombuffer(b"\x04\x00\x00\x00ned\x00\x0e\x00\x00\x00base_link_frd\x00\x00\x00\x00\x00\x00\x00",
+ODOMETRY_BLOB = np.frombuffer(b"\x04\x00\x00\x00ned\x00"
+                              b"\x0e\x00\x00\x00base_link_frd\x00\x00\x00\x00\x00\x00\x00",
                               dtype=np.uint8)  # fmt: skip
 _ODOM_POSE, _ODOM_COV1, _ODOM_TWIST, _ODOM_COV2 = 44, 100, 388, 436
 # geometry_msgs/msg/WrenchStamped: header (stamp, "base_link_frd"), force, torque.
 WRENCH_SIZE = 84
-WRENCH_BLOB = np.frombuffer(b"\x0e\x00\x00\x00base_link_frd\x00\x00\x00\x00\x00\x00\x00", dtype=np.uint8)
+WRENCH_BLOB = np.frombuffer(b"\x0e\x00\x00\x00base_link_frd\x00\x00\x00\x00\x00\x00\x00",
+                            dtype=np.uint8)
 _WRENCH_TAU = 36
 _BLOB_AT = 12  # after the header and the stamp's sec, nanosec
 
@@ -68,7 +70,7 @@ def _prefix_matches(data: bytes, size: int, blob: _U8) -> bool:  # pragma: no co
     for i in range(4):
         if data[i] != HEADER[i]:
             return False
-    for i in range(blob.size):
+    for i in range(blob.size):  # noqa: SIM110 - numba: no generators
         if data[_BLOB_AT + i] != blob[i]:
             return False
     return True
@@ -100,7 +102,7 @@ def _read(data: bytes, at: int, out: _F64, first: int, n: int) -> bool:  # pragm
 
 @njit(cache=True)
 def _zeros(data: bytes, start: int, stop: int) -> bool:  # pragma: no cover - compiled
-    for i in range(start, stop):
+    for i in range(start, stop):  # noqa: SIM110 - numba: no generators
         if data[i] != 0:
             return False
     return True
@@ -135,8 +137,10 @@ def odometry_values(data: bytes) -> tuple[int, _F64]:  # pragma: no cover - comp
     if not _prefix_matches(data, ODOMETRY_SIZE, ODOMETRY_BLOB):
         return -1, v
     stamp = _stamp(data)
-    if (stamp < 0 or not _read(data, _ODOM_POSE, wire, 0, 7) or not _read(data, _ODOM_TWIST, wire, 7, 6)
-            or not _zeros(data, _ODOM_COV1, _ODOM_TWIST) or not _zeros(data, _ODOM_COV2, ODOMETRY_SIZE)):  # fmt: skip
+    if (stamp < 0 or not _read(data, _ODOM_POSE, wire, 0, 7)
+            or not _read(data, _ODOM_TWIST, wire, 7, 6)
+            or not _zeros(data, _ODOM_COV1, _ODOM_TWIST)
+            or not _zeros(data, _ODOM_COV2, ODOMETRY_SIZE)):  # fmt: skip
         return -1, v
     v[0], v[1], v[2] = wire[0], wire[1], wire[2]
     v[3], v[4], v[5], v[6] = wire[6], wire[3], wire[4], wire[5]
@@ -201,11 +205,13 @@ def check_constants(odometry: Any = None, wrench: Any = None) -> None:
                                  ((_ODOM_COV1, _ODOM_TWIST), (_ODOM_COV2, ODOMETRY_SIZE)))),
         ("the WrenchStamped layout", (WRENCH_SIZE, WRENCH_BLOB.tobytes(), _WRENCH_TAU, ())),
     ]  # fmt: skip
-    got = [tuple(getattr(lay, a, None) for a in ("size", "_blob", "_end"))
-           + (tuple((z[0], z[1]) for z in getattr(lay, "_zeros", ())),) for lay in (odometry, wrench)]  # fmt: skip
+    got = [(*(getattr(lay, a, None) for a in ("size", "_blob", "_end")),
+            tuple((z[0], z[1]) for z in getattr(lay, "_zeros", ())))
+           for lay in (odometry, wrench)]  # fmt: skip
     for (what, want), have in zip(checks, got, strict=True):
         if have != want:
-            msg = f"interfaces/wirekernel.py: {what} {want} differs from interfaces.messages' {have}"
+            msg = (f"interfaces/wirekernel.py: {what} {want} differs from interfaces.messages' "
+                   f"{have}")
             raise RuntimeError(msg + ": update the literals there")
     for name, mine, theirs in (("UNIT_EPS", UNIT_EPS, messages._UNIT_EPS),
                                ("MAX_STAMP_NS", MAX_STAMP_NS, cdr.MAX_STAMP_NS)):  # fmt: skip

@@ -26,17 +26,27 @@ def build_parser() -> argparse.ArgumentParser:
         description="Simulated 6-DOF vehicle (Fossen model, RK4) publishing nav_msgs/Odometry "
         "state on {ns}/state and applying geometry_msgs/WrenchStamped from {ns}/wrench.",
     )
-    p.add_argument("--scenario", help="scenario name or .toml: initial state, current, rate, mode, duration")
-    p.add_argument("--vehicle", help="vehicle name or .toml (default: the scenario's, else bluerov2_heavy)")
-    p.add_argument("--mode", choices=[m.value for m in Mode], help="lockstep or realtime (default: scenario's, else realtime)")
-    p.add_argument("--rate", type=float, help="state rate, Hz (default: scenario's, else 100; up to 2000)")
-    p.add_argument("--plant-step", type=float, help="RK4 internal step, s (default 0.001, at most 0.005)")
-    p.add_argument("--steps", type=int, help="stop after this many periods (default: scenario duration; none: run until stopped)")
-    p.add_argument("--wrench-timeout", type=float, help="realtime: zero thrust when the last wrench is older than this, s (default 0.1)")
+    p.add_argument("--scenario",
+                   help="scenario name or .toml: initial state, current, rate, mode, duration")
+    p.add_argument("--vehicle",
+                   help="vehicle name or .toml (default: the scenario's, else bluerov2_heavy)")
+    p.add_argument("--mode", choices=[m.value for m in Mode],
+                   help="lockstep or realtime (default: scenario's, else realtime)")
+    p.add_argument("--rate", type=float,
+                   help="state rate, Hz (default: scenario's, else 100; up to 2000)")
+    p.add_argument("--plant-step", type=float,
+                   help="RK4 internal step, s (default 0.001, at most 0.005)")
+    p.add_argument("--steps", type=int, help="stop after this many periods "
+                   "(default: scenario duration; none: run until stopped)")
+    p.add_argument("--wrench-timeout", type=float, help="realtime: zero thrust when the last "
+                   "wrench is older than this, s (default 0.1)")
     p.add_argument("--no-wait", action="store_true",
-                   help="realtime: start at once instead of waiting for the controller's liveliness token")
-    p.add_argument("-n", "--namespace", default="hil/bluerov2", help="key-expression namespace (default hil/bluerov2)")
-    p.add_argument("--summary", metavar="FILE.json", help="write the run's figures (steps, latency, late periods) here at exit")
+                   help="realtime: start at once instead of waiting for the controller's "
+                   "liveliness token")
+    p.add_argument("-n", "--namespace", default="hil/bluerov2",
+                   help="key-expression namespace (default hil/bluerov2)")
+    p.add_argument("--summary", metavar="FILE.json",
+                   help="write the run's figures (steps, latency, late periods) here at exit")
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_arguments(p, identity="plant")
     return p
@@ -56,7 +66,8 @@ def config_from_args(args: argparse.Namespace) -> PlantConfig:
         msg = f"--plant-step: expected 0 < h <= 0.005 s, got {h}"
         raise ConfigError(msg)
     steps = args.steps if args.steps is not None else (sc.steps if sc else None)
-    timeout = args.wrench_timeout if args.wrench_timeout is not None else (sc.wrench_timeout if sc else 0.1)
+    timeout = (args.wrench_timeout if args.wrench_timeout is not None
+               else (sc.wrench_timeout if sc else 0.1))  # fmt: skip
     eta0 = sc.eta0 if sc else np.array([0.0, 0, 0, 1, 0, 0, 0])
     return PlantConfig(
         vehicle=vehicle, mode=mode, rate_hz=rate, plant_step=h,

@@ -78,7 +78,7 @@ class PlantConfig:
     @property
     def period_ns(self) -> int:
         """State period, ns."""
-        return int(round(1e9 / self.rate_hz))
+        return round(1e9 / self.rate_hz)
 
 
 @dataclass(slots=True)
@@ -103,7 +103,8 @@ class PlantStats:
             "latency_us_p50": pct(50), "latency_us_p99": pct(99), "latency_us_max": pct(100),
             "resends": self.resends, "overruns": self.overruns, "wall_time_s": self.wall_time_s,
             "rate_hz": self.steps / self.wall_time_s if self.wall_time_s > 0 else None,
-            "rejected_total": rejects.total, "rejected": dict(zip(*rejects.as_lists(), strict=True)),
+            "rejected_total": rejects.total,
+            "rejected": dict(zip(*rejects.as_lists(), strict=True)),
         }  # fmt: skip
 
 
@@ -130,7 +131,8 @@ class PlantService:
                                       h=config.plant_step)  # fmt: skip
         self._tau_min = config.vehicle.tau_min.tolist()
         self._tau_max = config.vehicle.tau_max.tolist()
-        self._L, self._K = self._stepper.lockstep_constants(config.vehicle.tau_min, config.vehicle.tau_max)
+        self._L, self._K = self._stepper.lockstep_constants(config.vehicle.tau_min,
+                                                            config.vehicle.tau_max)
         self._period_ns = config.period_ns
         self._x = np.concatenate([config.eta0, config.nu0])  # x = [p_n, q, nu]: its first 13 floats
         self._k = 0

@@ -15,6 +15,7 @@ from typing import Any
 
 from interfaces.keys import Keys
 
+
 @dataclass(frozen=True)
 class Net:
     """One test's private Zenoh network: the rendezvous port and a unique namespace."""
@@ -39,7 +40,8 @@ class Service:
         self._log = log_path.open("w")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen([sys.executable, "-m", module, *args], stdout=self._log,
-                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env)  # fmt: skip
+                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                     env=env)  # fmt: skip
 
     def log(self) -> str:
         self._log.flush()
@@ -90,7 +92,8 @@ class Inbox:
 
 
 class Alive:
-    """Tracks the liveliness tokens of a namespace; ``wait(role)`` blocks until it is (not) there."""
+    """Tracks the liveliness tokens of a namespace; ``wait(role)`` blocks until it is (not)
+    there."""
 
     def __init__(self) -> None:
         self.roles: set[str] = set()

@@ -71,9 +71,11 @@ def _payloads(rng: random.Random, n: int) -> list[tuple[str, object]]:
         elif r < 0.085:
             s = stamp + 20 * 10**9  # a jump past max_stamp_jump_s
         if r < 0.09:
-            payload = VehicleState(stamp_ns=s, eta=eta, nu=nu, frame_id="map").to_bytes()  # another layout
+            # another layout
+            payload = VehicleState(stamp_ns=s, eta=eta, nu=nu, frame_id="map").to_bytes()
         elif r < 0.10:
-            c = 1.0 + rng.choice([2e-15, 3e-4, -6e-4, 5e-3])  # near unit (normalised) or far (refused)
+            # near unit (normalised) or far (refused)
+            c = 1.0 + rng.choice([2e-15, 3e-4, -6e-4, 5e-3])
             e = [*eta[:3], *(v * c for v in eta[3:])]
             payload = _raw_state(s, e, nu)
         elif r < 0.105:
@@ -91,7 +93,8 @@ def _raw_state(stamp: int, eta: list[float], nu: list[float]) -> bytes:
 
     x, y, z, w, qx, qy, qz = eta
     values = [x, y, z, qx, qy, qz, w, *([0.0] * 36), *nu, *([0.0] * 36)]
-    return _ODOMETRY_CODEC.encode(stamp, (WORLD_FRAME.encode() + b"\0", BODY_FRAME.encode() + b"\0"), values)
+    frames = (WORLD_FRAME.encode() + b"\0", BODY_FRAME.encode() + b"\0")
+    return _ODOMETRY_CODEC.encode(stamp, frames, values)
 
 
 def _reference_answer(loop: ControllerLoop, data: bytes) -> bytes | None:
@@ -107,18 +110,20 @@ def _reference_answer(loop: ControllerLoop, data: bytes) -> bytes | None:
 def _config(guards: str) -> ControllerConfig:
     if guards == "shipped":
         return load_controller_config("bluerov2_heavy")
-    kw: dict[str, object] = {"M": load_vehicle("bluerov2_heavy").M, "K1": 2.0, "K2": [60.0, 60.0, 60.0, 6.0, 6.0, 6.0],
+    kw: dict[str, object] = {"M": load_vehicle("bluerov2_heavy").M, "K1": 2.0,
+                             "K2": [60.0, 60.0, 60.0, 6.0, 6.0, 6.0],
                              "gamma_theta": 0.2, "gamma_d": 20.0}  # fmt: skip
     if guards == "all":
-        kw.update(tau_min=-30.0, tau_max=30.0, freeze_on_saturation=True, theta_min=0.0, theta_max=150.0,
-                  tau_d_max=10.0)  # fmt: skip
+        kw.update(tau_min=-30.0, tau_max=30.0, freeze_on_saturation=True, theta_min=0.0,
+                  theta_max=150.0, tau_d_max=10.0)  # fmt: skip
     return ControllerConfig(**kw)  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("config", ["shipped", "bare", "all"])
 @pytest.mark.parametrize("seed", [1, 2])
-def test_the_compiled_answer_is_the_general_one_bit_for_bit(config: str, seed: int,
-                                                            monkeypatch: pytest.MonkeyPatch) -> None:  # fmt: skip
+def test_the_compiled_answer_is_the_general_one_bit_for_bit(
+    config: str, seed: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
     rng = random.Random(seed)
     sched = (SetpointStep(0.05, np.array(_pose(rng))), SetpointStep(0.3, np.array(_pose(rng))))
     settings = LoopSettings(rate_hz=1000.0, schedule=sched)
@@ -185,9 +190,10 @@ def test_pack_status_is_the_message_s_bytes_and_refuses_what_the_message_refuses
         rc = rc[: len(reasons)]
         msg = ControllerStatus(
             stamp_ns=rng.randrange(10**15), z1=f[0:6], z2=f[6:12], lyapunov_v=f[12], eta_e=f[13],
-            theta_hat=f[14:26], tau_d_hat=f[26:32], tau_unsaturated=f[32:38], saturated=tuple(flags[0:6]),
-            projected=flags[6], adaptation_frozen=tuple(flags[7:13]), singular=flags[13],
-            compute_time_ns=counts[0], steps=counts[1], rejected_total=counts[2], reject_reasons=reasons,
+            theta_hat=f[14:26], tau_d_hat=f[26:32], tau_unsaturated=f[32:38],
+            saturated=tuple(flags[0:6]), projected=flags[6], adaptation_frozen=tuple(flags[7:13]),
+            singular=flags[13], compute_time_ns=counts[0], steps=counts[1],
+            rejected_total=counts[2], reject_reasons=reasons,
             reject_counts=rc, has_setpoint=flags[0],
         )  # fmt: skip
         assert pack_status(msg.stamp_ns, f, flags, counts, reasons, rc, flags[0]) == msg.to_bytes()

@@ -133,7 +133,8 @@ def test_config_pickles_to_an_equal_read_only_copy() -> None:
     for name in ("M", "K1", "K2", "gamma_theta", "gamma_d", "tau_min", "tau_max"):
         np.testing.assert_array_equal(getattr(copy, name), getattr(cfg, name))
         assert not getattr(copy, name).flags.writeable
-    assert copy.freeze_on_saturation and copy.source == cfg.source and all(np.array_equal(a, b) for a, b in zip(copy._kernel, cfg._kernel, strict=True))
+    assert copy.freeze_on_saturation and copy.source == cfg.source and all(
+        np.array_equal(a, b) for a, b in zip(copy._kernel, cfg._kernel, strict=True))
 
 
 def test_infinite_tau_limits_mean_no_limit_on_that_axis() -> None:

@@ -1,4 +1,5 @@
-"""ControllerLoop: dt from stamps, re-sent and hostile states, timeline restarts, setpoint bounds."""
+"""ControllerLoop: dt from stamps, re-sent and hostile states, timeline restarts, setpoint
+bounds."""
 
 from __future__ import annotations
 
@@ -126,7 +127,8 @@ def test_a_scheduled_setpoint_out_of_bounds_is_a_config_error() -> None:
 def test_setpoint_limits_from_toml_name_the_field(tmp_path: Path) -> None:
     p = tmp_path / "c.toml"
     p.write_text("[setpoint_limits]\nz_min = 5.0\nz_max = 1.0\n")
-    with pytest.raises(ConfigError, match=r"c.toml: \[setpoint_limits\] z_min: expected z_min < z_max"):
+    with pytest.raises(ConfigError,
+                       match=r"c.toml: \[setpoint_limits\] z_min: expected z_min < z_max"):
         SetpointLimits.from_toml(p)
     p.write_text("[setpoint_limits]\ndepth = 5.0\n")
     with pytest.raises(ConfigError, match=r"\[setpoint_limits\] depth: unknown key"):

@@ -91,7 +91,8 @@ def test_plant_fault_is_noticed_and_a_new_plant_is_followed(how: str, spawn: Any
     periods = np.diff(stamps) / 1e6
     print(f"plant {how}: token gone after {gone_ms:.0f} ms, the controller drives the "
           f"{'new' if how == 'kill' else 'resumed'} plant {back_ms:.0f} ms after the fault; "
-          f"periods after: median {np.median(periods):.2f} ms, min {periods.min():.2f} ms")  # fmt: skip
+          f"periods after: median {np.median(periods):.2f} ms, "
+          f"min {periods.min():.2f} ms")  # fmt: skip
     assert gone_ms <= (200.0 if how == "kill" else 3 * LEASE_S * 1e3)
     assert np.median(periods) == pytest.approx(10.0, abs=1.0)
     # A catch-up burst after the ~1 s fault would be ~100 states at once; the plant skips

@@ -40,7 +40,8 @@ def test_hostile_payloads_on_every_input_key(spawn: Any, net: Any, session: Any,
         got_state.set()
 
     # only the plant's states, not this test's own hostile ones
-    _sub = session.declare_subscriber(net.keys.state, on_state, allowed_origin=zenoh.Locality.REMOTE)
+    _sub = session.declare_subscriber(net.keys.state, on_state,
+                                      allowed_origin=zenoh.Locality.REMOTE)
     summary = tmp_path / "plant.json"
     ctrl = spawn("dp_service", *net.service_args(), "--status-rate", "0")
     plant = spawn("plant_service", *net.service_args(), "--mode", "realtime", "--rate", "100",
@@ -69,11 +70,13 @@ def test_hostile_payloads_on_every_input_key(spawn: Any, net: Any, session: Any,
     ctrl.signal(signal.SIGINT)
     assert ctrl.wait(30) == 0
     reasons = dict(zip(last.reject_reasons, last.reject_counts, strict=True))
-    print(f"dp-service rejected {last.rejected_total} (must: {must_reject['state'] + must_reject['setpoint'] + must_reject['reset']}): {reasons}")
+    print(f"dp-service rejected {last.rejected_total} (must: "
+          f"{must_reject['state'] + must_reject['setpoint'] + must_reject['reset']}): {reasons}")
     print(f"plant-service rejected {fig['rejected_total']} (must: {must_reject['wrench']}): "
           f"{fig['rejected']}; stale wrenches {fig['stale_wrenches']}; late periods "
           f"{fig['late_periods']} of {fig['steps']}")  # fmt: skip
-    assert last.rejected_total >= must_reject["state"] + must_reject["setpoint"] + must_reject["reset"]
+    assert (last.rejected_total
+            >= must_reject["state"] + must_reject["setpoint"] + must_reject["reset"])
     assert {"truncated", "too_long", "wrong_type", "non_finite", "bad_quaternion", "bad_header",
             "bad_reset"} <= set(reasons)  # fmt: skip
     assert fig["rejected_total"] >= must_reject["wrench"]

@@ -9,11 +9,9 @@ import subprocess
 import sys
 import uuid
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
-
 from support import Alive
 
 from hil.run import RunOptions, run_scenario
@@ -70,7 +68,9 @@ def _pids_with(text: str) -> list[int]:
 
 @pytest.mark.parametrize(("victim", "name"), [("plant_service", "plant-service"),
                                              ("dp_service", "dp-service")])
-def test_a_killed_service_makes_hil_run_fail_naming_it(victim: str, name: str, tmp_path: Path) -> None:
+def test_a_killed_service_makes_hil_run_fail_naming_it(
+    victim: str, name: str, tmp_path: Path
+) -> None:
     import zenoh
 
     from interfaces.keys import Keys

@@ -8,6 +8,7 @@ by the plant against states and wrenches in the recording). DP_HIL_SOAK_SECONDS 
 
 from __future__ import annotations
 
+import itertools
 import os
 import threading
 import time
@@ -74,26 +75,32 @@ def test_soak_realtime_with_recorder(tmp_path: Path) -> None:
 
     recd = load_recording(rec)
     n_states = len(np.unique(recd.state_stamp_ns))
-    print(f"\nsoak {seconds:g} s realtime at {sc.rate_hz:g} Hz: plant published {ps['steps']} states, "
+    print(f"\nsoak {seconds:g} s realtime at {sc.rate_hz:g} Hz: "
+          f"plant published {ps['steps']} states, "
           f"late {ps['late_periods']}, zero-thrust {ps['zero_thrust_periods']}, overruns "
           f"{ps.get('overruns', 0)}, latency p50 {ps['latency_us_p50']:.0f} us, p99 "
           f"{ps['latency_us_p99']:.0f} us; recording holds {n_states} states")  # fmt: skip
     # latency over time from the recording: wrench log time minus the answered state's log time
-    first_log = dict(zip(recd.state_stamp_ns.tolist()[::-1], recd.state_log_ns.tolist()[::-1], strict=True))
+    first_log = dict(zip(recd.state_stamp_ns.tolist()[::-1], recd.state_log_ns.tolist()[::-1],
+                         strict=True))
     pairs = [(first_log[s], w - first_log[s]) for s, w in
-             zip(recd.wrench_stamp_ns.tolist(), recd.wrench_log_ns.tolist(), strict=True) if s in first_log]
+             zip(recd.wrench_stamp_ns.tolist(), recd.wrench_log_ns.tolist(), strict=True)
+             if s in first_log]
     t_log = np.array([p[0] for p in pairs], dtype=np.float64)
     lat = np.array([p[1] for p in pairs], dtype=np.float64) / 1e3
     window = max(10.0, seconds / 30) * 1e9
     edges = np.arange(t_log.min(), t_log.max() + window, window)
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
+    for a, b in itertools.pairwise(edges):
         w = lat[(t_log >= a) & (t_log < b)]
         if len(w):
-            print(f"  t = {(a - edges[0]) / 1e9:7.0f} s  latency p50 {np.percentile(w, 50):6.0f} us, "
-                  f"p99 {np.percentile(w, 99):6.0f} us, max {w.max():6.0f} us ({len(w)} pairs)")  # fmt: skip
+            print(f"  t = {(a - edges[0]) / 1e9:7.0f} s  "
+                  f"latency p50 {np.percentile(w, 50):6.0f} us, "
+                  f"p99 {np.percentile(w, 99):6.0f} us, max {w.max():6.0f} us "
+                  f"({len(w)} pairs)")  # fmt: skip
     for t, rss in samples:
-        print(f"  t = {t:7.0f} s  RSS " + ", ".join(f"{k} {v / 1024:.1f} MiB" for k, v in rss.items()
-                                                      if v is not None))  # fmt: skip
+        print(f"  t = {t:7.0f} s  RSS "
+              + ", ".join(f"{k} {v / 1024:.1f} MiB" for k, v in rss.items()
+                          if v is not None))  # fmt: skip
     # message loss: every published state was recorded and answered
     assert n_states == ps["steps"]
     assert ps["wrenches"] >= ps["steps"] - 1

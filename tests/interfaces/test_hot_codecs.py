@@ -55,7 +55,9 @@ def test_pack_state_is_to_bytes_and_unpack_state_is_from_bytes(
 
 @settings(max_examples=300, deadline=None)
 @given(stamps, st.lists(finite, min_size=6, max_size=6))
-def test_pack_wrench_is_to_bytes_and_unpack_wrench_is_from_bytes(stamp: int, tau: list[float]) -> None:
+def test_pack_wrench_is_to_bytes_and_unpack_wrench_is_from_bytes(
+    stamp: int, tau: list[float]
+) -> None:
     payload = pack_wrench(stamp, tau)
     assert payload == Wrench(stamp_ns=stamp, tau=tau).to_bytes()
     assert unpack_wrench(payload) == (stamp, tuple(tau))
@@ -82,7 +84,9 @@ def test_states_off_the_one_call_path_decode_as_the_message_does() -> None:
 
 @pytest.mark.parametrize("field", [0, 3, 6, 7, 42, 43, 48, 49, 84])
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
-def test_a_non_finite_value_in_any_odometry_field_is_rejected_like_from_bytes(field: int, bad: float) -> None:
+def test_a_non_finite_value_in_any_odometry_field_is_rejected_like_from_bytes(
+    field: int, bad: float
+) -> None:
     raw = bytearray(pack_state(5, _pose([1.0, 2.0, 3.0], (0.0, 0.5, 0.0)), [0.0] * 6))
     struct.pack_into("<d", raw, 44 + 8 * field, bad)
     with pytest.raises(EncodingError) as fast:
@@ -132,7 +136,8 @@ def test_encoders_refuse_what_the_messages_refuse() -> None:
         pack_wrench(2**80, [0.0] * 6)
     # a quaternion within tolerance of unit norm is normalised, as VehicleState does
     near = [0.0, 0.0, 1.0, 1.0 + 1e-9, 0.0, 0.0, 0.0]
-    assert pack_state(1, near, [0.0] * 6) == VehicleState(stamp_ns=1, eta=near, nu=[0.0] * 6).to_bytes()
+    assert (pack_state(1, near, [0.0] * 6)
+            == VehicleState(stamp_ns=1, eta=near, nu=[0.0] * 6).to_bytes())
 
 
 def test_a_fixed_layout_refuses_zero_runs_that_overlap_or_overrun() -> None:

@@ -54,7 +54,8 @@ BASE = {"duration": 1.0, "setpoints": [{"t": 0.0}]}
         ({"current": [0.1, 0.2]}, "current: expected a list of 3 finite numbers"),
         ({"setpoints": []}, "setpoints: expected at least one"),
         ({"setpoints": [{"t": 1.0}]}, r"setpoints\[0\].t: expected the first setpoint at t = 0"),
-        ({"initial": {"quaternion": [2.0, 0, 0, 0]}}, "initial.quaternion: expected a unit quaternion"),
+        ({"initial": {"quaternion": [2.0, 0, 0, 0]}},
+         "initial.quaternion: expected a unit quaternion"),
         ({"initial": {"quaternion": [1.0, 0, 0, 0], "rpy_deg": [0, 0, 0]}}, "not both"),
         ({"setpoints": [{"t": 0.0, "rpy_deg": [0, float("nan"), 0]}]}, r"setpoints\[0\].rpy_deg"),
     ],
@@ -65,5 +66,5 @@ def test_bad_scenarios_are_refused_naming_the_field(change: dict[str, object], m
 
 
 def test_missing_file_lists_the_builtins(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match="scenario file not found.*pitch90"):
+    with pytest.raises(ConfigError, match=r"scenario file not found.*pitch90"):
         load_scenario(tmp_path / "nope.toml")

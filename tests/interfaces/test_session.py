@@ -1,4 +1,5 @@
-"""The shared Zenoh flags: defaults keep a run private; a config file is respected unless a flag says otherwise."""
+"""The shared Zenoh flags: defaults keep a run private; a config file is respected unless a flag
+says otherwise."""
 
 from __future__ import annotations
 

@@ -51,7 +51,9 @@ def test_odometry_writer_and_reader_are_pack_state_and_unpack_state(
 
 @settings(max_examples=300, deadline=None)
 @given(stamps, st.lists(finite, min_size=6, max_size=6))
-def test_wrench_writer_and_reader_are_pack_wrench_and_unpack_wrench(stamp: int, tau: list[float]) -> None:
+def test_wrench_writer_and_reader_are_pack_wrench_and_unpack_wrench(
+    stamp: int, tau: list[float]
+) -> None:
     out = wirekernel.wrench_bytes(stamp, np.array(tau))
     assert out.tobytes() == pack_wrench(stamp, tau) == Wrench(stamp_ns=stamp, tau=tau).to_bytes()
     got_stamp, t = wirekernel.wrench_values(out.tobytes())
@@ -72,7 +74,9 @@ def test_writers_decline_what_the_python_codecs_would_not_write_in_one_call() ->
 
 
 @pytest.mark.parametrize("kind", ["state", "wrench"])
-def test_readers_never_accept_what_the_python_decoders_reject_nor_read_it_differently(kind: str) -> None:
+def test_readers_never_accept_what_the_python_decoders_reject_nor_read_it_differently(
+    kind: str,
+) -> None:
     n_read = 0
     for payload, _label in hostile(kind, 3000, seed=11):
         py_read = wirekernel.odometry_values if kind == "state" else wirekernel.wrench_values
@@ -80,7 +84,8 @@ def test_readers_never_accept_what_the_python_decoders_reject_nor_read_it_differ
         try:
             ref = unpack_state(payload) if kind == "state" else unpack_wrench(payload)
         except EncodingError as e:
-            if kind == "state" and stamp >= 0:  # a bad quaternion: the reader leaves that check to its caller
+            # a bad quaternion: the reader leaves that check to its caller
+            if kind == "state" and stamp >= 0:
                 assert e.reason is RejectReason.BAD_QUATERNION
                 assert abs(math.hypot(*v[3:7].tolist()) - 1.0) > 1e-3
                 continue
@@ -94,7 +99,8 @@ def test_readers_never_accept_what_the_python_decoders_reject_nor_read_it_differ
             assert tuple(v.tolist()) == ref[1]
         else:
             assert v[[0, 1, 2]].tolist() == ref[1][:3] and v[7:].tolist() == ref[2]
-    assert n_read > 100  # the hostile set has valid payloads in the usual layout, and they were read
+    # the hostile set has valid payloads in the usual layout, and they were read
+    assert n_read > 100
 
 
 def test_layouts_and_constants_match_the_messages_and_a_mismatch_is_refused(
@@ -134,7 +140,9 @@ def test_refresh_recompiles_stale_code_and_refuses_code_that_still_disagrees(
         wirekernel.refresh(broken, lambda: broken.fresh, "f")
 
 
-def test_the_services_probes_catch_a_compiled_path_that_differs(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_the_services_probes_catch_a_compiled_path_that_differs(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     from dp_service import kernel as dp_kernel
     from plant_service import kernel as plant_kernel
 

@@ -19,9 +19,14 @@ from plant_service import kernel
 from plant_service.integrate import PeriodStepper
 
 
-@pytest.mark.parametrize(("vehicle", "rate_hz", "h"), [("bluerov2_heavy", 1000.0, 1e-3),
-                                                      ("bluerov2_heavy", 100.0, 1e-3), ("bluerov2_heavy_wu2018", 50.0, 3e-3)])  # fmt: skip
-def test_lockstep_period_is_clip_advance_and_pack_state(vehicle: str, rate_hz: float, h: float) -> None:
+@pytest.mark.parametrize(("vehicle", "rate_hz", "h"), [
+    ("bluerov2_heavy", 1000.0, 1e-3),
+    ("bluerov2_heavy", 100.0, 1e-3),
+    ("bluerov2_heavy_wu2018", 50.0, 3e-3),
+])  # fmt: skip
+def test_lockstep_period_is_clip_advance_and_pack_state(
+    vehicle: str, rate_hz: float, h: float
+) -> None:
     veh = load_vehicle(vehicle)
     current = np.array([0.2, -0.1, 0.05])
     period_ns = round(1e9 / rate_hz)
@@ -37,7 +42,8 @@ def test_lockstep_period_is_clip_advance_and_pack_state(vehicle: str, rate_hz: f
         stamp = int(rng.integers(0, 10**12))
         s = np.array(x)
         before = s.copy()
-        r, payload = kernel.lockstep_period(pack_wrench(stamp, command), s, L, K, stamp, stamp + period_ns)
+        r, payload = kernel.lockstep_period(pack_wrench(stamp, command), s, L, K, stamp,
+                                            stamp + period_ns)
         np.testing.assert_array_equal(s, before)  # pure: the state passed in is not changed
         applied = tuple(map(min, map(max, command, lo), hi))
         x_next = stepper.advance(x, applied)
@@ -62,7 +68,7 @@ def test_lockstep_period_declines_what_the_general_path_must_take() -> None:
         (good[:36] + np.array([math.nan] * 6).tobytes(), 5_000_000),  # non-finite
     ]:
         assert kernel.lockstep_period(data, s, L, K, stamp, stamp + 1_000_000)[1].size == 0
-    with pytest.raises(Exception):  # noqa: B017, PT011 - the general path names it
+    with pytest.raises(Exception):  # noqa: B017 - the general path names it
         unpack_wrench(good[:-1])
     big = s.copy()
     big[7] = 1e308  # the state blows up: pack_state would go through VehicleState and raise

@@ -87,7 +87,9 @@ def _service(compiled: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[PlantServ
     return svc, session
 
 
-def test_the_compiled_lockstep_step_does_what_the_general_one_does(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_the_compiled_lockstep_step_does_what_the_general_one_does(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     real = kernel.lockstep_period
     taken = [0]
 
@@ -113,13 +115,15 @@ def test_the_compiled_lockstep_step_does_what_the_general_one_does(monkeypatch: 
         state_key, applied_key = svc.cfg.keys.state, svc.cfg.keys.applied_wrench
         counts.append(taken[0])
         runs.append((session.pubs[state_key].sent, session.pubs[applied_key].sent,
-                     svc.stats.as_dict(svc.rejects), svc._done.is_set(), svc.state.tolist()))  # fmt: skip
+                     svc.stats.as_dict(svc.rejects), svc._done.is_set(),
+                     svc.state.tolist()))  # fmt: skip
     fast, general = runs
     assert fast == general
     states, applied, stats, done, _ = fast
     assert done and stats["steps"] == 121 and len(states) == 121
     assert [unpack_state(s)[0] for s in states] == [k * 1_000_000 for k in range(121)]
     assert 5 < len(applied) < 120 and stats["stale_wrenches"] > 5 and stats["wrenches"] == 121
-    assert counts == [120, 0]  # in the first run all 120 steps were the compiled one (the 121st wrench
-    # answers the last state, after the run ended: counted, not stepped)
+    # in the first run all 120 steps were the compiled one (the 121st wrench answers the last
+    # state, after the run ended: counted, not stepped)
+    assert counts == [120, 0]
     assert stats["latency_us_p50"] == pytest.approx(7.0)

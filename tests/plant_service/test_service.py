@@ -34,7 +34,8 @@ def test_realtime_holds_its_rate_and_answers_arrive_in_time(
     fig = json.loads(summary.read_text())
     print(f"realtime 100 Hz: period median {np.median(periods):.3f} ms, p99 "
           f"{np.percentile(periods, 99):.3f} ms; late {fig['late_periods']} of 300; "
-          f"latency p50 {fig['latency_us_p50']:.0f} us p99 {fig['latency_us_p99']:.0f} us")  # fmt: skip
+          f"latency p50 {fig['latency_us_p50']:.0f} us "
+          f"p99 {fig['latency_us_p99']:.0f} us")  # fmt: skip
     # the schedule is absolute (start + k T): the mean period is exact whatever the jitter
     assert (stamps[-1] - stamps[0]) / 300 / 1e6 == pytest.approx(10.0, rel=0.02)
     assert np.median(periods) == pytest.approx(10.0, abs=0.5)
@@ -60,7 +61,7 @@ def test_killed_controller_means_zero_thrust_within_the_timeout(
     applied.wait_for(lambda w: abs(w.tau[2]) > 5.0)
     ctrl.signal(signal.SIGKILL)
     t_kill = time.monotonic_ns()
-    t_zero, w = applied.wait_for(lambda w: not np.any(w.tau))
+    _t_zero, w = applied.wait_for(lambda w: not np.any(w.tau))
     # the stamp is the plant's monotonic time at the start of the zero-thrust period
     delay_ms = (w.stamp_ns - t_kill) / 1e6
     print(f"controller killed: zero thrust applied from {delay_ms:.1f} ms after the kill "
