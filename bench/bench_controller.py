@@ -51,7 +51,7 @@ def bench(config: ControllerConfig, n: int, label: str) -> float:
 
 
 def bench_values(config: ControllerConfig, n: int, label: str) -> float:
-    """As ``bench`` through ``step_values`` (checked floats in and out: the services' path)."""
+    """As ``bench`` through ``step_values`` (checked floats in and out, no validation)."""
     rng = np.random.default_rng(1)
     inputs = [(eta.tolist(), nu.tolist(), eta_d.tolist()) for eta, nu, eta_d in _inputs(rng, n)]
     th, td = [0.0] * 12, [0.0] * 6

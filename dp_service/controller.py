@@ -38,8 +38,10 @@ directions are shortest; the tie is broken so that q_d and -q_d still give the s
 Implementation: the public ``step`` validates its inputs once and then runs the law compiled
 (``dp_service.kernel``, numba; the same float operations in the same order, written out with
 the block structure: R^-1 = R^T, T^-1 in closed form); ``step_values`` is that path for callers
-that already hold checked floats (dp-service, replay). ``error_quaternion``, ``error_jacobian``,
-``error_jacobian_dot`` and ``regressor`` are the same formulas as plain numpy matrices.
+that already hold checked floats, and ``law_outputs`` the kernel's whole output array for the
+controller loop (``dp_service.loop``, which dp-service and replay run). ``error_quaternion``,
+``error_jacobian``, ``error_jacobian_dot`` and ``regressor`` are the same formulas as plain numpy
+matrices.
 """
 
 from __future__ import annotations
@@ -158,28 +160,6 @@ _NO_FLAGS = np.zeros(6, dtype=np.bool_)
 _NO_FLAGS.setflags(write=False)
 
 
-def _span(key: str) -> slice:
-    """Where the vector output ``key`` is in the kernel's output (``kernel.OUT``)."""
-    at = kernel.OUT[key]
-    if not isinstance(at, slice):
-        msg = f"kernel.OUT[{key!r}]: expected a slice, got {at!r}"
-        raise TypeError(msg)
-    return at
-
-
-def _index(key: str) -> int:
-    """Where the scalar output ``key`` is in the kernel's output (``kernel.OUT``)."""
-    at = kernel.OUT[key]
-    if not isinstance(at, int):
-        msg = f"kernel.OUT[{key!r}]: expected an int, got {at!r}"
-        raise TypeError(msg)
-    return at
-
-
-_TAU, _TAU_U, _THETA, _TAU_D = _span("tau"), _span("tau_u"), _span("theta"), _span("tau_d")
-_Z1, _Z2, _ALPHA, _ALPHA_DOT = _span("z1"), _span("z2"), _span("alpha"), _span("alpha_dot")
-_SAT, _FROZEN = _span("saturated"), _span("frozen")
-_V1, _V2, _ETA_E, _PROJ, _SING = (_index(k) for k in ("V1", "V2", "eta_e", "projected", "singular"))
 
 
 def step(
@@ -225,7 +205,7 @@ def step(
 
 
 RawDiagnostics = tuple[list[float], bool, bool]
-"""What ``step_values`` computed besides tau: the kernel's output (``kernel.OUT`` says where
+"""What ``step_values`` computed besides tau: the kernel's output (``kernel``'s names say where
 each signal is) and whether tau limits and the freeze are configured; ``diagnostics`` names it."""
 
 
@@ -255,21 +235,21 @@ def step_values(
 def diagnostics(raw: RawDiagnostics) -> Diagnostics:
     """The named Diagnostics of ``step_values``'s raw output (new arrays)."""
     o, limits, freeze = raw
-    V1, V2 = o[_V1], o[_V2]
+    V1, V2 = o[kernel.V1], o[kernel.V2]
     return Diagnostics(
-        z1=np.array(o[_Z1]),
-        z2=np.array(o[_Z2]),
-        alpha=np.array(o[_ALPHA]),
-        alpha_dot=np.array(o[_ALPHA_DOT]),
+        z1=np.array(o[kernel.Z1]),
+        z2=np.array(o[kernel.Z2]),
+        alpha=np.array(o[kernel.ALPHA]),
+        alpha_dot=np.array(o[kernel.ALPHA_DOT]),
         V1=V1,
         V2=V2,
         V=V1 + V2,
-        eta_e=o[_ETA_E],
-        tau_unsaturated=np.array(o[_TAU_U]),
-        saturated=np.array(o[_SAT], dtype=np.bool_) if limits else _NO_FLAGS,
-        projected=o[_PROJ] != 0.0,
-        adaptation_frozen=np.array(o[_FROZEN], dtype=np.bool_) if freeze else _NO_FLAGS,
-        singular=o[_SING] != 0.0,
+        eta_e=o[kernel.ETA_E],
+        tau_unsaturated=np.array(o[kernel.TAU_U]),
+        saturated=np.array(o[kernel.SATURATED], dtype=np.bool_) if limits else _NO_FLAGS,
+        projected=o[kernel.PROJECTED] != 0.0,
+        adaptation_frozen=np.array(o[kernel.FROZEN], dtype=np.bool_) if freeze else _NO_FLAGS,
+        singular=o[kernel.SINGULAR] != 0.0,
     )
 
 
@@ -345,10 +325,18 @@ def _law(
     h: float,
 ) -> tuple[list[float], list[float], list[float], RawDiagnostics]:
     """The law on checked floats (unit quaternions): the compiled ``kernel.law``, named."""
-    P, off = config._kernel
-    o: list[float] = kernel.law(P, off, np.array(th + tau_d_hat + pose + vel + pose_d), h).tolist()
-    return (o[_TAU], o[_THETA], o[_TAU_D],
+    o: list[float] = law_outputs(config, th + tau_d_hat, pose, vel, pose_d, h).tolist()
+    return (o[kernel.TAU], o[kernel.THETA], o[kernel.TAU_D],
             (o, config.tau_min is not None, config.freeze_on_saturation))  # fmt: skip
+
+
+def law_outputs(config: ControllerConfig, estimates: list[float], pose: list[float],
+                vel: list[float], pose_d: list[float], h: float) -> Vec:  # fmt: skip
+    """``kernel.law``'s output array (layout in ``dp_service.kernel``) on checked floats:
+    estimates = Theta_hat (12) + tau_d_hat (6), pose and pose_d with unit quaternions, h > 0."""
+    P, off = config._kernel
+    out: Vec = kernel.law(P, off, np.array(estimates + pose + vel + pose_d), h)
+    return out
 
 
 # --- the same formulas as numpy matrices (for tests, tools and readers) ------------------------

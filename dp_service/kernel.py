@@ -33,7 +33,9 @@ from numba import njit
 from interfaces import wirekernel
 from interfaces.wirekernel import UNIT_EPS, odometry_values, wrench_bytes
 
-__all__ = ["D_SIZE", "LOOP_SIZE", "OUT", "P_SIZE", "answer_odometry", "law", "warm"]
+__all__ = ["ALPHA", "ALPHA_DOT", "D_SIZE", "ESTIMATES", "ETA_E", "FROZEN", "LOOP_SIZE", "N_OUT",
+           "PROJECTED", "P_SIZE", "SATURATED", "SINGULAR", "TAU", "TAU_D", "TAU_U", "THETA", "V1",
+           "V2", "Z1", "Z2", "answer_odometry", "law", "warm"]
 
 _MD, _K1, _K2, _GT, _GD, _TMIN, _TMAX, _THMIN, _THMAX, _TDMAX, _ETA_MIN = (
     0, 6, 12, 18, 30, 36, 42, 48, 60, 72, 78)  # fmt: skip
@@ -41,15 +43,17 @@ _F_TAU, _F_BOX, _F_TD, _F_FREEZE, _OFF = 79, 80, 81, 82, 83
 P_SIZE = _OFF
 """Length of P without the off-diagonal entries."""
 
-OUT = {"tau": slice(0, 6), "tau_u": slice(6, 12), "theta": slice(12, 24), "tau_d": slice(24, 30),
-       "z1": slice(30, 36), "z2": slice(36, 42), "alpha": slice(42, 48),
-       "alpha_dot": slice(48, 54), "V1": 54, "V2": 55, "eta_e": 56, "saturated": slice(57, 63),
-       "projected": 63, "frozen": slice(64, 70), "singular": 70}  # fmt: skip
-"""Where each output is in the returned array."""
-_N_OUT = 71
+# Where each output is in the returned array (the module docstring's "returned" layout).
+TAU, TAU_U, THETA, TAU_D = slice(0, 6), slice(6, 12), slice(12, 24), slice(24, 30)
+ESTIMATES = slice(12, 30)
+"""Theta_hat+ then tau_d_hat+: the next step's estimates, in the order x takes them."""
+Z1, Z2, ALPHA, ALPHA_DOT = slice(30, 36), slice(36, 42), slice(42, 48), slice(48, 54)
+V1, V2, ETA_E, PROJECTED, SINGULAR = 54, 55, 56, 63, 70
+SATURATED, FROZEN = slice(57, 63), slice(64, 70)
+N_OUT = 71
 D_SIZE = 11
 """The loop's constants after the law's outputs in ``answer_odometry``'s state (layout there)."""
-LOOP_SIZE = _N_OUT + D_SIZE
+LOOP_SIZE = N_OUT + D_SIZE
 
 _F64 = npt.NDArray[np.float64]
 _I64 = npt.NDArray[np.int64]
@@ -58,7 +62,7 @@ _I64 = npt.NDArray[np.int64]
 @njit(cache=True)
 def law(P: _F64, off: _I64, X: _F64, h: float) -> _F64:  # pragma: no cover - compiled
     """One step of the law (layouts in the module docstring). A new array."""
-    o = np.empty(_N_OUT)
+    o = np.empty(N_OUT)
     x, y, z, qw, qx, qy, qz = X[18], X[19], X[20], X[21], X[22], X[23], X[24]
     u, v, w, p, q, r = X[25], X[26], X[27], X[28], X[29], X[30]
     xd, yd, zd, dw, dx, dy, dz = X[31], X[32], X[33], X[34], X[35], X[36], X[37]
@@ -252,8 +256,8 @@ def warm() -> None:
         a.setflags(write=False)
     law(P, off, X, 0.01)
     S = np.zeros(LOOP_SIZE)
-    S[_N_OUT + 3] = 1.0
-    S[_N_OUT + 7 : _N_OUT + 11] = 1.0
+    S[N_OUT + 3] = 1.0
+    S[N_OUT + 7 : N_OUT + 11] = 1.0
     x = np.zeros(13)
     x[3] = 1.0
     answer_odometry(wirekernel.odometry_bytes(0, x).tobytes(), P, off, S, 0.01)
@@ -278,8 +282,8 @@ def _answer_agrees() -> bool:
     S = np.zeros(LOOP_SIZE)
     S[24:30] = 0.25
     eta_d = [0.5, -0.2, 1.0, math.cos(0.3), 0.0, math.sin(0.3), 0.0]
-    S[_N_OUT : _N_OUT + 7] = eta_d
-    S[_N_OUT + 7 : _N_OUT + 11] = (1e8, 400.0, 400.0, 1e-3)
+    S[N_OUT : N_OUT + 7] = eta_d
+    S[N_OUT + 7 : N_OUT + 11] = (1e8, 400.0, 400.0, 1e-3)
     for scale in (1.0, 1.0 + 2e-7):
         qw, qx, qy, qz = 0.9 * scale, 0.3 * scale, -0.2 * scale, math.sqrt(0.06) * scale
         values = [1.0, 2.0, 3.0, qx, qy, qz, qw, *([0.0] * 36), 0.1, 0.2, 0.3, 0.01, 0.02, 0.03,
@@ -292,7 +296,7 @@ def _answer_agrees() -> bool:
         X = np.array([*S[12:30].tolist(), *eta[:3], w / n, x / n, y / n, z / n, *nu, *eta_d])
         o = law(P, off, X, 0.01)
         if (payload.tobytes() != pack_wrench(stamp, o[:6].tolist())
-                or S_new[:_N_OUT].tolist() != o.tolist()):  # fmt: skip
+                or S_new[:N_OUT].tolist() != o.tolist()):  # fmt: skip
             return False
     return True
 
@@ -321,7 +325,7 @@ def answer_odometry(  # pragma: no cover
     stamp, v = odometry_values(data)
     if stamp < 0:
         return S, np.zeros(0, dtype=np.uint8)
-    d = _N_OUT
+    d = N_OUT
     x, y, z, w, qx, qy, qz = v[0], v[1], v[2], v[3], v[4], v[5], v[6]
     n2 = qx * qx + qy * qy + qz * qz + w * w
     if not abs(n2 - 1.0) <= UNIT_EPS:

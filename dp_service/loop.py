@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from dp_service import kernel
-from dp_service.controller import ControllerConfig, Diagnostics, Estimates, diagnostics
+from dp_service.controller import ControllerConfig, Diagnostics, Estimates, diagnostics, law_outputs
 from dp_service.controller import _normalised as normalised_pose
 from interfaces.arrays import Vec
 from interfaces.errors import ConfigError, EncodingError
@@ -40,7 +40,7 @@ __all__ = ["ControllerLoop", "LoopSettings", "SetpointLimits", "StepOutput"]
 log = logging.getLogger("dp-service")
 
 _SEC_NANOSEC = struct.Struct("<iI").unpack_from  # header.stamp, after the CDR header
-_D = kernel.LOOP_SIZE - kernel.D_SIZE  # where the constants start in the loop's state array
+_D = kernel.N_OUT  # where the constants start in the loop's state array
 
 
 @dataclass(frozen=True, slots=True)
@@ -211,13 +211,13 @@ class ControllerLoop:
     def estimates(self) -> Estimates:
         """Theta_hat and tau_d_hat now (one object until the next step)."""
         if self._estimates is None:
-            self._estimates = Estimates(self._S[12:24], self._S[24:30])
+            self._estimates = Estimates(self._S[kernel.THETA], self._S[kernel.TAU_D])
         return self._estimates
 
     @estimates.setter
     def estimates(self, value: Estimates) -> None:
         S = self._S.copy()  # a new array: the state is replaced, never changed in place
-        S[12:24], S[24:30] = value.theta_hat, value.tau_d_hat
+        S[kernel.THETA], S[kernel.TAU_D] = value.theta_hat, value.tau_d_hat
         self._S = S
         self._estimates = value
 
@@ -258,7 +258,7 @@ class ControllerLoop:
 
     def _last_wrench(self, stamp: int) -> Wrench:
         if self._wrench is None or self._wrench.stamp_ns != stamp:
-            self._wrench = Wrench(stamp_ns=stamp, tau=self._S[:6])
+            self._wrench = Wrench(stamp_ns=stamp, tau=self._S[kernel.TAU])
         return self._wrench
 
     def answer_payload(self, data: bytes) -> bytes | None:
@@ -314,7 +314,7 @@ class ControllerLoop:
         if self._last_stamp is not None:
             if stamp == self._last_stamp:
                 self.fresh = False
-                resent: list[float] = self._S[:6].tolist()
+                resent: list[float] = self._S[kernel.TAU].tolist()
                 return resent
             jump = stamp - self._last_stamp
             if jump <= 0 or jump > s.max_stamp_jump_s * 1e9:
@@ -344,12 +344,11 @@ class ControllerLoop:
             hold.setflags(write=False)
             self._set_eta_d(hold)
             log.info("no setpoint: holding the current pose %s", [round(v, 4) for v in eta])
-        S = self._S
-        P, off = self.controller._kernel
-        # the law's inputs as kernel.answer_odometry builds them from the payload
-        X = np.array(S[12:30].tolist() + normalised_pose(eta) + nu + S[_D : _D + 7].tolist())
-        S = np.concatenate([kernel.law(P, off, X, dt), S[_D:]])
-        tau: list[float] = S[:6].tolist()
+        S = self._S  # the law's inputs as kernel.answer_odometry builds them from the payload
+        o = law_outputs(self.controller, S[kernel.ESTIMATES].tolist(), normalised_pose(eta), nu,
+                        S[_D : _D + 7].tolist(), dt)  # fmt: skip
+        S = np.concatenate([o, S[_D:]])
+        tau: list[float] = S[kernel.TAU].tolist()
         self._S = S
         self._stepped = True
         self._estimates = None
@@ -410,13 +409,15 @@ class ControllerLoop:
         if self._last_stamp is None or not self._stepped:
             msg = "no step yet: a status exists after the first answered state"
             raise RuntimeError(msg)
+        k = kernel
         o = self._S[:_D].tolist()
         c = self.controller
-        sat = [v != 0.0 for v in o[57:63]] if c.tau_min is not None else [False] * 6
-        frozen = [v != 0.0 for v in o[64:70]] if c.freeze_on_saturation else [False] * 6
-        floats = [*o[30:42], o[54] + o[55], o[56], *o[12:30], *o[6:12]]
+        sat = [v != 0.0 for v in o[k.SATURATED]] if c.tau_min is not None else [False] * 6
+        frozen = [v != 0.0 for v in o[k.FROZEN]] if c.freeze_on_saturation else [False] * 6
+        floats = [*o[k.Z1], *o[k.Z2], o[k.V1] + o[k.V2], o[k.ETA_E], *o[k.ESTIMATES], *o[k.TAU_U]]
         reasons, counts = self.rejects.as_lists()
-        return pack_status(self._last_stamp, floats, [*sat, o[63] != 0.0, *frozen, o[70] != 0.0],
+        return pack_status(self._last_stamp, floats,
+                           [*sat, o[k.PROJECTED] != 0.0, *frozen, o[k.SINGULAR] != 0.0],
                            (compute_ns, self.steps, self.rejects.total), tuple(reasons),
                            tuple(counts), self.eta_d is not None)  # fmt: skip
 

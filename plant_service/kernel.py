@@ -26,8 +26,8 @@ from numba import njit
 from interfaces import wirekernel
 from interfaces.wirekernel import odometry_bytes, wrench_bytes, wrench_values
 
-__all__ = ["K_SIZE", "L_SIZE", "R_CLIPPED", "R_SIZE", "derivative", "lockstep_constants",
-           "lockstep_period", "rk4_period", "warm"]
+__all__ = ["K_SIZE", "L_SIZE", "R_CLIPPED", "R_SIZE", "R_TAU", "derivative",
+           "lockstep_constants", "lockstep_period", "rk4_period", "warm"]
 
 _M_RB, _M_A, _M_INV, _D_LIN, _D_QUAD, _W_B, _RGB = 0, 36, 72, 108, 114, 120, 121
 K_SIZE = 124
@@ -152,6 +152,8 @@ _L_VC, _L_MIN, _L_MAX, _L_N, _L_H, _L_HLAST = 0, 3, 9, 15, 16, 17
 L_SIZE = 18
 R_SIZE = 20
 """Length of ``lockstep_period``'s float output: x+ (13) | tau applied (6) | clipped."""
+R_TAU = slice(13, 19)
+"""Where the applied tau is in ``lockstep_period``'s float output."""
 R_CLIPPED = 19
 
 
@@ -199,7 +201,7 @@ def lockstep_period(data: bytes, s: _F64, L: _F64, K: _F64, stamp: int,
                    L[_L_HLAST])
     payload = odometry_bytes(next_stamp, x)
     r[:13] = x
-    r[13:19] = tau
+    r[R_TAU] = tau
     r[R_CLIPPED] = clipped
     return r, payload
 
@@ -240,4 +242,4 @@ def _lockstep_agrees() -> bool:
     x = rk4_period(s.copy(), np.array(applied), np.array([0.1, 0.0, 0.0]), K, 2, 1e-3,
                    5e-4).tolist()
     return (payload.tobytes() == pack_state(next_stamp, x[:7], x[7:]) and r[:13].tolist() == x
-            and r[13:19].tolist() == applied and r[R_CLIPPED] == 1.0)  # fmt: skip
+            and r[R_TAU].tolist() == applied and r[R_CLIPPED] == 1.0)  # fmt: skip

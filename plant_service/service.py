@@ -183,8 +183,7 @@ class PlantService:
                 self._lockstep_step(stamp, tau)  # first: the next state goes out sooner
             self._wrench = w
             self._wrench_rx_ns = rx
-            self.stats.wrenches += 1
-            self.stats.latencies.add(rx - pub)
+            self._answered(rx, pub)
 
     def _on_controller(self, sample: Any) -> None:
         import zenoh
@@ -213,22 +212,35 @@ class PlantService:
             return False
         self._x = r
         self._k += 1
-        self._pub_ns[stamp + period] = self.clock.now_ns()
-        self._pub.put(payload.tobytes())
-        stats = self.stats
-        stats.steps = self._k + 1
-        if r[kernel.R_CLIPPED]:  # after the state, as in _lockstep_step
-            self._applied_pub.put(pack_wrench(stamp, tuple(r[13:19].tolist())))
+        self._send(stamp + period, payload.tobytes())
+        self._stepped(stamp, tuple(r[kernel.R_TAU].tolist()) if r[kernel.R_CLIPPED] else None)
+        self._answered(rx, pub)
+        return True
+
+    def _stepped(self, stamp: int, clipped: tuple[float, ...] | None) -> None:
+        """After a lockstep step from the state stamped ``stamp`` (its successor already out):
+        the applied wrench if it was ``clipped``, and the end of the run; caller holds the lock.
+
+        The applied wrench goes out only when it differs from the command: the rest is implied,
+        and a message per step would cost a tenth of the loop. It follows the state: it is a side
+        channel, the loop waits on the state."""
+        if clipped is not None:
+            self._applied_pub.put(pack_wrench(stamp, clipped))
         if self.cfg.steps is not None and self._k >= self.cfg.steps:
             self._done.set()
-        stats.wrenches += 1
-        stats.latencies.add(rx - pub)
-        return True
+
+    def _answered(self, rx: int, pub: int) -> None:
+        """A wrench answered the state published at ``pub`` (received at ``rx``, ns)."""
+        self.stats.wrenches += 1
+        self.stats.latencies.add(rx - pub)
 
     def _publish(self, stamp_ns: int) -> None:
         """Publish the current state with ``stamp_ns``; caller holds the lock."""
         x = self._x[:13].tolist()
-        payload = pack_state(stamp_ns, x[:7], x[7:])
+        self._send(stamp_ns, pack_state(stamp_ns, x[:7], x[7:]))
+
+    def _send(self, stamp_ns: int, payload: bytes) -> None:
+        """Put a state payload stamped ``stamp_ns`` and note when, for its answer's latency."""
         self._pub_ns[stamp_ns] = self.clock.now_ns()
         self._pub.put(payload)
         self.stats.steps = self._k + 1
@@ -248,16 +260,11 @@ class PlantService:
         self._k += 1
 
     def _lockstep_step(self, stamp: int, command: tuple[float, ...]) -> None:
-        # In lockstep the applied wrench is published only when it differs from the command
-        # (clipped): the rest is implied, and a message per step would cost a tenth of the loop.
         tau = self._apply(command)
         self._x = np.array(self._stepper.advance(self._x[:13], tau))
         self._k += 1
-        self._publish(self._k * self.cfg.period_ns)
-        if tau != command:  # after the state: it is a side channel, the loop waits on the state
-            self._applied_pub.put(pack_wrench(stamp, tau))
-        if self.cfg.steps is not None and self._k >= self.cfg.steps:
-            self._done.set()
+        self._publish(self._k * self._period_ns)
+        self._stepped(stamp, tau if tau != command else None)
 
     def run(self, stop: threading.Event) -> int:
         """Run the loop; returns a process exit code (0 on a clean end or stop)."""

@@ -528,15 +528,7 @@ class Recorder:
     # --- the writer thread ---------------------------------------------------------------------
     def _run(self) -> None:
         if self.cfg.writer_nice:
-            try:  # a thread id is a process id to setpriority on Linux: only this thread
-                tid = threading.get_native_id()
-                os.setpriority(
-                    os.PRIO_PROCESS,
-                    tid,
-                    os.getpriority(os.PRIO_PROCESS, tid) + self.cfg.writer_nice,
-                )
-            except OSError as e:
-                log.warning("cannot lower the writer thread's priority: %s", e)
+            _renice(threading.get_native_id(), self.cfg.writer_nice, "the writer thread")
         q = self._queue
         interval = self.cfg.flush_interval
         next_flush = time.monotonic() + interval
@@ -943,10 +935,16 @@ def _lower_priority(n: int) -> None:
     task = Path("/proc/self/task")
     tids = [int(t.name) for t in task.iterdir()] if task.is_dir() else [os.getpid()]
     for tid in tids:
-        try:
-            os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + n)
-        except OSError as e:  # e.g. the thread has just ended
-            log.warning("cannot lower the priority of thread %d: %s", tid, e)
+        _renice(tid, n, f"thread {tid}")
+
+
+def _renice(tid: int, n: int, what: str) -> None:
+    """``tid`` ``n`` steps nicer: a thread id is a process id to setpriority on Linux, so only
+    that thread; a warning naming ``what`` if it cannot be done (e.g. the thread just ended)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + n)
+    except OSError as e:
+        log.warning("cannot lower %s's priority: %s", what, e)
 
 
 def recorder_command(

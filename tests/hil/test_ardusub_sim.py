@@ -9,7 +9,7 @@ import select
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -187,13 +187,6 @@ class Gcs:
         self._stop.set()
         self._reader.join(5)
         self.conn.close()
-
-
-@pytest.fixture
-def monitor() -> Iterator[SimMonitor]:
-    m = SimMonitor()
-    yield m
-    m.close()
 
 
 @pytest.mark.integration

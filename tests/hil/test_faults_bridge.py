@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from support import start_sim_and_controller
 
 from bridge.service import status_key
 from hil.ardusub_sim import SimMonitor, free_udp_port
@@ -38,13 +39,6 @@ RATE_HZ = 50.0
 Q_D = quat_from_euler(0.0, np.pi / 2, 0.0)
 
 
-@pytest.fixture
-def monitor() -> Any:
-    m = SimMonitor()
-    yield m
-    m.close()
-
-
 def _att_err(s: VehicleState) -> float:
     """Attitude error to the pitch90 setpoint, deg."""
     return float(np.degrees(quat_angle(s.eta[3:], Q_D)))
@@ -57,13 +51,8 @@ class Rig:
                  tmp_path: Path) -> None:  # fmt: skip
         self.spawn, self.net, self.alive, self.monitor = spawn, net, alive, monitor
         self.port = free_udp_port()
-        self.sim = spawn("hil.ardusub_sim", "--connection", f"udpout:127.0.0.1:{self.port}",
-                         "--scenario", "pitch90", "--initial-mode", "0", "--monitor",
-                         monitor.address, "--monitor-inputs", "--summary",
-                         str(tmp_path / "sim.json"))  # fmt: skip
-        self.dp = spawn("dp_service", *net.service_args(), "--scenario", "pitch90", "--rate",
-                        str(RATE_HZ))  # fmt: skip
-        alive.wait("controller")
+        self.sim, self.dp = start_sim_and_controller(spawn, net, alive, monitor, tmp_path,
+                                                     self.port, "--monitor-inputs")  # fmt: skip
         self.bridge = self.start_bridge()
 
     def start_bridge(self) -> Any:

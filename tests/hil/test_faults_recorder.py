@@ -168,6 +168,14 @@ def _assert_undisturbed(w: Window, seconds: float) -> None:
     assert w.zero_applied == 0  # and the thrusters never went to zero
 
 
+def _assert_plant_steady(summary: dict[str, Any]) -> None:
+    """The plant's own count over the run. A late period (the answer after the next state was
+    due) is the shared machine's noise, a few in a thousand with or without a fault; a stalled
+    loop would show zero-thrust periods."""
+    assert summary["late_periods"] <= 0.01 * summary["steps"]
+    assert summary["zero_thrust_periods"] == 0
+
+
 def test_recorder_kill_9_leaves_the_loop_alone_and_a_new_recorder_rejoins(
     spawn: Callable[..., Service], net: Net, session: Any, alive: Alive,
     inbox: Callable[..., Inbox], tmp_path: Path,
@@ -216,10 +224,7 @@ def test_recorder_kill_9_leaves_the_loop_alone_and_a_new_recorder_rejoins(
     assert done2 and len(pub2) >= RATE_HZ  # the new recorder records the running loop
     assert np.median(periods2) == pytest.approx(PERIOD_MS, abs=1.0)
     assert periods2.max() <= 5 * PERIOD_MS  # once it gets the stream, it gets all of it
-    # A late period (the answer after the next state was due) is the shared machine's noise, a
-    # few in a thousand with or without a fault; a stalled loop would show zero-thrust periods.
-    assert summary["late_periods"] <= 0.01 * summary["steps"]
-    assert summary["zero_thrust_periods"] == 0
+    _assert_plant_steady(summary)
 
 
 def test_recorder_sigstop_3s_does_not_stall_the_loop_and_it_rejoins(
@@ -262,7 +267,4 @@ def test_recorder_sigstop_3s_does_not_stall_the_loop_and_it_rejoins(
     assert done  # the same recorder resumed and finished its file on SIGINT
     assert len(resumed) >= 1.5 * RATE_HZ  # and it records the stream again after SIGCONT
     assert np.diff(resumed).max() / 1e6 <= 5 * PERIOD_MS
-    # A late period (the answer after the next state was due) is the shared machine's noise, a
-    # few in a thousand with or without a fault; a stalled loop would show zero-thrust periods.
-    assert summary["late_periods"] <= 0.01 * summary["steps"]
-    assert summary["zero_thrust_periods"] == 0
+    _assert_plant_steady(summary)

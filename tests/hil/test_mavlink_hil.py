@@ -6,12 +6,13 @@ from __future__ import annotations
 import json
 import signal
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from support import start_sim_and_controller
 
 from bridge.service import status_key
 from hil.ardusub_sim import SimMonitor, free_udp_port
@@ -27,26 +28,27 @@ POSITION_BOUND_M = 0.02
 """Bounds after 20 s (the pure simulation settles to 0.5 deg and 1 cm in 2.3 s and 11.5 s)."""
 
 
-@pytest.fixture
-def monitor() -> Iterator[SimMonitor]:
-    m = SimMonitor()
-    yield m
-    m.close()
-
-
 def _start(spawn: Any, net: Any, alive: Any, monitor: SimMonitor, tmp_path: Path,
            *bridge_args: str, sim_args: tuple[str, ...] = ()) -> tuple[Any, Any, Any]:  # fmt: skip
-    """sim and dp-service first, then the bridge once the controller is up: its first state is
-    answered (the controller's schedule starts at the first state it sees)."""
+    """sim and dp-service first, then the bridge once the controller is up."""
     port = free_udp_port()
-    sim = spawn("hil.ardusub_sim", "--connection", f"udpout:127.0.0.1:{port}", "--scenario",
-                "pitch90", "--initial-mode", "0", "--monitor", monitor.address, "--summary",
-                str(tmp_path / "sim.json"), *sim_args)  # fmt: skip
-    dp = spawn("dp_service", *net.service_args(), "--scenario", "pitch90", "--rate", "50")
-    alive.wait("controller")
+    sim, dp = start_sim_and_controller(spawn, net, alive, monitor, tmp_path, port, *sim_args)
     bridge = spawn("bridge", *net.service_args(), "--connection", f"udpin:127.0.0.1:{port}",
                    "--summary", str(tmp_path / "bridge.json"), *bridge_args)  # fmt: skip
     return sim, dp, bridge
+
+
+def _stop(bridge: Any, sim: Any, tmp_path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Once the bridge has been told to stop: its exit, the sim's, and their summaries (sim,
+    bridge), with the bridge's latency printed."""
+    assert bridge.wait(20) == 0, bridge.log()
+    sim.signal(signal.SIGTERM)
+    assert sim.wait(20) == 0
+    fig = json.loads((tmp_path / "sim.json").read_text())
+    b = json.loads((tmp_path / "bridge.json").read_text())
+    print(f"  bridge: wrench receipt -> sent p50 {b['wrench_to_send_us_p50']:.0f} us, p99 "
+          f"{b['wrench_to_send_us_p99']:.0f} us; sim: {fig['late_steps']} late physics steps")
+    return fig, b
 
 
 def _neutral(after_ns: int = 0) -> Callable[[dict[str, Any]], bool]:
@@ -108,13 +110,7 @@ def test_dp_service_holds_pitch90_through_the_bridge_and_disarms_on_exit(
     assert disarmed["reason"] == "command" and neutral["t_ns"] <= disarmed["t_ns"]
     print(f"  SIGINT -> neutral after {(neutral['t_ns'] - t_int) / 1e6:.1f} ms, disarmed after "
           f"{(disarmed['t_ns'] - t_int) / 1e6:.1f} ms")  # fmt: skip
-    assert bridge.wait(20) == 0, bridge.log()
-    sim.signal(signal.SIGTERM)
-    assert sim.wait(20) == 0
-    fig = json.loads((tmp_path / "sim.json").read_text())
-    b = json.loads((tmp_path / "bridge.json").read_text())
-    print(f"  bridge: wrench receipt -> sent p50 {b['wrench_to_send_us_p50']:.0f} us, p99 "
-          f"{b['wrench_to_send_us_p99']:.0f} us; sim: {fig['late_steps']} late physics steps")
+    fig, b = _stop(bridge, sim, tmp_path)
     assert fig["failsafes"] == 0 and fig["armed"] is False
     assert fig["ignored_inputs"] == 0 and fig["mavlink1_frames"] == 0  # all MAVLink 2
     assert fig["gcs_heartbeats"] == pytest.approx(b["wall_time_s"], abs=2.0)  # ours, at 1 Hz
@@ -158,13 +154,7 @@ def test_dp_service_holds_pitch90_in_thrusters_mode_through_passthrough_outputs(
     assert all(float(p).is_integer() and 1100 <= p <= 1900 for r in recs for p in r.pwm)
     bridge.signal(signal.SIGINT)
     assert monitor.wait(lambda e: e["event"] == "disarmed")["reason"] == "command"
-    assert bridge.wait(20) == 0, bridge.log()
-    sim.signal(signal.SIGTERM)
-    assert sim.wait(20) == 0
-    fig = json.loads((tmp_path / "sim.json").read_text())
-    b = json.loads((tmp_path / "bridge.json").read_text())
-    print(f"  bridge: wrench receipt -> sent p50 {b['wrench_to_send_us_p50']:.0f} us, p99 "
-          f"{b['wrench_to_send_us_p99']:.0f} us; sim: {fig['late_steps']} late physics steps")
+    fig, b = _stop(bridge, sim, tmp_path)
     assert fig["failsafes"] == 0 and fig["armed"] is False
     assert fig["received"].get("MANUAL_CONTROL", 0) == 0  # RC overrides only
     assert fig["received"]["RC_CHANNELS_OVERRIDE"] >= 0.95 * len(got)

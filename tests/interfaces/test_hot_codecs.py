@@ -13,9 +13,9 @@ import struct
 import numpy as np
 import pytest
 from hypothesis import given, settings
-from hypothesis import strategies as st
+from strategies import attitudes, pose, positions, stamps, vectors6
 
-from interfaces.cdr import MAX_STAMP_NS, FlatCodec
+from interfaces.cdr import FlatCodec
 from interfaces.errors import EncodingError, RejectReason
 from interfaces.messages import (
     Setpoint,
@@ -26,24 +26,14 @@ from interfaces.messages import (
     unpack_state,
     unpack_wrench,
 )
-from interfaces.quaternion import quat_from_euler
-
-finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False)
-stamps = st.integers(min_value=0, max_value=MAX_STAMP_NS)
-angles = st.floats(min_value=-math.pi, max_value=math.pi)
-
-
-def _pose(p: list[float], rpy: tuple[float, float, float]) -> list[float]:
-    return [*p, *quat_from_euler(*rpy).tolist()]
 
 
 @settings(max_examples=300, deadline=None)
-@given(stamps, st.lists(finite, min_size=3, max_size=3), st.tuples(angles, angles, angles),
-       st.lists(finite, min_size=6, max_size=6))  # fmt: skip
+@given(stamps, positions, attitudes, vectors6)
 def test_pack_state_is_to_bytes_and_unpack_state_is_from_bytes(
     stamp: int, p: list[float], rpy: tuple[float, float, float], nu: list[float]
 ) -> None:
-    eta = _pose(p, rpy)
+    eta = pose(p, rpy)
     payload = pack_state(stamp, eta, nu)
     msg = VehicleState(stamp_ns=stamp, eta=eta, nu=nu)
     assert payload == msg.to_bytes()
@@ -54,7 +44,7 @@ def test_pack_state_is_to_bytes_and_unpack_state_is_from_bytes(
 
 
 @settings(max_examples=300, deadline=None)
-@given(stamps, st.lists(finite, min_size=6, max_size=6))
+@given(stamps, vectors6)
 def test_pack_wrench_is_to_bytes_and_unpack_wrench_is_from_bytes(
     stamp: int, tau: list[float]
 ) -> None:
@@ -64,7 +54,7 @@ def test_pack_wrench_is_to_bytes_and_unpack_wrench_is_from_bytes(
 
 
 def test_states_off_the_one_call_path_decode_as_the_message_does() -> None:
-    eta, nu = _pose([1.0, -2.0, 3.0], (0.1, 0.2, 0.3)), [0.1, 0.2, 0.3, 0.4, 0.5, 0.6]
+    eta, nu = pose([1.0, -2.0, 3.0], (0.1, 0.2, 0.3)), [0.1, 0.2, 0.3, 0.4, 0.5, 0.6]
     other_frames = VehicleState(stamp_ns=7, eta=eta, nu=nu, frame_id="map", child_frame_id="base")
     with_cov = VehicleState(stamp_ns=7, eta=eta, nu=nu, pose_covariance=np.arange(36.0),
                             twist_covariance=-np.arange(36.0))  # fmt: skip
@@ -87,7 +77,7 @@ def test_states_off_the_one_call_path_decode_as_the_message_does() -> None:
 def test_a_non_finite_value_in_any_odometry_field_is_rejected_like_from_bytes(
     field: int, bad: float
 ) -> None:
-    raw = bytearray(pack_state(5, _pose([1.0, 2.0, 3.0], (0.0, 0.5, 0.0)), [0.0] * 6))
+    raw = bytearray(pack_state(5, pose([1.0, 2.0, 3.0], (0.0, 0.5, 0.0)), [0.0] * 6))
     struct.pack_into("<d", raw, 44 + 8 * field, bad)
     with pytest.raises(EncodingError) as fast:
         unpack_state(bytes(raw))
@@ -98,9 +88,9 @@ def test_a_non_finite_value_in_any_odometry_field_is_rejected_like_from_bytes(
 
 
 def test_hostile_payloads_get_the_reason_from_bytes_gives() -> None:
-    good_state = pack_state(5, _pose([0.0, 0.0, 1.0], (0.0, 0.0, 0.0)), [0.0] * 6)
+    good_state = pack_state(5, pose([0.0, 0.0, 1.0], (0.0, 0.0, 0.0)), [0.0] * 6)
     good_wrench = pack_wrench(5, [1.0] * 6)
-    setpoint = Setpoint(stamp_ns=1, eta_d=_pose([0.0, 0.0, 1.0], (0.0, 0.0, 0.0))).to_bytes()
+    setpoint = Setpoint(stamp_ns=1, eta_d=pose([0.0, 0.0, 1.0], (0.0, 0.0, 0.0))).to_bytes()
     zero_q = bytearray(good_state)
     struct.pack_into("<4d", zero_q, 44 + 24, 0.0, 0.0, 0.0, 0.0)
     bad_stamp = bytearray(good_wrench)
@@ -123,7 +113,7 @@ def test_hostile_payloads_get_the_reason_from_bytes_gives() -> None:
 
 
 def test_encoders_refuse_what_the_messages_refuse() -> None:
-    eta = _pose([0.0, 0.0, 1.0], (0.0, 0.0, 0.0))
+    eta = pose([0.0, 0.0, 1.0], (0.0, 0.0, 0.0))
     with pytest.raises(ValueError, match="nu"):
         pack_state(1, eta, [0.0, 0.0, math.nan, 0.0, 0.0, 0.0])
     with pytest.raises(ValueError, match="stamp_ns"):

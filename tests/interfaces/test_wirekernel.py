@@ -13,26 +13,20 @@ import numpy as np
 import pytest
 from fuzz import hostile
 from hypothesis import given, settings
-from hypothesis import strategies as st
+from strategies import attitudes, pose, positions, stamps, vectors6
 
 from interfaces import messages, wirekernel
 from interfaces.cdr import MAX_STAMP_NS
 from interfaces.errors import EncodingError, RejectReason
 from interfaces.messages import Wrench, pack_state, pack_wrench, unpack_state, unpack_wrench
-from interfaces.quaternion import quat_from_euler
-
-finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False)
-stamps = st.integers(min_value=0, max_value=MAX_STAMP_NS)
-angles = st.floats(min_value=-math.pi, max_value=math.pi)
 
 
 @settings(max_examples=300, deadline=None)
-@given(stamps, st.lists(finite, min_size=3, max_size=3), st.tuples(angles, angles, angles),
-       st.lists(finite, min_size=6, max_size=6))  # fmt: skip
+@given(stamps, positions, attitudes, vectors6)
 def test_odometry_writer_and_reader_are_pack_state_and_unpack_state(
     stamp: int, p: list[float], rpy: tuple[float, float, float], nu: list[float]
 ) -> None:
-    eta = [*p, *quat_from_euler(*rpy).tolist()]
+    eta = pose(p, rpy)
     x = np.array(eta + nu)
     out = wirekernel.odometry_bytes(stamp, x)
     w, qx, qy, qz = eta[3:]
@@ -50,7 +44,7 @@ def test_odometry_writer_and_reader_are_pack_state_and_unpack_state(
 
 
 @settings(max_examples=300, deadline=None)
-@given(stamps, st.lists(finite, min_size=6, max_size=6))
+@given(stamps, vectors6)
 def test_wrench_writer_and_reader_are_pack_wrench_and_unpack_wrench(
     stamp: int, tau: list[float]
 ) -> None:
