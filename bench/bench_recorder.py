@@ -52,7 +52,7 @@ def main() -> int:
     p.add_argument("--duration", type=float, default=10.0, help="simulated s per run (default 10)")
     p.add_argument("--rate", type=float, default=1000.0, help="state rate, Hz (default 1000)")
     p.add_argument("--receive-nice", type=int, default=None, metavar="N",
-                   help="the recorder's --receive-nice (default: the recorder's own default)")
+                   help="the recorder's --receive-nice (default: hil run's for lockstep)")
     args = p.parse_args()
     rec_args = [] if args.receive_nice is None else ["--receive-nice", str(args.receive_nice)]
     without: list[float] = []
@@ -72,9 +72,9 @@ def main() -> int:
                 flush=True,
             )
     m0, m1 = statistics.median(without), statistics.median(with_rec)
-    from recordings.recorder import RECEIVE_NICE
+    from recordings.recorder import LOCKSTEP_RECEIVE_NICE
 
-    nice = RECEIVE_NICE if args.receive_nice is None else args.receive_nice
+    nice = LOCKSTEP_RECEIVE_NICE if args.receive_nice is None else args.receive_nice
     print(
         f"lockstep loop at {args.rate:g} Hz, recorder --receive-nice {nice}, median of "
         f"{args.runs}: without recorder "

@@ -334,6 +334,18 @@ def _recording_path(where: Path | None, run_id: str) -> Path | None:
     return where if where.suffix == ".mcap" else where / f"{run_id}.mcap"
 
 
+def recorder_priority_flags(scenario: Scenario) -> list[str]:
+    """The recorder runs nicer than the loop in lockstep, where the loop waits for nothing but
+    the CPU; in realtime at normal priority, so that it reads at once and never holds the
+    publishers back (see ``recordings.recorder.LOCKSTEP_RECEIVE_NICE``)."""
+    from interfaces.scenario import Mode
+    from recordings.recorder import LOCKSTEP_RECEIVE_NICE
+
+    if scenario.mode is Mode.LOCKSTEP:
+        return ["--receive-nice", str(LOCKSTEP_RECEIVE_NICE)]
+    return []
+
+
 def _start_recorder(recording: Path, scenario: Scenario, keys: Keys, port: int, run_id: str,
                     watcher: _Watcher, opts: RunOptions) -> tuple[_Child, list[str]]:  # fmt: skip
     """Start the recorder, wait for its token; the flags that connect a service to it."""
@@ -343,7 +355,8 @@ def _start_recorder(recording: Path, scenario: Scenario, keys: Keys, port: int, 
     cmd = recorder_command(
         recording, namespace=keys.namespace, connect=[_endpoint(port, opts.secure)],
         listen=[_endpoint(rec_port, opts.secure)], scenario=scenario.path or scenario.name,
-        extra=[*_secure_flags(opts.secure), *opts.extra_args.get("recorder", [])])  # fmt: skip
+        extra=[*recorder_priority_flags(scenario), *_secure_flags(opts.secure),
+               *opts.extra_args.get("recorder", [])])  # fmt: skip
     rec = _Child("recorder", cmd, opts.log_dir / f"{run_id}-recorder.log")
 
     def check() -> None:

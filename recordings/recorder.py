@@ -100,8 +100,10 @@ _BATCH_INTERVAL_S: Final = 0.02
 """The writer thread wakes this often and writes whatever arrived."""
 _FIFO_CAPACITY: Final = 1 << 20
 """Samples Zenoh may hold for the writer thread (about 20 minutes of a 1 kHz loop's traffic)."""
-RECEIVE_NICE: Final = 5
-"""How much nicer ``hil record`` and ``hil run``'s recorder run by default (``--receive-nice``)."""
+LOCKSTEP_RECEIVE_NICE: Final = 5
+"""How much nicer ``hil run`` starts the recorder of a lockstep run (``--receive-nice``). Only
+there: in realtime a recorder that is slow to read after it (re)joins holds the publishers' BLOCK
+puts back, and the fault tests measured late periods going from 0-1 to 0-6 per minute."""
 ZENOH_RUNTIME: Final = "(rx: (handover: app), net: (handover: app))"
 """The recorder's Zenoh runtimes (``ZENOH_RUNTIME``, unless set already): the receive and network
 tasks on the one application thread instead of three threads handing each sample over; that
@@ -813,13 +815,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     w.add_argument(
         "--receive-nice",
         type=int,
-        default=RECEIVE_NICE,
+        default=0,
         metavar="N",
-        help=f"run the whole recorder, Zenoh's receive thread included, N steps nicer (default "
-        f"{RECEIVE_NICE}): when both CPUs are busy the control loop's processes then get them "
-        "first (on 2 cores a 1 kHz lockstep loop keeps about 93 %% of its rate with the recorder "
-        "instead of about 81 %%), and the log times, stamped on arrival, may be some 100-200 us "
-        "later at p99. 0 keeps the receive thread at normal priority for the most exact log times",
+        help="run the whole recorder, Zenoh's receive thread included, N steps nicer (default 0; "
+        f"`hil run` uses {LOCKSTEP_RECEIVE_NICE} for a lockstep run): when both CPUs are busy a "
+        "lockstep loop then gets them first (on 2 cores a 1 kHz lockstep loop keeps about 93 %% "
+        "of its rate with the recorder instead of about 87 %%), and the log times, stamped on "
+        "arrival, may be some 100-200 us later at p99. Not for realtime runs: a recorder slow to "
+        "read after it (re)joins holds the publishers back, and periods come late",
     )
     add_zenoh_arguments(p, identity="recorder")
 

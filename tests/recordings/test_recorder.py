@@ -552,7 +552,7 @@ def _thread_nices(pid: int) -> list[int]:
     return out
 
 
-@pytest.mark.parametrize(("flags", "lowest"), [((), 5), (("--receive-nice", "0"), 0)])
+@pytest.mark.parametrize(("flags", "lowest"), [((), 0), (("--receive-nice", "5"), 5)])
 def test_the_recorder_runs_nicer_than_the_loop_and_its_writer_nicer_still(
     tmp_path: Path, net: Net, session: Any, alive: Alive, recorders: Callable[..., Recorder],
     flags: tuple[str, ...], lowest: int,
@@ -567,3 +567,16 @@ def test_the_recorder_runs_nicer_than_the_loop_and_its_writer_nicer_still(
     assert max(nices) == min(base + 10, 19)  # the writer thread: --nice 10 in all, not on top
     rec.proc.send_signal(signal.SIGINT)
     assert rec.proc.wait(30) == 0
+
+
+def test_hil_run_makes_only_a_lockstep_run_s_recorder_nicer() -> None:
+    import dataclasses
+
+    from hil.run import recorder_priority_flags
+    from interfaces.scenario import Mode, load_scenario
+
+    sc = load_scenario("pitch90")
+    lockstep = dataclasses.replace(sc, mode=Mode.LOCKSTEP)
+    realtime = dataclasses.replace(sc, mode=Mode.REALTIME)
+    assert recorder_priority_flags(lockstep) == ["--receive-nice", "5"]
+    assert recorder_priority_flags(realtime) == []  # realtime: it must read at once
