@@ -162,7 +162,13 @@ def cmd_setpoint(args: argparse.Namespace) -> int:
     from interfaces.keys import Keys
     from interfaces.messages import Setpoint
     from interfaces.quaternion import quat_from_euler
-    from interfaces.session import settings_from_args, zenoh_config
+    from interfaces.session import (
+        declare_publishers,
+        linger,
+        settings_from_args,
+        wait_for_subscribers,
+        zenoh_config,
+    )
 
     keys = Keys(args.namespace)
     q = quat_from_euler(*(math.radians(a) for a in (args.roll, args.pitch, args.yaw)))
@@ -174,7 +180,14 @@ def cmd_setpoint(args: argparse.Namespace) -> int:
             print(f"hil setpoint: no controller alive on {keys.namespace} within {args.wait:g} s "
                   f"(connect with --connect tcp/HOST:PORT)", file=sys.stderr)  # fmt: skip
             return 1
-        session.put(keys.setpoint, msg.to_bytes(), congestion_control=zenoh.CongestionControl.BLOCK)
+        pubs = declare_publishers(session, [keys.setpoint])
+        # the controller's token is no proof that its setpoint subscriber has reached us yet
+        if wait_for_subscribers(pubs, args.wait):
+            print(f"hil setpoint: no subscriber of {keys.setpoint} within {args.wait:g} s",
+                  file=sys.stderr)  # fmt: skip
+            return 1
+        pubs[keys.setpoint].put(msg.to_bytes())
+        linger(2.0)
     print(f"setpoint sent to {keys.setpoint}: position {args.x:g} {args.y:g} {args.z:g} m (NED), "
           f"roll {args.roll:g} pitch {args.pitch:g} yaw {args.yaw:g} deg")  # fmt: skip
     return 0

@@ -14,16 +14,21 @@ identity (the certificate it presents) with ``add_zenoh_arguments(parser, identi
 from __future__ import annotations
 
 import argparse
+import fcntl
 import functools
 import json
 import logging
 import os
 import socket
+import struct
 import sys
+import termios
+import threading
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from interfaces.errors import ConfigError
 from interfaces.security import (
@@ -44,8 +49,13 @@ __all__ = [
     "SecureSettings",
     "SessionSettings",
     "add_zenoh_arguments",
+    "declare_publishers",
     "free_tcp_port",
+    "linger",
     "settings_from_args",
+    "unmatched",
+    "unsent_tcp_bytes",
+    "wait_for_subscribers",
     "zenoh_config",
 ]
 
@@ -253,3 +263,109 @@ def free_tcp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def declare_publishers(session: Any, keys: Sequence[str]) -> dict[str, Any]:
+    """One reliable, congestion-control BLOCK publisher per key (in the order given)."""
+    import zenoh
+
+    return {
+        key: session.declare_publisher(
+            key,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE,
+        )
+        for key in dict.fromkeys(keys)
+    }
+
+
+def unmatched(pubs: dict[str, Any]) -> list[str]:
+    """The keys whose publisher has no matching subscriber now."""
+    return [k for k, p in pubs.items() if not p.matching_status.matching]
+
+
+def wait_for_subscribers(
+    pubs: dict[str, Any], timeout_s: float, stop: threading.Event | None = None
+) -> list[str]:
+    """Wait until every publisher has a matching subscriber, at most ``timeout_s`` (wall s).
+
+    Returns the keys still without a subscriber (empty when all matched). Woken by Zenoh's
+    matching listeners, not by polling.
+    """
+    stop = stop or threading.Event()
+    if not unmatched(pubs):
+        return []
+    changed = threading.Event()
+    listeners = [p.declare_matching_listener(lambda _status: changed.set()) for p in pubs.values()]
+    deadline = time.monotonic() + max(timeout_s, 0.0)
+    try:
+        while True:
+            changed.clear()
+            missing = unmatched(pubs)
+            left = deadline - time.monotonic()
+            if not missing or left <= 0 or stop.is_set():
+                return missing
+            changed.wait(min(left, 0.1))  # short slices: Ctrl-C (stop) ends the wait promptly
+    finally:
+        for listener in listeners:
+            listener.undeclare()
+
+
+LINGER_CHECK_S = 0.01
+LINGER_GRACE_S = 0.5
+"""After the send queues are empty, how long a session stays open for the receivers to read what
+their own socket buffers hold."""
+
+
+def unsent_tcp_bytes() -> int | None:
+    """Bytes this process's TCP sockets still hold unsent or unacknowledged (Linux ``SIOCOUTQ``).
+
+    Zenoh's own sockets are among them: Zenoh has no flush, so this is how a program that just
+    published tells whether its data has left. None where ``/proc/self/fd`` cannot be read.
+    """
+    try:
+        names = os.listdir("/proc/self/fd")
+    except OSError:
+        return None
+    total = 0
+    for name in names:
+        fd = int(name)
+        try:
+            if not os.readlink(f"/proc/self/fd/{fd}").startswith("socket:"):
+                continue
+            sock = socket.socket(fileno=fd)  # a view of Zenoh's fd, detached below, never closed
+        except OSError:
+            continue
+        try:
+            if sock.type == socket.SOCK_STREAM and sock.family in (socket.AF_INET, socket.AF_INET6):
+                total += struct.unpack("i", fcntl.ioctl(fd, termios.TIOCOUTQ, bytes(4)))[0]
+        except OSError:
+            pass
+        finally:
+            sock.detach()
+    return total
+
+
+def linger(
+    timeout_s: float, *, grace_s: float = LINGER_GRACE_S, stop: threading.Event | None = None
+) -> bool:
+    """Keep a session that just published open until its data has been taken; call before close.
+
+    Closing a Zenoh session gives each queued batch only a keep-alive period to go out and resets
+    a connection whose peer is still behind, so a subscriber more than about 0.25 s behind loses
+    the tail of what was put. This waits until every TCP send queue of the process is empty in
+    three checks 10 ms apart (at most ``timeout_s``), then ``grace_s`` more for the receivers to
+    read their socket buffers. Returns False when the queues were not empty in time.
+    """
+    stop = stop or threading.Event()
+    deadline = time.monotonic() + max(timeout_s, 0.0)
+    empty = 0
+    while empty < 3:
+        unsent = unsent_tcp_bytes()
+        if unsent is None:
+            break
+        empty = empty + 1 if unsent == 0 else 0
+        if time.monotonic() >= deadline or stop.wait(LINGER_CHECK_S):
+            return False
+    stop.wait(min(grace_s, max(deadline - time.monotonic(), 0.0)))
+    return True

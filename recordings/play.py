@@ -4,13 +4,22 @@ Every message of a channel the recorder received (not ``/tf``, ``/tf_static`` or
 log, which it derived) is put on its Zenoh key, in log-time order, its bytes unchanged, spaced by
 the recorded log-time deltas divided by ``--rate`` (``--rate inf``: as fast as possible).
 Publishers are reliable with congestion control BLOCK, so a slow subscriber slows the playback
-instead of losing messages. ``--namespace`` moves the keys to another namespace (so a past run
-can be fed next to a live one); ``--topics`` plays only some keys.
+instead of losing messages (a put waits up to 5 s for it, not the services' 50 ms).
+
+Zenoh confirms no delivery, so two ends need care. Every key's publisher is declared before the
+first put, and playback waits (``--wait-subscribers``, default 2 s) until each key has a
+subscriber: a put made before a peer's subscriber declaration has arrived reaches nobody. After
+the last put the session stays open (``--linger``) until the messages have left: closing at once
+loses what a subscriber more than a moment behind has not read yet.
+
+``--namespace`` moves the keys to another namespace (so a past run can be fed next to a live
+one); ``--topics`` plays only some keys.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
 import sys
@@ -22,6 +31,7 @@ from pathlib import Path
 from typing import Any, Final
 
 from interfaces.keys import Keys, Role
+from interfaces.session import declare_publishers, linger, unmatched, wait_for_subscribers
 from recordings import metadata as meta
 from recordings.channels import DERIVED, ZENOH_KEY, key_of_topic
 from recordings.mcap_scan import ChannelInfo, McapContents, McapScanError, Sink, scan_mcap
@@ -31,6 +41,11 @@ __all__ = ["PlayStats", "add_arguments", "load_plan", "play", "run_args"]
 log = logging.getLogger("play")
 
 EXIT_UNUSABLE: Final = 2
+PLAY_BLOCK_WAIT_US: Final = 5_000_000
+"""How long a put may wait on a subscriber that is behind before Zenoh closes its link: Zenoh's
+own default. The services' 50 ms (``interfaces.session.BLOCK_WAIT_US``) keeps a hung recorder from
+holding a control loop back; playback has no loop to protect, and a short wait would lose messages
+to any subscriber that pauses for longer."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,44 +108,40 @@ def play(
     *,
     rate: float = 1.0,
     stop: threading.Event | None = None,
+    pubs: dict[str, Any] | None = None,
 ) -> PlayStats:
-    """Put each planned message on its key at ``t0 + (log - log0) / rate`` (monotonic clock)."""
-    import zenoh
+    """Put each planned message on its key at ``t0 + (log - log0) / rate`` (monotonic clock).
 
+    ``pubs`` are publishers from :func:`declare_publishers` (declared here when not given);
+    either way they are undeclared at the end.
+    """
     stop = stop or threading.Event()
-    pubs: dict[str, Any] = {}
+    if pubs is None:
+        pubs = declare_publishers(session, [key for _, _, key, _ in plan])
     counts: dict[str, int] = {}
     t_start = time.monotonic_ns()
-    if not plan:
-        return PlayStats({}, 0.0, 0.0)
-    log0 = plan[0][0]
-    for log_ns, _index, key, data in plan:
-        if math.isfinite(rate):
-            due = t_start + int((log_ns - log0) / rate)
-            while True:  # the same coarse-then-fine wait as the services' clock
-                left = due - time.monotonic_ns()
-                if left <= 0 or stop.is_set():
-                    break
-                if left > 300_000:
-                    stop.wait((left - 200_000) / 1e9)
-                else:
-                    time.sleep(0)
-        if stop.is_set():
-            break
-        pub = pubs.get(key)
-        if pub is None:
-            pub = session.declare_publisher(
-                key,
-                congestion_control=zenoh.CongestionControl.BLOCK,
-                reliability=zenoh.Reliability.RELIABLE,
-            )
-            pubs[key] = pub
-        pub.put(data)
-        counts[key] = counts.get(key, 0) + 1
-    for p in pubs.values():
-        p.undeclare()
+    log0 = plan[0][0] if plan else 0
+    try:
+        for log_ns, _index, key, data in plan:
+            if math.isfinite(rate):
+                due = t_start + int((log_ns - log0) / rate)
+                while True:  # the same coarse-then-fine wait as the services' clock
+                    left = due - time.monotonic_ns()
+                    if left <= 0 or stop.is_set():
+                        break
+                    if left > 300_000:
+                        stop.wait((left - 200_000) / 1e9)
+                    else:
+                        time.sleep(0)
+            if stop.is_set():
+                break
+            pubs[key].put(data)
+            counts[key] = counts.get(key, 0) + 1
+    finally:
+        for p in pubs.values():
+            p.undeclare()
     wall = (time.monotonic_ns() - t_start) / 1e9
-    return PlayStats(counts, wall, (plan[-1][0] - log0) / 1e9)
+    return PlayStats(counts, wall, (plan[-1][0] - log0) / 1e9 if plan else 0.0)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -172,6 +183,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="how long --wait-for waits (default 30 s)",
     )
+    p.add_argument(
+        "--wait-subscribers",
+        type=float,
+        default=2.0,
+        metavar="S",
+        help="before playing, wait up to S s until every played key has a subscriber, so a "
+        "running tool gets the first messages too (default 2; 0 plays at once); keys still "
+        "without one are named and played anyway",
+    )
+    p.add_argument(
+        "--linger",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="after the last message, stay connected up to S s until every subscriber has taken "
+        "it all, so a slow one gets the end of the run too (default 10)",
+    )
     add_zenoh_arguments(p)
 
 
@@ -204,11 +232,22 @@ def run_args(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return EXIT_UNUSABLE
+    for flag in ("wait_subscribers", "linger"):
+        if not 0 <= getattr(args, flag) < math.inf:
+            print(
+                f"hil play: --{flag.replace('_', '-')}: expected seconds >= 0, got "
+                f"{getattr(args, flag)}",
+                file=sys.stderr,
+            )
+            return EXIT_UNUSABLE
     try:
         if args.namespace:
             Keys(args.namespace)
         contents, plan = load_plan(args.recording, namespace=args.namespace, keys=args.topics)
-        conf: Any = zenoh_config(settings_from_args(args))
+        settings = settings_from_args(args)
+        if settings.block_wait_us is not None:  # not when a --zenoh-config file says
+            settings = dataclasses.replace(settings, block_wait_us=PLAY_BLOCK_WAIT_US)
+        conf: Any = zenoh_config(settings)
     except (McapScanError, OSError, ValueError) as e:
         print(f"hil play: {e}", file=sys.stderr)
         return EXIT_UNUSABLE
@@ -228,13 +267,36 @@ def run_args(args: argparse.Namespace) -> int:
             if not _wait_token(session, token, args.wait_timeout):
                 print(f"hil play: no {token} within {args.wait_timeout:g} s", file=sys.stderr)
                 return 1
+        pubs = declare_publishers(session, [key for _, _, key, _ in plan])
+        if args.wait_subscribers > 0 and (missing := unmatched(pubs)):
+            print(
+                f"waiting up to {args.wait_subscribers:g} s for a subscriber of "
+                + ", ".join(missing),
+                flush=True,
+            )
+        alone = wait_for_subscribers(pubs, args.wait_subscribers, stop)
+        if alone and not stop.is_set():
+            print(
+                f"hil play: no subscriber within {args.wait_subscribers:g} s for "
+                + ", ".join(alone)
+                + "; playing anyway",
+                file=sys.stderr,
+                flush=True,
+            )
         span = (plan[-1][0] - plan[0][0]) / 1e9
         print(
             f"playing {len(plan)} messages ({span:.2f} s recorded) from {args.recording} at "
             f"rate {args.rate:g}" + (f" into {args.namespace}" if args.namespace else ""),
             flush=True,
         )
-        stats = play(plan, session, rate=args.rate, stop=stop)
+        stats = play(plan, session, rate=args.rate, stop=stop, pubs=pubs)
+        if not stop.is_set() and not linger(args.linger, stop=stop):
+            print(
+                f"hil play: after {args.linger:g} s some messages had still not left: a "
+                "subscriber that far behind may miss the end of the run",
+                file=sys.stderr,
+                flush=True,
+            )
     print(
         f"played {stats.total} messages in {stats.wall_s:.2f} s: "
         + ", ".join(f"{k} {n}" for k, n in sorted(stats.messages.items())),

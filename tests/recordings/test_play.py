@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -114,3 +116,67 @@ def test_play_waits_for_a_role_and_gives_up_clearly(
     assert res.returncode == 0 and "played 2001 messages" in res.stdout
     bad = _play(net, str(reference_files[0]), "--rate", "0")
     assert bad.returncode == 2 and "--rate: expected a speed factor > 0" in bad.stderr
+
+
+def test_play_waits_for_a_subscriber_that_comes_after_it_connected(
+    net: Net, session: Any, inbox: Any, reference_files: list[Path]
+) -> None:
+    # A put made before a peer's subscriber declaration has arrived reaches nobody: play must not
+    # start until the key has a subscriber, or a running tool misses the head of the run.
+    path = next(p for p in reference_files if p.stem == "current")
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    cmd = [sys.executable, "-m", "hil", "play", str(path), "--rate", "inf",
+           "-n", net.keys.namespace, "--topics", "hil/bluerov2/state",
+           "--wait-subscribers", "60", "--connect", net.endpoint]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        assert proc.stdout is not None
+        first = proc.stdout.readline()
+        assert first == f"waiting up to 60 s for a subscriber of {net.keys.state}\n", first
+        states = inbox(net.keys.state, VehicleState.from_bytes)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, out + err
+    assert "played 2001 messages" in out and "no subscriber" not in err
+    assert [states.next(10)[1].stamp_ns for _ in range(2001)] == [
+        k * 10_000_000 for k in range(2001)
+    ]
+
+
+def test_play_names_the_keys_nobody_subscribes_to_and_plays_anyway(
+    net: Net, session: Any, reference_files: list[Path]
+) -> None:
+    res = _play(net, str(reference_files[0]), "--rate", "inf", "-n", net.keys.namespace,
+                "--topics", "hil/bluerov2/wrench", "--wait-subscribers", "0.3")  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    assert f"no subscriber within 0.3 s for {net.keys.wrench}; playing anyway" in res.stderr
+    assert "played 2001 messages" in res.stdout
+    bad = _play(net, str(reference_files[0]), "--wait-subscribers", "-1")
+    assert bad.returncode == 2 and "--wait-subscribers: expected seconds >= 0" in bad.stderr
+
+
+def test_play_gives_a_subscriber_that_is_behind_the_whole_run(
+    net: Net, session: Any, reference_files: list[Path]
+) -> None:
+    # The CI failure of session 3: at --rate inf the subscriber is still reading when the last
+    # put returns, and closing the session then lost the tail. Stall the reader mid-run for
+    # 0.6 s (under its 1 s lease) so it is well behind when play finishes.
+    path = next(p for p in reference_files if p.stem == "pitch90")
+    got: list[int] = []
+    done = threading.Event()
+
+    def slow(sample: Any) -> None:
+        got.append(VehicleState.from_bytes(bytes(sample.payload)).stamp_ns)
+        if len(got) == 500:
+            time.sleep(0.6)  # the stalled reader itself, not a wait of the test
+        if len(got) == 3001:
+            done.set()
+
+    sub = session.declare_subscriber(net.keys.state, slow)
+    res = _play(net, str(path), "--rate", "inf", "-n", net.keys.namespace,
+                "--topics", "hil/bluerov2/state")  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    assert done.wait(10), f"{len(got)} of 3001 states arrived"
+    sub.undeclare()
+    assert got == [k * 10_000_000 for k in range(3001)]
