@@ -13,7 +13,7 @@ from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
 from interfaces.keys import Keys
 from interfaces.scenario import Mode, load_scenario
-from interfaces.session import add_zenoh_arguments, settings_from_args, zenoh_config
+from interfaces.session import add_zenoh_arguments, linger, settings_from_args, zenoh_config
 from interfaces.vehicle import load_vehicle
 from plant_service.service import PlantConfig, PlantService
 
@@ -94,6 +94,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     with zenoh.open(conf) as session:
         svc = PlantService(cfg, session)
         code = svc.run(stop)
+        if not stop.is_set():  # the run ended by itself: a recorder still reading gets the end
+            linger(5.0, grace_s=0.1, stop=stop)
         if args.summary:
             svc.write_summary(args.summary)
     return code
