@@ -94,10 +94,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     with zenoh.open(conf) as session:
         svc = PlantService(cfg, session)
         code = svc.run(stop)
+        if args.summary:  # before lingering: the summary is of the run, not of its aftermath
+            svc.write_summary(args.summary)
         if not stop.is_set():  # the run ended by itself: a recorder still reading gets the end
             linger(5.0, grace_s=0.1, stop=stop)
-        if args.summary:
-            svc.write_summary(args.summary)
     return code
 
 
