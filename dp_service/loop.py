@@ -22,6 +22,7 @@ from dp_service.controller import _normalised as normalised_pose
 from interfaces.arrays import Vec
 from interfaces.errors import ConfigError, EncodingError
 from interfaces.messages import (
+    BridgeStatus,
     ControllerStatus,
     RejectCounter,
     Setpoint,
@@ -121,6 +122,8 @@ class LoopSettings:
             (a restarted plant): then the loop follows it.
         max_position_m, max_speed, max_rate: a state beyond these (|p| m, |v| m/s, |omega|
             rad/s) is implausible and rejected.
+        resume_reset_after_s: the estimates are zeroed when the bridge drives the vehicle again
+            after not driving it for at least this long, s (see ``on_bridge_status``).
     """
 
     rate_hz: float = 100.0
@@ -133,6 +136,7 @@ class LoopSettings:
     max_position_m: float = 1.0e4
     max_speed: float = 20.0
     max_rate: float = 20.0
+    resume_reset_after_s: float = 1.0
 
     def __post_init__(self) -> None:
         for sp in self.schedule:
@@ -186,6 +190,8 @@ class ControllerLoop:
     _dt_min: float = 0.0
     _dt_max: float = 0.0
     _stepped: bool = False  # the compiled path runs only after a first step by ``answer``
+    _driving: bool | None = None  # does the bridge drive the vehicle? None: no status yet
+    _idle_since_ns: int = 0  # the stamp of the status that said it no longer did
 
     def __post_init__(self) -> None:
         kernel.warm()  # load the compiled law now, not on the first state
@@ -224,6 +230,42 @@ class ControllerLoop:
     def reset(self) -> None:
         """Zero Theta_hat and tau_d_hat."""
         self.estimates = Estimates.zero()
+
+    @property
+    def driving(self) -> bool | None:
+        """Whether the bridge's last status said it drives the vehicle (None: no status yet)."""
+        return self._driving
+
+    def on_bridge_status(self, status: BridgeStatus) -> str | None:
+        """Follow whether the bridge drives the vehicle; reset the estimates when it does again.
+
+        The vehicle is driven when the bridge's output is active, the vehicle armed and the
+        bridge not in a dry run. While it is not, no wrench acts on it, so Theta_hat and tau_d_hat
+        (seed, adaptation laws) integrate errors that no thrust can remove and would kick the
+        vehicle the moment it is driven again. So when it is driven again after at least
+        ``settings.resume_reset_after_s`` (by the statuses' stamps) the estimates are zeroed; a
+        shorter gap (a late wrench) keeps what was learnt. Returns why they were reset, or None.
+        """
+        driving = status.output == "active" and status.armed and not status.dry_run
+        was, self._driving = self._driving, driving
+        if not driving:
+            if was is not False:
+                self._idle_since_ns = status.stamp_ns
+            return None
+        idle_ns = status.stamp_ns - self._idle_since_ns
+        if was is False and idle_ns >= self.settings.resume_reset_after_s * 1e9:
+            self.reset()
+            return f"the bridge drives the vehicle again after {idle_ns / 1e9:.1f} s"
+        return None
+
+    @staticmethod
+    def not_driving_reason(status: BridgeStatus) -> str:
+        """Why a bridge status says the vehicle is not driven, in words for a log."""
+        if status.dry_run:
+            return "dry run"
+        if not status.armed:
+            return "disarmed"
+        return f"output {status.output}" + (f" ({status.reason})" if status.reason else "")
 
     def _set_eta_d(self, eta_d: Vec) -> None:
         S = self._S.copy()

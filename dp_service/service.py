@@ -2,7 +2,8 @@
 
 It answers each ``{ns}/state`` with one ``{ns}/wrench`` stamped with that state's stamp and
 publishes ``{ns}/controller/status``. ``{ns}/controller/reset`` (a put, or a query that gets a
-reply) zeroes the adaptive estimates.
+reply) zeroes the adaptive estimates. So does ``{ns}/bridge/status`` when the bridge drives the
+vehicle again after it was disarmed, neutral or stopped (``ControllerLoop.on_bridge_status``).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from dp_service.controller import ControllerConfig
 from dp_service.loop import ControllerLoop, LoopSettings
 from interfaces.errors import EncodingError
 from interfaces.keys import Keys, Role
-from interfaces.messages import Setpoint
+from interfaces.messages import BridgeStatus, Setpoint
 from interfaces.throttle import ThrottledLog
 
 __all__ = ["DpService", "DpServiceConfig"]
@@ -59,6 +60,7 @@ class DpService:
             session.declare_subscriber(keys.state, self._on_state),
             session.declare_subscriber(keys.setpoint, self._on_setpoint),
             session.declare_subscriber(keys.reset, self._on_reset_put),
+            session.declare_subscriber(keys.bridge_status, self._on_bridge_status),
             session.liveliness().declare_subscriber(keys.alive_any, self._on_peer, history=True),
         ]
         self._queryable = session.declare_queryable(keys.reset, self._on_reset_query)
@@ -91,6 +93,25 @@ class DpService:
     def _on_reset_query(self, query: Any) -> None:
         self.reset(f"query on {query.key_expr}")
         query.reply(self.cfg.keys.reset, b"reset")
+
+    def _on_bridge_status(self, sample: Any) -> None:
+        try:
+            status = BridgeStatus.from_bytes(bytes(sample.payload))
+        except EncodingError as e:
+            with self._lock:
+                self.loop.rejects.add(e.reason)
+                self._reject_log.warning("rejected bridge status: %s", e)
+            return
+        with self._lock:
+            was = self.loop.driving
+            why = self.loop.on_bridge_status(status)
+        if why is not None:
+            log.info("adaptive estimates reset: %s", why)
+        elif was and not self.loop.driving:
+            log.warning("the bridge no longer drives the vehicle: %s; the estimates are reset if "
+                        "it drives it again %g s or more later",
+                        self.loop.not_driving_reason(status),
+                        self.cfg.loop.resume_reset_after_s)  # fmt: skip
 
     def _on_peer(self, sample: Any) -> None:
         import zenoh

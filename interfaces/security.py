@@ -9,12 +9,14 @@ only what :data:`POLICY` grants that identity; everything else is denied. What a
 
 | identity | may put on {ns}/ | may subscribe to {ns}/ | also |
 |---|---|---|---|
-| controller | wrench, controller/status | state, setpoint, controller/reset | reset queryable |
+| controller | wrench, controller/status | state, setpoint, controller/reset, bridge/status | |
 | plant | state, plant/** | wrench | |
 | bridge | state, thrusters, bridge/** | wrench | |
 | recorder | nothing | ** | |
 | operator (hil CLI) | setpoint, controller/reset | ** | reset queries |
 | router (zenohd) | everything | ** | it forwards others' messages |
+
+The controller also declares the reset queryable and replies to it.
 
 Each identity may declare its own liveliness token ``{ns}/alive/<identity>`` (the operator none)
 and watch and query ``{ns}/alive/*``. Key expressions in the rules are Zenoh's: a rule covers a
@@ -82,7 +84,7 @@ _WATCH_ALIVE: Final = Grant(("declare_liveliness_subscriber", "liveliness_query"
 POLICY: Final[Mapping[str, tuple[Grant, ...]]] = {
     "controller": (
         Grant(("put",), ("wrench", "controller/status")),
-        Grant(("declare_subscriber",), ("state", "setpoint", "controller/reset")),
+        Grant(("declare_subscriber",), ("state", "setpoint", "controller/reset", "bridge/status")),
         Grant(("declare_queryable", "reply"), ("controller/reset",)),
         Grant(("liveliness_token",), ("alive/controller",)),
         _WATCH_ALIVE,

@@ -5,9 +5,10 @@ from the file's metadata (:mod:`recordings.metadata`): the ControllerConfig from
 config text and the recorded text of the vehicle it names, and the LoopSettings as
 ``dp_service/__main__.py`` builds them (rate: the controller's recorded rate, schedule: the
 recorded scenario's setpoints). It then drives the very object dp-service wraps,
-:class:`dp_service.loop.ControllerLoop`, with the recorded states, setpoints and resets in
-log-time order, offline and without Zenoh, and compares each wrench it answers with the recorded
-wrench of the same stamp.
+:class:`dp_service.loop.ControllerLoop`, with the recorded states, setpoints, resets and bridge
+statuses (a bridge that drives the vehicle again resets the estimates) in log-time order, offline
+and without Zenoh, and compares each wrench it answers with the recorded wrench of the same
+stamp.
 
 A difference counts as exceeding the tolerance ``rel`` on axis i at step k when
 ``|tau_replay - tau_rec| > rel * max(|tau_rec|, floor_i)``, where ``floor_i`` is 0.1 % of that
@@ -39,7 +40,7 @@ from dp_service.controller import ControllerConfig
 from dp_service.loop import ControllerLoop, LoopSettings
 from interfaces.errors import ConfigError, EncodingError
 from interfaces.keys import Keys
-from interfaces.messages import Setpoint, VehicleState
+from interfaces.messages import BridgeStatus, Setpoint, VehicleState
 from interfaces.scenario import Scenario
 from interfaces.vehicle import VehicleParams
 from recordings import metadata as meta
@@ -71,7 +72,7 @@ EXIT_UNUSABLE: Final = 2
 _FLOOR_FRACTION: Final = 1e-3
 _FLOOR_MIN: Final = 1e-6
 
-_STATE, _SETPOINT, _RESET = 0, 1, 2
+_STATE, _SETPOINT, _RESET, _BRIDGE = 0, 1, 2, 3
 
 
 class ReplayError(ValueError):
@@ -258,6 +259,7 @@ def _scan(path: Path) -> tuple[McapContents, list[tuple[int, int, int, bytes]], 
             topic_of_key(keys.state): event_sink(_STATE),
             topic_of_key(keys.setpoint): event_sink(_SETPOINT),
             topic_of_key(keys.reset): event_sink(_RESET),
+            topic_of_key(keys.bridge_status): event_sink(_BRIDGE),
             topic_of_key(keys.wrench): wrench_sink,
         }.get(channel.topic)
 
@@ -326,6 +328,12 @@ def replay(
                 n_setpoints += 1
                 try:
                     loop.on_setpoint(Setpoint.from_bytes(data))
+                except EncodingError as e:
+                    rejects.add(e.reason)
+            elif kind == _BRIDGE:
+                try:
+                    if loop.on_bridge_status(BridgeStatus.from_bytes(data)) is not None:
+                        n_resets += 1
                 except EncodingError as e:
                     rejects.add(e.reason)
             else:
@@ -414,11 +422,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 DESCRIPTION: Final = (
-    "Re-run the current controller offline (no Zenoh) over a recording's states, setpoints and "
-    "resets in log-time order, rebuilt from the recorded config, vehicle and scenario, and "
-    "compare every wrench with the recorded one of the same stamp. Prints per-axis max and RMS "
-    "differences and the first time they exceed the tolerance. Exit code 0: within tolerance; "
-    "1: different (or nothing to compare); 2: the file cannot be replayed."
+    "Re-run the current controller offline (no Zenoh) over a recording's states, setpoints, "
+    "resets and bridge statuses in log-time order, rebuilt from the recorded config, vehicle and "
+    "scenario, and compare every wrench with the recorded one of the same stamp. Prints per-axis "
+    "max and RMS differences and the first time they exceed the tolerance. Exit code 0: within "
+    "tolerance; 1: different (or nothing to compare); 2: the file cannot be replayed."
 )
 
 

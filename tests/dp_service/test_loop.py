@@ -11,7 +11,7 @@ import pytest
 from dp_service.configs import load_controller_config
 from dp_service.loop import ControllerLoop, LoopSettings, SetpointLimits
 from interfaces.errors import ConfigError
-from interfaces.messages import Setpoint, VehicleState
+from interfaces.messages import BridgeStatus, Setpoint, VehicleState
 from interfaces.quaternion import quat_from_euler
 from interfaces.scenario import SetpointStep
 
@@ -147,3 +147,54 @@ def test_a_restarted_lockstep_plant_re_sending_state_zero_is_followed(loop: Cont
     out = loop.on_state(_st(0))
     assert out is not None and out.wrench.stamp_ns == 0
     assert loop.on_state(_st(T)) is not None
+
+
+def _bridge(t: float, output: str = "active", *, armed: bool = True, dry_run: bool = False,
+            reason: str = "") -> BridgeStatus:  # fmt: skip
+    return BridgeStatus(stamp_ns=round(t * 1e9), link="up", output=output, reason=reason,
+                        armed=armed, dry_run=dry_run)  # fmt: skip
+
+
+def _wind_up(loop: ControllerLoop, k0: int, n: int = 20) -> None:
+    for k in range(k0, k0 + n):
+        assert loop.on_state(_st(k * T, (0.5, -0.3, 0.2), (0.3, 0.2, 0.1, 0.2, 0.1, 0.3)))
+
+
+def test_the_estimates_reset_when_the_bridge_drives_the_vehicle_again(
+    loop: ControllerLoop,
+) -> None:
+    assert loop.driving is None and loop.settings.resume_reset_after_s == 1.0
+    assert loop.on_bridge_status(_bridge(0.0)) is None  # driven from the first status: no reset
+    _wind_up(loop, 0)
+    wound = loop.estimates
+    assert np.abs(wound.tau_d_hat).max() > 1e-3
+    for t, off in ((1.0, _bridge(1.0, armed=False)), (2.0, _bridge(2.0, "neutral", reason="x")),
+                   (3.0, _bridge(3.0, "stopped", reason="link_lost"))):  # fmt: skip
+        assert loop.on_bridge_status(off) is None and loop.driving is False, t
+        assert loop.estimates is wound  # not driven: nothing resets yet
+    assert loop.on_bridge_status(_bridge(3.5)) == (
+        "the bridge drives the vehicle again after 2.5 s")  # timed from the first of them
+    assert not np.any(loop.estimates.theta_hat) and not np.any(loop.estimates.tau_d_hat)
+    _wind_up(loop, 20)
+    assert loop.on_bridge_status(_bridge(4.5)) is None  # still driven: the estimates stay
+    assert np.abs(loop.estimates.tau_d_hat).max() > 1e-3
+    assert ControllerLoop.not_driving_reason(_bridge(0.0, "neutral", reason="wrong_mode")) == (
+        "output neutral (wrong_mode)")
+
+
+def test_a_short_gap_in_driving_keeps_what_was_learnt(loop: ControllerLoop) -> None:
+    _wind_up(loop, 0)
+    wound = loop.estimates
+    assert loop.on_bridge_status(_bridge(5.0, "neutral", reason="wrench_timeout")) is None
+    assert loop.on_bridge_status(_bridge(5.999)) is None  # under resume_reset_after_s
+    assert loop.estimates is wound and loop.driving is True
+    assert loop.on_bridge_status(_bridge(7.0, armed=False)) is None
+    assert loop.on_bridge_status(_bridge(8.0)) is not None  # exactly the threshold: reset
+
+
+def test_a_dry_run_bridge_never_counts_as_driving(loop: ControllerLoop) -> None:
+    assert loop.on_bridge_status(_bridge(0.0, armed=False, dry_run=True)) is None
+    _wind_up(loop, 0)
+    assert loop.on_bridge_status(_bridge(9.0, dry_run=True)) is None
+    assert loop.driving is False and np.abs(loop.estimates.tau_d_hat).max() > 1e-3
+    assert ControllerLoop.not_driving_reason(_bridge(0.0, dry_run=True)) == "dry run"

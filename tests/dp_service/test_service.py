@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from interfaces.messages import ControllerStatus, VehicleState, Wrench
+from interfaces.messages import BridgeStatus, ControllerStatus, VehicleState, Wrench
 
 pytestmark = pytest.mark.integration
 
@@ -94,3 +94,53 @@ def test_hil_setpoint_reaches_the_running_controller(spawn: Any, net: Any, sessi
     # z1 = [p - p_d; 2 eps_e]: p_d = (1, -2, 3); yaw error of -90 deg -> 2 eps_e = (0, 0, -sqrt 2)
     np.testing.assert_allclose(st.z1[:3], [-1.0, 2.0, -3.0], atol=1e-12)
     np.testing.assert_allclose(st.z1[3:], [0.0, 0.0, -np.sqrt(2.0)], atol=1e-9)
+
+
+def test_the_estimates_reset_when_the_bridge_drives_the_vehicle_again(
+    spawn: Any, net: Any, session: Any, alive: Any, inbox: Any
+) -> None:
+    status = inbox(net.keys.controller_status, ControllerStatus.from_bytes)
+    svc = spawn("dp_service", *net.service_args(), "--status-rate", "0")
+    alive.wait("controller")
+    states = session.declare_publisher(net.keys.state)
+    bridge = session.declare_publisher(net.keys.bridge_status)
+    moving = [0.3, 0.2, 0.1, 0.2, 0.1, 0.3]
+    k = 0
+
+    def step() -> ControllerStatus:
+        nonlocal k
+        states.put(VehicleState(stamp_ns=k * PERIOD_NS, eta=[0, 0, 0, 1, 0, 0, 0],
+                                nu=moving).to_bytes())  # fmt: skip
+        k += 1
+        return status.wait_for(lambda m: m.steps == k)[1]  # type: ignore[no-any-return]
+
+    def until(ok: Any) -> ControllerStatus:
+        # a bridge status and the next state travel on different keys: Zenoh does not promise
+        # their order, so step until the controller shows that it took the status
+        for _ in range(50):
+            st = step()
+            if ok(st):
+                return st
+        raise AssertionError(f"not seen within 50 steps; last status {st}")
+
+    def bridge_says(t_s: float, *, armed: bool) -> None:
+        bridge.put(BridgeStatus(stamp_ns=round(t_s * 1e9), link="up", output="active",
+                                armed=armed).to_bytes())  # fmt: skip
+
+    bridge_says(0.0, armed=True)
+    wound = np.abs(until(lambda st: k >= 20).tau_d_hat).max()
+    assert wound > 1e-3
+    bridge_says(1.0, armed=False)  # disarmed: nothing acts on the vehicle; the estimates go on
+    for _ in range(10):
+        wound = max(wound, np.abs(step().tau_d_hat).max())
+    bridge_says(3.0, armed=True)  # 2 s later, by the bridge's stamps
+    until(lambda st: np.abs(st.tau_d_hat).max() < 0.1 * wound)  # reset, then a few steps
+    bridge.put(b"\x00\x01\x00\x00not a status")
+    until(lambda st: st.rejected_total == 1)
+    svc.signal(signal.SIGTERM)
+    assert svc.wait() == 0
+    log = svc.log()
+    assert "the bridge no longer drives the vehicle: disarmed; the estimates are reset" in log
+    resumed = "adaptive estimates reset: the bridge drives the vehicle again after 2.0 s"
+    assert log.count(resumed) == 1
+    assert "rejected bridge status" in log

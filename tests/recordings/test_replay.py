@@ -13,7 +13,7 @@ from dp_service.configs import controller_config_path, load_controller_config
 from dp_service.loop import ControllerLoop, LoopSettings
 from hil.__main__ import main as hil_main
 from interfaces.keys import Keys
-from interfaces.messages import Setpoint, VehicleState
+from interfaces.messages import BridgeStatus, Setpoint, VehicleState
 from interfaces.quaternion import quat_from_euler
 from interfaces.scenario import load_scenario
 from interfaces.vehicle import load_vehicle
@@ -76,15 +76,16 @@ def test_a_cut_off_recording_replays_what_it_holds(
     assert "not finished" in format_result(r)
 
 
-def _synthetic_run(tmp_path: Path, *, record_reset: bool) -> Path:
+def _synthetic_run(tmp_path: Path, *, record_reset: bool, bridge: bool = False) -> Path:
     """A closed loop driven here, through ControllerLoop as dp-service does, with an operator
     setpoint at step 30, a re-sent state at step 40 and an estimate reset at step 60, recorded
-    by the Recorder class fed as Zenoh would feed it."""
+    by the Recorder class fed as Zenoh would feed it. With ``bridge``: bridge statuses too, the
+    vehicle disarmed from step 70 to 80 (a reset when it is driven again) and one bad status."""
     sc = dataclasses.replace(load_scenario("pitch90"), duration=1.0)
     sc_file = tmp_path / "scenario.toml"
     sc_file.write_text(sc.to_toml())
     keys = Keys("synthetic/run")
-    out = tmp_path / f"synthetic-{record_reset}.mcap"
+    out = tmp_path / f"synthetic-{record_reset}-{bridge}.mcap"
     meta = build_metadata(RunFiles(scenario=str(sc_file)), namespace=keys.namespace)
     rec = Recorder(RecorderConfig(output=out, keys=keys, metadata=meta))
     rec.start()
@@ -109,6 +110,12 @@ def _synthetic_run(tmp_path: Path, *, record_reset: bool) -> Path:
             if record_reset:
                 feed(keys.reset, b"")
             loop.reset()
+        if bridge and k in (0, 70, 80):
+            bs = BridgeStatus(stamp_ns=k * 100_000_000, link="up", output="active", armed=k != 70)
+            feed(keys.bridge_status, bs.to_bytes())
+            loop.on_bridge_status(bs)
+        if bridge and k == 75:
+            feed(keys.bridge_status, b"\x00\x01\x00\x00bad")
         st = VehicleState(stamp_ns=k * 10_000_000, eta=x[:7], nu=x[7:])
         for _ in range(2 if k == 40 else 1):
             feed(keys.state, st.to_bytes())
@@ -129,6 +136,13 @@ def test_setpoints_resets_and_resent_states_replay_in_log_time_order(tmp_path: P
     assert len(r.stamps_ns) == 101  # the re-sent state is answered, not stepped, again
     assert np.array_equal(r.tau_replay, r.tau_recorded)
     assert r.setup.namespace == "synthetic/run"
+
+
+def test_a_bridge_that_drives_the_vehicle_again_resets_the_replay_too(tmp_path: Path) -> None:
+    r = replay(_synthetic_run(tmp_path, record_reset=True, bridge=True))
+    assert r.ok, format_result(r)
+    assert (r.resets, r.rejected) == (2, 1)  # the operator's, the bridge's; the bad status
+    assert np.array_equal(r.tau_replay, r.tau_recorded)
 
 
 def test_a_reset_missing_from_the_file_shows_from_that_step_on(tmp_path: Path) -> None:
