@@ -46,6 +46,7 @@ __all__ = [
     "DEFAULT_LEASE_MS",
     "DEFAULT_LISTEN",
     "DEFAULT_SECURE_LISTEN",
+    "SOCKET_BUFFER_BYTES",
     "SecureSettings",
     "SessionSettings",
     "add_zenoh_arguments",
@@ -66,6 +67,14 @@ BLOCK_WAIT_US = 50_000
 Zenoh closes that link (Zenoh's own default is 5 s). A peer that stops reading (a stopped or hung
 recorder) holds the loop's puts back for at most this long instead of up to the lease; a healthy
 peer never lets the queue and its socket buffers fill, so it loses nothing."""
+
+SOCKET_BUFFER_BYTES = 1 << 20
+"""Send and receive buffer of every TCP/TLS link (unless a --zenoh-config file says otherwise).
+A peer that stops reading (a SIGSTOPped recorder) must be dropped by the lease before the
+publishers' puts block on it. With Linux's loopback defaults (16 KB to send, a 128 KB receive
+buffer) a stopped recorder's links filled in about 0.6 s at 100 Hz, before the 1 s lease, and
+the realtime loop lost up to 17 periods; 1 MiB each lasts over 10 s at 100 Hz and 2 s at 500 Hz.
+Linux caps the value at net.core.wmem_max and rmem_max."""
 
 CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
 """How often a lost link is redialled (unless a --zenoh-config file says otherwise)."""
@@ -132,6 +141,13 @@ def zenoh_config(settings: SessionSettings) -> zenoh.Config:
         # Reconnect fast after a link comes back (Zenoh's default waits 1 s, doubling to 4 s):
         # thrust returns within ~0.1 s of a cable being plugged back in instead of seconds.
         conf.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
+        # Every payload of the contract is below Zenoh's shared-memory threshold (3 KB), so
+        # shared memory never carries one; but a transport that negotiates it stalled both
+        # services for 50-110 ms when a peer (a recorder) joined a running realtime loop.
+        conf.insert_json5("transport/shared_memory/enabled", "false")
+        for link in ("tcp", "tls"):
+            for option in ("so_sndbuf", "so_rcvbuf"):
+                conf.insert_json5(f"transport/link/{link}/{option}", str(SOCKET_BUFFER_BYTES))
     # None: keep what the config file says (flags override a file only when given)
     if settings.mode is not None:
         conf.insert_json5("mode", json.dumps(settings.mode))

@@ -8,7 +8,8 @@ got no wrench, and the applied wrenches that were zero; and, from the plant's su
 end, its late and zero-thrust periods. The recorded keys are reliable with congestion control
 BLOCK, so a recorder that stops reading could hold the publishers' puts back: the SIGSTOP case
 measures that the loop does not stall (the 1 s lease closes the link to the stopped recorder
-long before the publishers' queues and loopback socket buffers fill at this traffic).
+long before the publishers' queues and socket buffers fill at this traffic: 1 MiB each way,
+``interfaces.session.SOCKET_BUFFER_BYTES``; Linux's loopback defaults filled in about 0.6 s).
 Each test prints the figures it measured.
 """
 

@@ -10,6 +10,7 @@ from typing import Any
 
 from interfaces.session import (
     DEFAULT_LEASE_MS,
+    SOCKET_BUFFER_BYTES,
     add_zenoh_arguments,
     settings_from_args,
     zenoh_config,
@@ -32,6 +33,10 @@ def test_defaults_are_peer_loopback_no_multicast_1s_lease() -> None:
     assert _get(c, "listen/endpoints") == ["tcp/127.0.0.1:0"]
     assert _get(c, "scouting/multicast/enabled") is False
     assert _get(c, "transport/link/tx/lease") == DEFAULT_LEASE_MS
+    assert _get(c, "transport/shared_memory/enabled") is False  # see zenoh_config
+    for link in ("tcp", "tls"):
+        assert _get(c, f"transport/link/{link}/so_sndbuf") == SOCKET_BUFFER_BYTES
+        assert _get(c, f"transport/link/{link}/so_rcvbuf") == SOCKET_BUFFER_BYTES
 
 
 def test_a_config_file_is_respected_where_no_flag_is_given(tmp_path: Path) -> None:
@@ -44,6 +49,8 @@ def test_a_config_file_is_respected_where_no_flag_is_given(tmp_path: Path) -> No
     assert _get(c, "connect/endpoints") == ["tcp/10.0.0.9:7447"]
     assert _get(c, "scouting/multicast/enabled") is True
     assert _get(c, "transport/link/tx/lease") == 3000
+    assert _get(c, "transport/shared_memory/enabled") is True  # Zenoh's default: the file's say
+    assert _get(c, "transport/link/tcp/so_sndbuf") is None
     # ...and a flag still overrides it
     c = _conf("--zenoh-config", str(f), "--zenoh-mode", "peer", "--lease-ms", "500",
               "--connect", "tcp/127.0.0.1:7000")  # fmt: skip
