@@ -191,7 +191,8 @@ class ControllerLoop:
     _dt_max: float = 0.0
     _stepped: bool = False  # the compiled path runs only after a first step by ``answer``
     _driving: bool | None = None  # does the bridge drive the vehicle? None: no status yet
-    _idle_since_ns: int = 0  # the stamp of the status that said it no longer did
+    _idle_since_ns: int | None = None  # the stamp of the status that said it no longer did
+    _bridge_stamp_ns: int | None = None  # the last bridge status's stamp
 
     def __post_init__(self) -> None:
         kernel.warm()  # load the compiled law now, not on the first state
@@ -248,12 +249,21 @@ class ControllerLoop:
         """
         driving = status.output == "active" and status.armed and not status.dry_run
         was, self._driving = self._driving, driving
+        last, self._bridge_stamp_ns = self._bridge_stamp_ns, status.stamp_ns
+        if last is not None and status.stamp_ns < last:
+            # another bridge, on another clock: how long the vehicle went undriven is unknown
+            was, self._idle_since_ns = False, None
         if not driving:
             if was is not False:
                 self._idle_since_ns = status.stamp_ns
             return None
+        if was is not False:
+            return None
+        if self._idle_since_ns is None:
+            self.reset()
+            return "a new bridge drives the vehicle (its clock restarted)"
         idle_ns = status.stamp_ns - self._idle_since_ns
-        if was is False and idle_ns >= self.settings.resume_reset_after_s * 1e9:
+        if idle_ns >= self.settings.resume_reset_after_s * 1e9:
             self.reset()
             return f"the bridge drives the vehicle again after {idle_ns / 1e9:.1f} s"
         return None

@@ -105,12 +105,13 @@ class DpService:
         with self._lock:
             was = self.loop.driving
             why = self.loop.on_bridge_status(status)
+            driving = self.loop.driving
         if why is not None:
             log.info("adaptive estimates reset: %s", why)
-        elif was and not self.loop.driving:
-            log.warning("the bridge no longer drives the vehicle: %s; the estimates are reset if "
-                        "it drives it again %g s or more later",
-                        self.loop.not_driving_reason(status),
+        elif was is not False and not driving:  # a change, or the first status
+            log.warning("the bridge %s the vehicle: %s; the estimates are reset if it drives it "
+                        "again %g s or more later", "does not drive" if was is None
+                        else "no longer drives", self.loop.not_driving_reason(status),
                         self.cfg.loop.resume_reset_after_s)  # fmt: skip
 
     def _on_peer(self, sample: Any) -> None:

@@ -14,7 +14,6 @@ identity (the certificate it presents) with ``add_zenoh_arguments(parser, identi
 from __future__ import annotations
 
 import argparse
-import fcntl
 import functools
 import json
 import logging
@@ -22,7 +21,6 @@ import os
 import socket
 import struct
 import sys
-import termios
 import threading
 import time
 from collections.abc import Sequence
@@ -74,7 +72,9 @@ A peer that stops reading (a SIGSTOPped recorder) must be dropped by the lease b
 publishers' puts block on it. With Linux's loopback defaults (16 KB to send, a 128 KB receive
 buffer) a stopped recorder's links filled in about 0.6 s at 100 Hz, before the 1 s lease, and
 the realtime loop lost up to 17 periods; 1 MiB each lasts over 10 s at 100 Hz and 2 s at 500 Hz.
-Linux caps the value at net.core.wmem_max and rmem_max."""
+Linux caps the value at net.core.wmem_max and rmem_max (4 MiB here; 208 KiB on many systems,
+which halves the figures). A fixed size also turns off the kernel's autotuning of these links,
+which the contract's rates never need."""
 
 CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
 """How often a lost link is redialled (unless a --zenoh-config file says otherwise)."""
@@ -305,16 +305,18 @@ def wait_for_subscribers(
 ) -> list[str]:
     """Wait until every publisher has a matching subscriber, at most ``timeout_s`` (wall s).
 
-    Returns the keys still without a subscriber (empty when all matched). Woken by Zenoh's
-    matching listeners, not by polling.
+    Returns the keys still without a subscriber (empty when all matched). Zenoh's matching
+    listeners wake the wait; it also looks at ``stop`` every 0.1 s.
     """
     stop = stop or threading.Event()
     if not unmatched(pubs):
         return []
     changed = threading.Event()
-    listeners = [p.declare_matching_listener(lambda _status: changed.set()) for p in pubs.values()]
+    listeners: list[Any] = []
     deadline = time.monotonic() + max(timeout_s, 0.0)
     try:
+        for p in pubs.values():  # one by one: a failed declaration leaves none behind
+            listeners.append(p.declare_matching_listener(lambda _status: changed.set()))
         while True:
             changed.clear()
             missing = unmatched(pubs)
@@ -328,37 +330,44 @@ def wait_for_subscribers(
 
 
 LINGER_CHECK_S = 0.01
+"""How often :func:`linger` reads the send queues, s."""
 LINGER_GRACE_S = 0.5
 """After the send queues are empty, how long a session stays open for the receivers to read what
 their own socket buffers hold."""
+
+
+_INET = (socket.AF_INET, socket.AF_INET6)
 
 
 def unsent_tcp_bytes() -> int | None:
     """Bytes this process's TCP sockets still hold unsent or unacknowledged (Linux ``SIOCOUTQ``).
 
     Zenoh's own sockets are among them: Zenoh has no flush, so this is how a program that just
-    published tells whether its data has left. None where ``/proc/self/fd`` cannot be read.
+    published tells whether its data has left. Each socket is read through a duplicate of its
+    descriptor, so Zenoh's own is never touched. None where this is not Linux.
     """
     try:
+        import fcntl
+        import termios
+
         names = os.listdir("/proc/self/fd")
-    except OSError:
+    except (ImportError, OSError):
         return None
     total = 0
     for name in names:
-        fd = int(name)
         try:
-            if not os.readlink(f"/proc/self/fd/{fd}").startswith("socket:"):
+            if not os.readlink(f"/proc/self/fd/{name}").startswith("socket:"):
                 continue
-            sock = socket.socket(fileno=fd)  # a view of Zenoh's fd, detached below, never closed
+            dup = os.dup(int(name))  # fails (EBADF) if Zenoh closed it meanwhile
         except OSError:
             continue
         try:
-            if sock.type == socket.SOCK_STREAM and sock.family in (socket.AF_INET, socket.AF_INET6):
-                total += struct.unpack("i", fcntl.ioctl(fd, termios.TIOCOUTQ, bytes(4)))[0]
+            with socket.socket(fileno=dup) as sock:  # closes the duplicate only
+                if sock.type == socket.SOCK_STREAM and sock.family in _INET:
+                    # TIOCOUTQ is SIOCOUTQ for a socket: bytes in the send queue
+                    total += struct.unpack("i", fcntl.ioctl(dup, termios.TIOCOUTQ, bytes(4)))[0]
         except OSError:
-            pass
-        finally:
-            sock.detach()
+            continue
     return total
 
 
@@ -371,17 +380,21 @@ def linger(
     a connection whose peer is still behind, so a subscriber more than about 0.25 s behind loses
     the tail of what was put. This waits until every TCP send queue of the process is empty in
     three checks 10 ms apart (at most ``timeout_s``), then ``grace_s`` more for the receivers to
-    read their socket buffers. Returns False when the queues were not empty in time.
+    read their socket buffers. Limit: an empty send queue means the receiver's kernel has the
+    data, not its program; one that needs longer than ``grace_s`` to read its buffer (up to
+    SOCKET_BUFFER_BYTES) may still miss the end. Returns False when the queues were not empty
+    in time or ``stop`` was set.
     """
     stop = stop or threading.Event()
     deadline = time.monotonic() + max(timeout_s, 0.0)
     empty = 0
-    while empty < 3:
+    while True:
         unsent = unsent_tcp_bytes()
-        if unsent is None:
+        if unsent is None:  # not Linux: the grace alone
             break
         empty = empty + 1 if unsent == 0 else 0
+        if empty >= 3:
+            break
         if time.monotonic() >= deadline or stop.wait(LINGER_CHECK_S):
             return False
-    stop.wait(min(grace_s, max(deadline - time.monotonic(), 0.0)))
-    return True
+    return not stop.wait(min(grace_s, max(deadline - time.monotonic(), 0.0)))

@@ -245,7 +245,7 @@ def run_args(args: argparse.Namespace) -> int:
             Keys(args.namespace)
         contents, plan = load_plan(args.recording, namespace=args.namespace, keys=args.topics)
         settings = settings_from_args(args)
-        if settings.block_wait_us is not None:  # not when a --zenoh-config file says
+        if settings.block_wait_us is not None:  # None: a --zenoh-config file decides
             settings = dataclasses.replace(settings, block_wait_us=PLAY_BLOCK_WAIT_US)
         conf: Any = zenoh_config(settings)
     except (McapScanError, OSError, ValueError) as e:
@@ -290,7 +290,7 @@ def run_args(args: argparse.Namespace) -> int:
             flush=True,
         )
         stats = play(plan, session, rate=args.rate, stop=stop, pubs=pubs)
-        if not stop.is_set() and not linger(args.linger, stop=stop):
+        if args.linger > 0 and not linger(args.linger, stop=stop) and not stop.is_set():
             print(
                 f"hil play: after {args.linger:g} s some messages had still not left: a "
                 "subscriber that far behind may miss the end of the run",

@@ -192,6 +192,20 @@ def test_a_short_gap_in_driving_keeps_what_was_learnt(loop: ControllerLoop) -> N
     assert loop.on_bridge_status(_bridge(8.0)) is not None  # exactly the threshold: reset
 
 
+def test_a_bridge_on_a_new_clock_counts_as_a_long_gap(loop: ControllerLoop) -> None:
+    assert loop.on_bridge_status(_bridge(100.0)) is None
+    _wind_up(loop, 0)
+    # the bridge restarted (another host, a reboot): its stamps start again from far less
+    assert loop.on_bridge_status(_bridge(2.0)) == (
+        "a new bridge drives the vehicle (its clock restarted)")
+    assert not np.any(loop.estimates.tau_d_hat)
+    _wind_up(loop, 20)
+    assert loop.on_bridge_status(_bridge(1.0, armed=False)) is None  # back again, not driving
+    assert loop.on_bridge_status(_bridge(1.2)) is not None  # the gap is unknown: long
+    assert loop.on_bridge_status(_bridge(1.3, armed=False)) is None
+    assert loop.on_bridge_status(_bridge(1.5)) is None  # a known 0.2 s: kept
+
+
 def test_a_dry_run_bridge_never_counts_as_driving(loop: ControllerLoop) -> None:
     assert loop.on_bridge_status(_bridge(0.0, armed=False, dry_run=True)) is None
     _wind_up(loop, 0)

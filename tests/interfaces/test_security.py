@@ -326,6 +326,7 @@ def test_policy_who_may_do_what() -> None:
     assert may("declare_subscriber", k.all) == {"recorder", "operator"}
     assert may("declare_subscriber", k.wrench) == {"plant", "bridge", "recorder", "operator"}
     assert may("declare_subscriber", k.state) == {"controller", "recorder", "operator"}
+    assert may("declare_subscriber", k.bridge_status) == {"controller", "recorder", "operator"}
     assert may("declare_subscriber", "lab/**") == set()  # not outside the namespace
     assert may("declare_liveliness_subscriber", k.alive_any) == set(IDENTITIES) - {"router"}
     assert may("liveliness_query", k.alive(Role.CONTROLLER)) == set(IDENTITIES) - {"router"}
