@@ -337,6 +337,10 @@ class PlantService:
                 w, rx = self._wrench, self._wrench_rx_ns
                 if w is None or w[0] < stamp:
                     self.stats.late_periods += 1
+                    # -v names each one: where late periods cluster tells their cause
+                    log.debug("realtime: period %d late: the newest wrench is for %s", self._k,
+                              "no state yet" if w is None
+                              else f"the state {(stamp - w[0]) / 1e6:.1f} ms older")  # fmt: skip
                 fresh = w is not None and now - rx <= timeout_ns
                 if not fresh:
                     self.stats.zero_thrust_periods += 1

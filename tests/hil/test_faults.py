@@ -7,6 +7,7 @@ Each test prints the figures it measured.
 
 from __future__ import annotations
 
+import re
 import signal
 import time
 from typing import Any
@@ -31,7 +32,7 @@ def _start_loop(spawn: Any, net: Any, session: Any, alive: Any, inbox: Any) -> t
     applied = inbox(net.keys.applied_wrench, Wrench.from_bytes)
     ctrl = spawn("dp_service", *net.service_args())
     plant = spawn("plant_service", *net.service_args(), "--mode", "realtime", "--rate", "100",
-                  "--wrench-timeout", str(WRENCH_TIMEOUT))  # fmt: skip
+                  "--wrench-timeout", str(WRENCH_TIMEOUT), "-v")  # fmt: skip
     alive.wait("controller")
     alive.wait("plant")
     # 1 m deeper than the start: the heave thrusters stay busy while the controller is healthy
@@ -65,6 +66,9 @@ def test_controller_fault_zero_thrust_then_rejoins(how: str, spawn: Any, net: An
     assert zero_ms <= WRENCH_TIMEOUT * 1e3 + 25.0
     assert gone_ms <= (200.0 if how == "kill" else 3 * LEASE_S * 1e3)
     assert plant.proc.poll() is None  # the plant never restarted
+    # -v names each late period, with how old the newest wrench was
+    assert re.search(r"realtime: period \d+ late: the newest wrench is for the state "
+                     r"\d+\.\d ms older", plant.log())  # fmt: skip
 
 
 @pytest.mark.parametrize("how", ["kill", "stop"])
