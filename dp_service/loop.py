@@ -334,13 +334,8 @@ class ControllerLoop:
                     P, off = self.controller._kernel
                     S, payload = kernel.answer_odometry(data, P, off, self._S, dt)
                     if payload.size:
-                        self._S = S
-                        self._last_stamp = stamp
                         self._t_rel = t_rel
-                        self._estimates = None
-                        self.last_dt = dt
-                        self.fresh = True
-                        self.steps += 1
+                        self._took_step(S, stamp, dt)
                         return payload.tobytes()
         try:
             stamp, eta, nu = unpack_state(data)
@@ -401,14 +396,18 @@ class ControllerLoop:
                         S[_D : _D + 7].tolist(), dt)  # fmt: skip
         S = np.concatenate([o, S[_D:]])
         tau: list[float] = S[kernel.TAU].tolist()
-        self._S = S
         self._stepped = True
+        self._took_step(S, stamp, dt)
+        return tau
+
+    def _took_step(self, S: Vec, stamp: int, dt: float) -> None:
+        """A new state answered by either path: its law outputs and the step's bookkeeping."""
+        self._S = S
         self._estimates = None
         self._last_stamp = stamp
         self.last_dt = dt
         self.fresh = True
         self.steps += 1
-        return tau
 
     def diagnostics(self) -> Diagnostics:
         """The named signals of the last new step (new arrays each call)."""

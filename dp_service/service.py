@@ -12,7 +12,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -26,6 +26,8 @@ from interfaces.throttle import ThrottledLog
 __all__ = ["DpService", "DpServiceConfig"]
 
 log = logging.getLogger("dp-service")
+
+M = TypeVar("M", BridgeStatus, Setpoint)
 
 RESET_PAYLOADS = (b"", b"reset")
 """What a put on ``{ns}/controller/reset`` may carry; anything else is rejected and counted."""
@@ -94,13 +96,19 @@ class DpService:
         self.reset(f"query on {query.key_expr}")
         query.reply(self.cfg.keys.reset, b"reset")
 
-    def _on_bridge_status(self, sample: Any) -> None:
+    def _decode(self, cls: type[M], sample: Any, what: str) -> M | None:
+        """The sample's message, or None: rejected, counted under its reason and logged."""
         try:
-            status = BridgeStatus.from_bytes(bytes(sample.payload))
+            return cls.from_bytes(bytes(sample.payload))
         except EncodingError as e:
             with self._lock:
                 self.loop.rejects.add(e.reason)
-                self._reject_log.warning("rejected bridge status: %s", e)
+                self._reject_log.warning("rejected %s: %s", what, e)
+            return None
+
+    def _on_bridge_status(self, sample: Any) -> None:
+        status = self._decode(BridgeStatus, sample, "bridge status")
+        if status is None:
             return
         with self._lock:
             was = self.loop.driving
@@ -121,12 +129,8 @@ class DpService:
         log.info("peer %s %s", "joined:" if joined else "left:", sample.key_expr)
 
     def _on_setpoint(self, sample: Any) -> None:
-        try:
-            sp = Setpoint.from_bytes(bytes(sample.payload))
-        except EncodingError as e:
-            with self._lock:
-                self.loop.rejects.add(e.reason)
-                self._reject_log.warning("rejected setpoint: %s", e)
+        sp = self._decode(Setpoint, sample, "setpoint")
+        if sp is None:
             return
         with self._lock:
             why = self.loop.on_setpoint(sp)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import sys
 import threading
@@ -28,11 +29,9 @@ def test_a_reader_that_has_not_read_holds_the_linger_until_it_does() -> None:
         tx.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 8192)
         tx.setblocking(False)
         sent = 0
-        try:
+        with contextlib.suppress(BlockingIOError):  # fill the buffers until a send would block
             while True:
                 sent += tx.send(bytes(4096))
-        except BlockingIOError:
-            pass
         unsent = unsent_tcp_bytes()
         assert unsent is not None and unsent > 0
         assert linger(0.1, grace_s=0.0) is False  # nobody read: not drained in time
