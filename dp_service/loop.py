@@ -23,6 +23,7 @@ from interfaces.arrays import Vec
 from interfaces.errors import ConfigError, EncodingError
 from interfaces.messages import (
     BridgeStatus,
+    ControllerInput,
     ControllerStatus,
     RejectCounter,
     Setpoint,
@@ -295,7 +296,22 @@ class ControllerLoop:
         if self._schedule:
             log.info("setpoint received: %d remaining scheduled steps dropped", len(self._schedule))
             self._schedule.clear()
-        log.info("new setpoint: %s", np.round(sp.eta_d, 4).tolist())
+        return None
+
+    def apply_input(self, kind: int, payload: bytes) -> str | None:
+        """Apply one input as dp-service does (``ControllerInput`` kind and payload): a setpoint,
+        a reset or a bridge status. Returns what ``on_setpoint`` or ``on_bridge_status`` return
+        (None for a reset); a payload that does not decode is counted and changes nothing.
+        """
+        try:
+            if kind == ControllerInput.SETPOINT:
+                return self.on_setpoint(Setpoint.from_bytes(payload))
+            if kind == ControllerInput.BRIDGE_STATUS:
+                return self.on_bridge_status(BridgeStatus.from_bytes(payload))
+        except EncodingError as e:
+            self.rejects.add(e.reason)
+            return None
+        self.reset()
         return None
 
     def on_state(self, st: VehicleState) -> StepOutput | None:

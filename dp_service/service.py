@@ -1,9 +1,11 @@
 """dp-service: the controller on the Zenoh contract, a thin shell over ``ControllerLoop``.
 
 It answers each ``{ns}/state`` with one ``{ns}/wrench`` stamped with that state's stamp and
-publishes ``{ns}/controller/status``. ``{ns}/controller/reset`` (a put, or a query that gets a
-reply) zeroes the adaptive estimates. So does ``{ns}/bridge/status`` when the bridge drives the
-vehicle again after it was disarmed, neutral or stopped (``ControllerLoop.on_bridge_status``).
+publishes ``{ns}/controller/status``. ``{ns}/setpoint`` sets the pose to hold.
+``{ns}/controller/reset`` (a put, or a query that gets a reply) zeroes the adaptive estimates. So
+does ``{ns}/bridge/status`` when the bridge drives the vehicle again after it was disarmed,
+neutral or stopped (``ControllerLoop.on_bridge_status``). Those inputs take effect at the next
+state, and each is published on ``{ns}/controller/input`` as it does (``DpService``).
 """
 
 from __future__ import annotations
@@ -11,8 +13,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from typing import Any, Final, TypeVar
 
 import numpy as np
 
@@ -20,7 +23,7 @@ from dp_service.controller import ControllerConfig
 from dp_service.loop import ControllerLoop, LoopSettings
 from interfaces.errors import EncodingError
 from interfaces.keys import Keys, Role
-from interfaces.messages import BridgeStatus, Setpoint
+from interfaces.messages import BridgeStatus, ControllerInput, Setpoint
 from interfaces.throttle import ThrottledLog
 
 __all__ = ["DpService", "DpServiceConfig"]
@@ -43,8 +46,36 @@ class DpServiceConfig:
     status_every: int = 1
 
 
+_MAX_PENDING_BRIDGE: Final = 64
+"""Bridge statuses kept between two states (it sends about one a second); older ones are dropped."""
+
+
+@dataclass
+class _Pending:
+    """Inputs received since the last state, applied together before the next one is answered.
+
+    Setpoints: the newest wins. Resets: merged into one. Bridge statuses: each in order (its
+    driving rule looks at every change), at most ``_MAX_PENDING_BRIDGE``.
+    """
+
+    setpoint: bytes | None = None
+    setpoints_superseded: int = 0
+    reset: bytes | None = None
+    resets_merged: int = 0
+    bridge: deque[bytes] = field(default_factory=lambda: deque(maxlen=_MAX_PENDING_BRIDGE))
+
+    def __bool__(self) -> bool:
+        return self.setpoint is not None or self.reset is not None or bool(self.bridge)
+
+
 class DpService:
-    """Zenoh callbacks in, wrench and status out. All work happens on Zenoh's callback thread."""
+    """Zenoh callbacks in, wrench and status out. All work happens on Zenoh's callback thread.
+
+    Setpoints, resets and bridge statuses are checked as they arrive and applied just before the
+    next state is answered (a flood costs one application per period, the newest setpoint
+    winning), each published on ``{ns}/controller/input`` with the step it applied at, so a
+    recording tells ``hil replay`` exactly where each one took effect.
+    """
 
     def __init__(self, config: DpServiceConfig, session: Any) -> None:
         import zenoh
@@ -53,11 +84,17 @@ class DpService:
         self.loop = ControllerLoop(config.controller, config.loop)
         self._lock = threading.Lock()
         self._reject_log = ThrottledLog(log)
+        self._setpoint_log = ThrottledLog(log)
+        self._reset_log = ThrottledLog(log)
+        self._pending = _Pending()
+        self._inputs_applied = 0
         keys = config.keys
         reliable = {"congestion_control": zenoh.CongestionControl.BLOCK,
                     "reliability": zenoh.Reliability.RELIABLE}  # fmt: skip
         self._wrench_pub = session.declare_publisher(keys.wrench, express=True, **reliable)
         self._status_pub = session.declare_publisher(keys.controller_status, **reliable)
+        self._input_pub = session.declare_publisher(keys.controller_input, express=True,
+                                                    **reliable)  # fmt: skip
         self._subs = [
             session.declare_subscriber(keys.state, self._on_state),
             session.declare_subscriber(keys.setpoint, self._on_setpoint),
@@ -77,11 +114,6 @@ class DpService:
     def rejects(self) -> Any:
         return self.loop.rejects
 
-    def reset(self, why: str) -> None:
-        with self._lock:
-            self.loop.reset()
-        log.info("adaptive estimates reset (%s)", why)
-
     def _on_reset_put(self, sample: Any) -> None:
         payload = bytes(sample.payload)
         if payload not in RESET_PAYLOADS:
@@ -90,16 +122,23 @@ class DpService:
                 self._reject_log.warning("rejected reset: payload must be empty or b'reset', "
                                          "got %d bytes", len(payload))  # fmt: skip
             return
-        self.reset(f"put on {sample.key_expr}")
+        self._queue_reset(payload)
 
     def _on_reset_query(self, query: Any) -> None:
-        self.reset(f"query on {query.key_expr}")
+        self._queue_reset(b"")
         query.reply(self.cfg.keys.reset, b"reset")
 
-    def _decode(self, cls: type[M], sample: Any, what: str) -> M | None:
-        """The sample's message, or None: rejected, counted under its reason and logged."""
+    def _queue_reset(self, payload: bytes) -> None:
+        with self._lock:
+            p = self._pending
+            if p.reset is not None:
+                p.resets_merged += 1
+            p.reset = payload
+
+    def _decode(self, cls: type[M], data: bytes, what: str) -> M | None:
+        """The message in ``data``, or None: rejected, counted under its reason and logged."""
         try:
-            return cls.from_bytes(bytes(sample.payload))
+            return cls.from_bytes(data)
         except EncodingError as e:
             with self._lock:
                 self.loop.rejects.add(e.reason)
@@ -107,20 +146,16 @@ class DpService:
             return None
 
     def _on_bridge_status(self, sample: Any) -> None:
-        status = self._decode(BridgeStatus, sample, "bridge status")
-        if status is None:
+        data = sample.payload.to_bytes()
+        if self._decode(BridgeStatus, data, "bridge status") is None:
             return
         with self._lock:
-            was = self.loop.driving
-            why = self.loop.on_bridge_status(status)
-            driving = self.loop.driving
-        if why is not None:
-            log.info("adaptive estimates reset: %s", why)
-        elif was is not False and not driving:  # a change, or the first status
-            log.warning("the bridge %s the vehicle: %s; the estimates are reset if it drives it "
-                        "again %g s or more later", "does not drive" if was is None
-                        else "no longer drives", self.loop.not_driving_reason(status),
-                        self.cfg.loop.resume_reset_after_s)  # fmt: skip
+            bridge = self._pending.bridge
+            if len(bridge) == bridge.maxlen:
+                self.loop.rejects.add("bridge_status_overflow")
+                self._reject_log.warning("dropped a bridge status: %d already wait for the next "
+                                         "state", len(bridge))  # fmt: skip
+            bridge.append(data)
 
     def _on_peer(self, sample: Any) -> None:
         import zenoh
@@ -129,19 +164,64 @@ class DpService:
         log.info("peer %s %s", "joined:" if joined else "left:", sample.key_expr)
 
     def _on_setpoint(self, sample: Any) -> None:
-        sp = self._decode(Setpoint, sample, "setpoint")
-        if sp is None:
+        data = sample.payload.to_bytes()
+        if self._decode(Setpoint, data, "setpoint") is None:
             return
         with self._lock:
-            why = self.loop.on_setpoint(sp)
+            p = self._pending
+            if p.setpoint is not None:
+                p.setpoints_superseded += 1
+            p.setpoint = data
+
+    def _apply_pending(self) -> None:
+        """Apply what arrived since the last state (the lock is held), publishing each input.
+
+        Through ``ControllerLoop.apply_input``, as ``hil replay`` applies the published inputs.
+        """
+        p, self._pending = self._pending, _Pending()
+        loop = self.loop
+        for data in p.bridge:
+            was = loop.driving
+            why = loop.apply_input(ControllerInput.BRIDGE_STATUS, data)
+            self._published(ControllerInput.BRIDGE_STATUS, data, 0)
             if why is not None:
-                self._reject_log.warning("refused setpoint %s: %s",
-                                         np.round(sp.eta_d, 4).tolist(), why)
+                self._reset_log.info("adaptive estimates reset: %s", why)
+            elif was is not False and not loop.driving:  # a change, or the first status
+                log.warning("the bridge %s the vehicle: %s; the estimates are reset if it drives "
+                            "it again %g s or more later", "does not drive" if was is None
+                            else "no longer drives",
+                            loop.not_driving_reason(BridgeStatus.from_bytes(data)),
+                            self.cfg.loop.resume_reset_after_s)  # fmt: skip
+        if p.reset is not None:
+            loop.apply_input(ControllerInput.RESET, p.reset)
+            self._published(ControllerInput.RESET, p.reset, p.resets_merged)
+            self._reset_log.info("adaptive estimates reset (an operator's request%s)",
+                                 f", {p.resets_merged + 1} merged" if p.resets_merged else "")
+        if p.setpoint is not None:
+            why = loop.apply_input(ControllerInput.SETPOINT, p.setpoint)
+            self._published(ControllerInput.SETPOINT, p.setpoint, p.setpoints_superseded)
+            eta_d = np.round(Setpoint.from_bytes(p.setpoint).eta_d, 4).tolist()
+            if why is not None:
+                self._reject_log.warning("refused setpoint %s: %s", eta_d, why)
+            else:
+                self._setpoint_log.info("new setpoint: %s%s", eta_d,
+                                        f" ({p.setpoints_superseded} older ones superseded)"
+                                        if p.setpoints_superseded else "")  # fmt: skip
+
+    def _published(self, kind: int, payload: bytes, superseded: int) -> None:
+        last = self.loop.last_stamp
+        record = ControllerInput(stamp_ns=last or 0, after_state=last is not None,
+                                 steps=self.loop.steps, sequence=self._inputs_applied, kind=kind,
+                                 superseded=superseded, payload=payload)  # fmt: skip
+        self._inputs_applied += 1
+        self._input_pub.put(record.to_bytes())
 
     def _on_state(self, sample: Any) -> None:
         t_start = time.perf_counter_ns()
         data = sample.payload.to_bytes()
         with self._lock:
+            if self._pending:
+                self._apply_pending()
             loop = self.loop
             payload = loop.answer_payload(data)
             if payload is None:

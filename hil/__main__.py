@@ -7,9 +7,10 @@ import dataclasses
 import logging
 import sys
 from collections.abc import Sequence
+from typing import Any
 from pathlib import Path
 
-from interfaces.errors import ConfigError
+from interfaces.errors import ConfigError, EncodingError
 from interfaces.scenario import Scenario
 from interfaces.session import add_zenoh_arguments
 
@@ -153,14 +154,21 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_setpoint(args: argparse.Namespace) -> int:
-    """Publish one setpoint into a running system."""
+    """Publish one setpoint into a running system and wait until the controller applied it.
+
+    dp-service applies a setpoint just before it answers the next state and publishes it then on
+    ``{ns}/controller/input``; that record, which every recorder of the run receives from the
+    controller with its wrenches, is the acknowledgement, and where ``hil replay`` applies it.
+    """
     import math
+    import threading
+    import time
 
     import numpy as np
     import zenoh
 
     from interfaces.keys import Keys
-    from interfaces.messages import Setpoint
+    from interfaces.messages import ControllerInput, Setpoint
     from interfaces.quaternion import quat_from_euler
     from interfaces.session import (
         declare_publishers,
@@ -173,23 +181,44 @@ def cmd_setpoint(args: argparse.Namespace) -> int:
     keys = Keys(args.namespace)
     q = quat_from_euler(*(math.radians(a) for a in (args.roll, args.pitch, args.yaw)))
     eta_d = np.array([args.x, args.y, args.z, *q.tolist()])
-    msg = Setpoint(stamp_ns=0, eta_d=eta_d)
+    payload = Setpoint(stamp_ns=time.time_ns(), eta_d=eta_d).to_bytes()  # the stamp tells it apart
     settings = settings_from_args(args)
+    applied: list[ControllerInput] = []
+    got = threading.Event()
+
+    def on_input(sample: Any) -> None:
+        try:
+            rec = ControllerInput.from_bytes(sample.payload.to_bytes())
+        except EncodingError:
+            return
+        if rec.kind == ControllerInput.SETPOINT and rec.payload == payload:
+            applied.append(rec)
+            got.set()
+
     with zenoh.open(zenoh_config(settings)) as session:
         if not _wait_controller(session, keys, args.wait):
             print(f"hil setpoint: no controller alive on {keys.namespace} within {args.wait:g} s "
                   f"(connect with --connect tcp/HOST:PORT)", file=sys.stderr)  # fmt: skip
             return 1
+        session.declare_subscriber(keys.controller_input, on_input)
         pubs = declare_publishers(session, [keys.setpoint])
         # the controller's token is no proof that its setpoint subscriber has reached us yet
         if wait_for_subscribers(pubs, args.wait):
             print(f"hil setpoint: no subscriber of {keys.setpoint} within {args.wait:g} s",
                   file=sys.stderr)  # fmt: skip
             return 1
-        pubs[keys.setpoint].put(msg.to_bytes())
+        pubs[keys.setpoint].put(payload)
+        confirmed = got.wait(args.wait)
         linger(2.0)
-    print(f"setpoint sent to {keys.setpoint}: position {args.x:g} {args.y:g} {args.z:g} m (NED), "
-          f"roll {args.roll:g} pitch {args.pitch:g} yaw {args.yaw:g} deg")  # fmt: skip
+    where = (f"position {args.x:g} {args.y:g} {args.z:g} m (NED), roll {args.roll:g} pitch "
+             f"{args.pitch:g} yaw {args.yaw:g} deg")  # fmt: skip
+    if not confirmed:
+        print(f"hil setpoint: sent to {keys.setpoint} ({where}), but the controller did not apply "
+              f"it within {args.wait:g} s (it does at its next state: is the vehicle side "
+              "running?)", file=sys.stderr)  # fmt: skip
+        return 1
+    rec = applied[0]
+    print(f"setpoint applied by the controller after step {rec.steps}: {where}")
     return 0
 
 
@@ -267,7 +296,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument(name, type=float, help=unit)
     sp.add_argument("-n", "--namespace", default="hil/bluerov2")
     sp.add_argument("--wait", type=float, default=5.0,
-                    help="how long to wait for the controller, s")
+                    help="how long to wait for the controller, and then for it to apply the "
+                    "setpoint, s (default 5)")
     add_zenoh_arguments(sp, identity="operator")
     sp.set_defaults(func=cmd_setpoint)
 

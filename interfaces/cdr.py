@@ -439,6 +439,15 @@ class CdrWriter:
         self._align(8)
         self._buf += _U64.pack(value)
 
+    def uint8(self, value: int) -> None:
+        """One uint8 (0..255)."""
+        self._buf.append(value)
+
+    def octet_sequence(self, raw: bytes) -> None:
+        """uint8[]: count, then the bytes."""
+        self.uint32(len(raw))
+        self._buf += raw
+
     def uint64_sequence(self, values: list[int]) -> None:
         """uint64[]: count, then the values."""
         self.uint32(len(values))
@@ -533,6 +542,16 @@ class CdrReader:
         """One uint64."""
         result: int = _U64.unpack_from(self._data, self._take(8, 8, field))[0]
         return result
+
+    def uint8(self, field: str) -> int:
+        """One uint8."""
+        return self._data[self._take(1, 1, field)]
+
+    def octet_sequence(self, field: str) -> bytes:
+        """uint8[], as bytes."""
+        count = self._count(field, 1)
+        start = self._take(count, 1, field)
+        return self._data[start : start + count]
 
     def _count(self, field: str, min_element_size: int) -> int:
         """A sequence count, checked against the bytes left so a bad count cannot allocate."""

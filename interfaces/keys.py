@@ -6,6 +6,7 @@
 | wrench | {ns}/wrench | Wrench (geometry_msgs/msg/WrenchStamped) |
 | setpoint | {ns}/setpoint | Setpoint (geometry_msgs/msg/PoseStamped) |
 | controller_status | {ns}/controller/status | ControllerStatus |
+| controller_input | {ns}/controller/input | ControllerInput (each input the controller applied) |
 | thrusters | {ns}/thrusters | ThrusterCommand |
 | reset | {ns}/controller/reset | (a request to reset the controller's estimates) |
 | alive(role) | {ns}/alive/{role} | liveliness token of a plant, controller, bridge or recorder |
@@ -95,6 +96,12 @@ class Keys:
     def controller_status(self) -> str:
         """Controller internals, published by the controller."""
         return f"{self.namespace}/controller/status"
+
+    @property
+    def controller_input(self) -> str:
+        """Each setpoint, reset and bridge status as the controller applies it, and the step it
+        applied at (ControllerInput), published by the controller."""
+        return f"{self.namespace}/controller/input"
 
     @property
     def thrusters(self) -> str:

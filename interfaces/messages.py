@@ -8,6 +8,7 @@
 | ControllerStatus | dp_hil_msgs/msg/ControllerStatus | {ns}/controller/status |
 | ThrusterCommand | dp_hil_msgs/msg/ThrusterCommand | {ns}/thrusters |
 | BridgeStatus | dp_hil_msgs/msg/BridgeStatus | {ns}/bridge/status |
+| ControllerInput | dp_hil_msgs/msg/ControllerInput | {ns}/controller/input |
 
 Each is a frozen, slotted dataclass with keyword-only fields, validated on construction (ValueError
 naming the field), with ``to_bytes()`` and ``from_bytes(data)``; ``from_bytes`` raises
@@ -54,6 +55,8 @@ __all__ = [
     "BODY_FRAME",
     "BRIDGE_STATUS_MSG",
     "BRIDGE_STATUS_SCHEMA",
+    "CONTROLLER_INPUT_MSG",
+    "CONTROLLER_INPUT_SCHEMA",
     "CONTROLLER_STATUS_MSG",
     "CONTROLLER_STATUS_SCHEMA",
     "MESSAGE_TYPES",
@@ -64,6 +67,7 @@ __all__ = [
     "WORLD_FRAME",
     "WRENCH_STAMPED_SCHEMA",
     "BridgeStatus",
+    "ControllerInput",
     "ControllerStatus",
     "Message",
     "RejectCounter",
@@ -232,6 +236,40 @@ uint64[] reject_counts
 """
 """Text of interfaces/msg/BridgeStatus.msg (dp_hil_msgs/msg/BridgeStatus)."""
 
+CONTROLLER_INPUT_MSG: Final = """\
+# dp-hil: one input dp-service applied to the controller: a setpoint, a reset or a bridge status.
+# Published on {ns}/controller/input at the moment dp-service applies the input, which is just
+# before it answers the next state: every wrench stamped after header.stamp was computed with it.
+# hil replay applies each input at that same step, whatever order a recorder received it in.
+
+# Definition version; bumped on any change to the fields below.
+uint8 VERSION = 1
+
+# Values of kind.
+uint8 SETPOINT = 0
+uint8 RESET = 1
+uint8 BRIDGE_STATUS = 2
+
+# stamp: the last new state dp-service had answered when it applied the input, ns (0 with
+# after_state false: applied before the first state); frame_id: empty.
+std_msgs/Header header
+bool after_state
+
+# New states answered before the input was applied (the status' steps at that moment).
+uint64 steps
+# Inputs applied since dp-service started, counted from 0 (a gap in a recording: one was lost).
+uint64 sequence
+uint8 kind
+# Inputs of this kind received since the last one applied that this one replaced: setpoints
+# superseded before the next state (the newest wins), resets merged into this one.
+uint32 superseded
+
+# The input as received: a geometry_msgs/PoseStamped (setpoint) or dp_hil_msgs/BridgeStatus in
+# CDR; for a reset, the put's payload ("" or "reset"), empty for a reset query.
+uint8[] payload
+"""
+"""Text of interfaces/msg/ControllerInput.msg (dp_hil_msgs/msg/ControllerInput)."""
+
 _SEPARATOR: Final = "=" * 80
 
 
@@ -268,6 +306,7 @@ POSE_STAMPED_SCHEMA: Final = _schema_text(_STANDARD_DEFINITIONS["geometry_msgs/P
 CONTROLLER_STATUS_SCHEMA: Final = _schema_text(CONTROLLER_STATUS_MSG)
 THRUSTER_COMMAND_SCHEMA: Final = _schema_text(THRUSTER_COMMAND_MSG)
 BRIDGE_STATUS_SCHEMA: Final = _schema_text(BRIDGE_STATUS_MSG)
+CONTROLLER_INPUT_SCHEMA: Final = _schema_text(CONTROLLER_INPUT_MSG)
 
 # --- array helpers -----------------------------------------------------------------------------
 
@@ -1154,6 +1193,82 @@ class BridgeStatus(Message):
         )
 
 
+@dataclass(frozen=True, slots=True, eq=False, kw_only=True)
+class ControllerInput(Message):
+    """One input dp-service applied and the step it applied at, as ``dp_hil_msgs/msg/ControllerInput``.
+
+    See interfaces/msg/ControllerInput.msg (CONTROLLER_INPUT_MSG) for each field's meaning.
+    ``stamp_ns`` is the last new state answered before the input applied (0 with
+    ``after_state`` False); ``kind`` is SETPOINT, RESET or BRIDGE_STATUS.
+    """
+
+    ros_type: ClassVar[str] = "dp_hil_msgs/msg/ControllerInput"
+    schema_text: ClassVar[str] = CONTROLLER_INPUT_SCHEMA
+    version: ClassVar[int] = 1
+    """The definition's VERSION constant."""
+    SETPOINT: ClassVar[int] = 0
+    RESET: ClassVar[int] = 1
+    BRIDGE_STATUS: ClassVar[int] = 2
+    KINDS: ClassVar[tuple[str, ...]] = ("setpoint", "reset", "bridge status")
+    """Names of the kinds, by value."""
+
+    stamp_ns: int
+    after_state: bool
+    steps: int
+    sequence: int
+    kind: int
+    superseded: int = 0
+    payload: bytes = b""
+    frame_id: str = ""
+
+    def __post_init__(self) -> None:
+        p = "ControllerInput."
+        _set(self, "stamp_ns", _stamp(self.stamp_ns, p + "stamp_ns"))
+        _set(self, "after_state", _flag(self.after_state, p + "after_state"))
+        for name in ("steps", "sequence"):
+            _set(self, name, _uint64(getattr(self, name), p + name))
+        kind = _integer(self.kind, p + "kind", "")
+        if not 0 <= kind < len(self.KINDS):
+            msg = f"{p}kind: expected 0..{len(self.KINDS) - 1} ({', '.join(self.KINDS)}), got {kind}"
+            raise ValueError(msg)
+        _set(self, "kind", kind)
+        _set(self, "superseded", _uint32(self.superseded, p + "superseded"))
+        if not isinstance(self.payload, bytes | bytearray | memoryview):
+            msg = f"{p}payload: expected bytes, got {type(self.payload).__name__}"
+            raise ValueError(msg)
+        _set(self, "payload", bytes(self.payload))
+        _set(self, "frame_id", _frame(self.frame_id, p + "frame_id"))
+
+    def to_bytes(self) -> bytes:
+        """dp_hil_msgs/msg/ControllerInput in CDR."""
+        w = CdrWriter()
+        w.header(self.stamp_ns, _raw(self.frame_id))
+        w.boolean(self.after_state)
+        w.uint64(self.steps)
+        w.uint64(self.sequence)
+        w.uint8(self.kind)
+        w.uint32(self.superseded)
+        w.octet_sequence(self.payload)
+        return w.to_bytes()
+
+    @classmethod
+    def _decode(cls, data: bytes) -> Self:
+        r = CdrReader(data, cls.ros_type)
+        stamp_ns, frame_id = r.header()
+        after_state = r.boolean("after_state")
+        steps = r.uint64("steps")
+        sequence = r.uint64("sequence")
+        kind = r.uint8("kind")
+        superseded = r.uint32("superseded")
+        payload = r.octet_sequence("payload")
+        r.finish()
+        if kind >= len(cls.KINDS):
+            msg = f"{cls.ros_type}: kind: expected 0..{len(cls.KINDS) - 1}, got {kind}"
+            raise EncodingError(msg, reason=RejectReason.BAD_VALUE)
+        return cls._trusted(stamp_ns, after_state, steps, sequence, kind, superseded, payload,
+                            frame_id)  # fmt: skip
+
+
 MESSAGE_TYPES: Final[tuple[type[Message], ...]] = (
     VehicleState,
     Wrench,
@@ -1161,6 +1276,7 @@ MESSAGE_TYPES: Final[tuple[type[Message], ...]] = (
     ControllerStatus,
     ThrusterCommand,
     BridgeStatus,
+    ControllerInput,
 )
 """Every dp-hil message type (what a wrong-type payload is identified against)."""
 

@@ -9,7 +9,7 @@ only what :data:`POLICY` grants that identity; everything else is denied. What a
 
 | identity | may put on {ns}/ | may subscribe to {ns}/ | also |
 |---|---|---|---|
-| controller | wrench, controller/status | state, setpoint, controller/reset, bridge/status | |
+| controller | wrench, controller/status, controller/input | state, setpoint, controller/reset, bridge/status | |
 | plant | state, plant/** | wrench | |
 | bridge | state, thrusters, bridge/** | wrench | |
 | recorder | nothing | ** | |
@@ -83,7 +83,7 @@ _WATCH_ALIVE: Final = Grant(("declare_liveliness_subscriber", "liveliness_query"
 
 POLICY: Final[Mapping[str, tuple[Grant, ...]]] = {
     "controller": (
-        Grant(("put",), ("wrench", "controller/status")),
+        Grant(("put",), ("wrench", "controller/status", "controller/input")),
         Grant(("declare_subscriber",), ("state", "setpoint", "controller/reset", "bridge/status")),
         Grant(("declare_queryable", "reply"), ("controller/reset",)),
         Grant(("liveliness_token",), ("alive/controller",)),

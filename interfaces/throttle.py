@@ -1,4 +1,5 @@
-"""Rejection logging that a flood of bad input cannot turn into a flood of log lines."""
+"""Logging of repeated events (rejections, operator inputs) that a flood cannot turn into a flood
+of log lines."""
 
 from __future__ import annotations
 
@@ -27,16 +28,22 @@ class ThrottledLog:
         self._last = -float("inf")
 
     def warning(self, fmt: str, *args: object) -> None:
+        self._emit(logging.WARNING, fmt, args)
+
+    def info(self, fmt: str, *args: object) -> None:
+        self._emit(logging.INFO, fmt, args)
+
+    def _emit(self, level: int, fmt: str, args: tuple[object, ...]) -> None:
         self._seen += 1
         if self._seen <= self._burst:
-            self._log.warning(fmt, *args)
+            self._log.log(level, fmt, *args)
             if self._seen == self._burst:
                 self._last = self._now()
             return
         t = self._now()
         if t - self._last >= self._every:
-            self._log.warning(fmt + " (and %d more suppressed since the last line)", *args,
-                              self._suppressed)  # fmt: skip
+            self._log.log(level, fmt + " (and %d more suppressed since the last line)", *args,
+                          self._suppressed)  # fmt: skip
             self._suppressed = 0
             self._last = t
         else:

@@ -7,7 +7,9 @@
 | {ns}/plant/applied_wrench | /{ns}/plant/applied_wrench | geometry_msgs/msg/WrenchStamped |
 | {ns}/setpoint | /{ns}/setpoint | geometry_msgs/msg/PoseStamped |
 | {ns}/controller/status | /{ns}/controller/status | dp_hil_msgs/msg/ControllerStatus |
+| {ns}/controller/input | /{ns}/controller/input | dp_hil_msgs/msg/ControllerInput |
 | {ns}/thrusters | /{ns}/thrusters | dp_hil_msgs/msg/ThrusterCommand |
+| {ns}/bridge/status | /{ns}/bridge/status | dp_hil_msgs/msg/BridgeStatus |
 | any other key | /{key} | none: schema encoding "", message encoding application/octet-stream |
 
 The topic is the key with a leading '/', the ROS 2 spelling Foxglove's message paths expect; the
@@ -27,6 +29,7 @@ from typing import Final
 from interfaces.keys import Keys
 from interfaces.messages import (
     BridgeStatus,
+    ControllerInput,
     ControllerStatus,
     Message,
     Setpoint,
@@ -108,6 +111,7 @@ def message_types(keys: Keys) -> dict[str, type[Message]]:
         keys.applied_wrench: Wrench,
         keys.setpoint: Setpoint,
         keys.controller_status: ControllerStatus,
+        keys.controller_input: ControllerInput,
         keys.thrusters: ThrusterCommand,
         keys.bridge_status: BridgeStatus,
     }

@@ -5,10 +5,11 @@ from the file's metadata (:mod:`recordings.metadata`): the ControllerConfig from
 config text and the recorded text of the vehicle it names, and the LoopSettings as
 ``dp_service/__main__.py`` builds them (rate: the controller's recorded rate, schedule: the
 recorded scenario's setpoints). It then drives the very object dp-service wraps,
-:class:`dp_service.loop.ControllerLoop`, with the recorded states, setpoints, resets and bridge
-statuses (a bridge that drives the vehicle again resets the estimates) in log-time order, offline
-and without Zenoh, and compares each wrench it answers with the recorded wrench of the same
-stamp.
+:class:`dp_service.loop.ControllerLoop`, with the recorded states in log-time order, offline and
+without Zenoh, and compares each wrench it answers with the recorded wrench of the same stamp.
+Setpoints, resets and bridge statuses (a bridge that drives the vehicle again resets the
+estimates) are applied at the very steps dp-service applied them, from what it published on
+``{ns}/controller/input``; a recording without that channel places them by log time.
 
 A difference counts as exceeding the tolerance ``rel`` on axis i at step k when
 ``|tau_replay - tau_rec| > rel * max(|tau_rec|, floor_i)``, where ``floor_i`` is 0.1 % of that
@@ -40,7 +41,7 @@ from dp_service.controller import ControllerConfig
 from dp_service.loop import ControllerLoop, LoopSettings
 from interfaces.errors import ConfigError, EncodingError
 from interfaces.keys import Keys
-from interfaces.messages import BridgeStatus, Setpoint, VehicleState
+from interfaces.messages import BridgeStatus, ControllerInput, Setpoint, VehicleState
 from interfaces.scenario import Scenario
 from interfaces.vehicle import VehicleParams
 from recordings import metadata as meta
@@ -72,7 +73,7 @@ EXIT_UNUSABLE: Final = 2
 _FLOOR_FRACTION: Final = 1e-3
 _FLOOR_MIN: Final = 1e-6
 
-_STATE, _SETPOINT, _RESET, _BRIDGE = 0, 1, 2, 3
+_STATE, _SETPOINT, _RESET, _BRIDGE, _INPUT = 0, 1, 2, 3, 4
 
 
 class ReplayError(ValueError):
@@ -105,6 +106,12 @@ class ReplayResult:
         unmatched: states answered for which the file holds no wrench (e.g. the last one).
         tolerance: the relative tolerance judged against.
         complete: the file was finished properly (False: recorder killed; replayed what is there).
+        inputs: how the setpoints, resets and bridge statuses were placed among the states: at
+            the steps dp-service applied them (``{ns}/controller/input``), or, in a recording
+            without that channel, by the recorder's receive times (which can differ by a step).
+        inputs_late: inputs applied later than dp-service did, because the state they followed
+            is not in the file; inputs_unapplied: inputs whose state never came; inputs_lost:
+            gaps in the inputs' sequence numbers (the recorder missed them).
     """
 
     path: Path
@@ -120,6 +127,10 @@ class ReplayResult:
     unmatched: int
     tolerance: float
     complete: bool
+    inputs: str = "as applied"
+    inputs_late: int = 0
+    inputs_unapplied: int = 0
+    inputs_lost: int = 0
 
     @property
     def diff(self) -> npt.NDArray[np.float64]:
@@ -234,7 +245,8 @@ def _namespace_from_topics(contents: McapContents) -> str:
 
 
 def _scan(path: Path) -> tuple[McapContents, list[tuple[int, int, int, bytes]], list[bytes]]:
-    """One pass: the state/setpoint/reset events (log-time order) and the recorded wrenches."""
+    """One pass: the state, setpoint, reset, bridge status and controller input events (log-time
+    order) and the recorded wrenches."""
     events: list[tuple[int, int, int, bytes]] = []
     wrenches: list[bytes] = []
 
@@ -260,6 +272,7 @@ def _scan(path: Path) -> tuple[McapContents, list[tuple[int, int, int, bytes]], 
             topic_of_key(keys.setpoint): event_sink(_SETPOINT),
             topic_of_key(keys.reset): event_sink(_RESET),
             topic_of_key(keys.bridge_status): event_sink(_BRIDGE),
+            topic_of_key(keys.controller_input): event_sink(_INPUT),
             topic_of_key(keys.wrench): wrench_sink,
         }.get(channel.topic)
 
@@ -270,6 +283,77 @@ def _scan(path: Path) -> tuple[McapContents, list[tuple[int, int, int, bytes]], 
         raise ReplayError(msg) from None
     events.sort()
     return contents, events, wrenches
+
+
+AS_APPLIED: Final = "as applied"
+BY_RECEIVE_TIME: Final = "by receive time"
+
+
+class _AppliedInputs:
+    """The inputs dp-service published as it applied them, replayed at the same steps.
+
+    dp-service applies inputs just before answering a state, and each record names the last new
+    state answered then (its stamp, and the step count). Replay applies a record before the
+    first state it hands the loop once the loop's last answered stamp is that stamp; the step
+    count, offset by where the recording starts, keeps a stamp that repeats on a restarted
+    timeline from matching early, and tells when the state a record follows is missing from the
+    file (the record is then applied at once, and counted late).
+    """
+
+    __slots__ = ("_offset", "_records", "late", "lost", "next", "resets", "setpoints")
+
+    def __init__(self, records: list[ControllerInput]) -> None:
+        self._records = records
+        self._offset: int | None = None  # live steps - replay steps, once a record matched
+        self.next = 0
+        self.late = self.setpoints = self.resets = self.lost = 0
+        for a, b in zip(records, records[1:], strict=False):
+            if b.sequence > a.sequence + 1:  # a restart of dp-service begins again at 0
+                self.lost += b.sequence - a.sequence - 1
+
+    @property
+    def unapplied(self) -> int:
+        return len(self._records) - self.next
+
+    def due(self, loop: ControllerLoop) -> bool:
+        """True when the next record applies before the state the loop is handed next."""
+        if self.next >= len(self._records):
+            return False
+        rec = self._records[self.next]
+        if not rec.after_state:
+            return True
+        if loop.last_stamp == rec.stamp_ns:
+            if self._offset is None:
+                self._offset = rec.steps - loop.steps
+            if rec.steps - loop.steps == self._offset:
+                return True
+        if self._offset is not None and loop.steps + self._offset > rec.steps:
+            self.late += 1
+            return True
+        return False
+
+    def apply_due(self, loop: ControllerLoop) -> None:
+        while self.due(loop):
+            rec = self._records[self.next]
+            self.next += 1
+            why = loop.apply_input(rec.kind, rec.payload)
+            if rec.kind == ControllerInput.SETPOINT:
+                self.setpoints += 1
+            elif rec.kind == ControllerInput.RESET or why is not None:
+                self.resets += 1  # an operator's reset, or a bridge's that reset the estimates
+
+
+def _applied_inputs(
+    events: list[tuple[int, int, int, bytes]], loop: ControllerLoop
+) -> _AppliedInputs:
+    records: list[ControllerInput] = []
+    for e in events:
+        if e[2] == _INPUT:
+            try:
+                records.append(ControllerInput.from_bytes(e[3]))
+            except EncodingError as err:
+                loop.rejects.add(err.reason)
+    return _AppliedInputs(records)
 
 
 def replay(
@@ -296,6 +380,11 @@ def replay(
         recorded.setdefault(stamp, row)  # the first wrench of each stamp
     states = iter(decode_states([e[3] for e in events if e[2] == _STATE]))
     loop = ControllerLoop(setup.controller, setup.settings)
+    input_topic = topic_of_key(Keys(setup.namespace).controller_input)
+    applied = None
+    if any(ch.topic == input_topic for ch in contents.channels.values()):
+        applied = _applied_inputs(events, loop)
+        events = [e for e in events if e[2] == _STATE]
     stamps: list[int] = []
     rows: list[int] = []
     taus: list[list[float]] = []
@@ -309,6 +398,8 @@ def replay(
         for _log, _index, kind, data in events:
             if kind == _STATE:
                 n_states += 1
+                if applied is not None and applied.due(loop):
+                    applied.apply_due(loop)
                 st = next(states)
                 if isinstance(st, EncodingError):
                     rejects.add(st.reason)  # as dp-service counts a payload it cannot decode
@@ -345,6 +436,8 @@ def replay(
     if n_states == 0:
         msg = f"{p}: holds no states on {topic_of_key(Keys(setup.namespace).state)}"
         raise ReplayError(msg)
+    if applied is not None:
+        n_setpoints, n_resets = applied.setpoints, applied.resets
     stamps_arr = np.array(stamps, dtype=np.int64)
     tau_replay = np.array(taus).reshape(-1, 6)
     tau_rec = w_taus[np.array(rows, dtype=np.intp)].reshape(-1, 6)
@@ -363,6 +456,10 @@ def replay(
         unmatched=unmatched,
         tolerance=tolerance,
         complete=contents.complete,
+        inputs=BY_RECEIVE_TIME if applied is None else AS_APPLIED,
+        inputs_late=0 if applied is None else applied.late,
+        inputs_unapplied=0 if applied is None else applied.unapplied,
+        inputs_lost=0 if applied is None else applied.lost,
     )
 
 
@@ -378,6 +475,13 @@ def format_result(r: ReplayResult) -> str:
     ]
     if not r.complete:
         lines.append("  note: the file was not finished (recorder killed?); replayed what it holds")
+    if r.inputs == BY_RECEIVE_TIME and (r.setpoints or r.resets):
+        lines.append("  note: the file has no controller/input channel (recorded before dp-service "
+                     "published it): inputs placed by receive time, which can differ by a step")
+    if r.inputs_late or r.inputs_unapplied or r.inputs_lost:
+        lines.append(f"  note: of the inputs dp-service applied, {r.inputs_lost} are missing from "
+                     f"the file, {r.inputs_late} followed a state the file lacks (applied late) "
+                     f"and {r.inputs_unapplied} came after the last state replayed")
     lines.append("  axis        max |diff|      RMS diff   max relative")
     for i, (ax, unit) in enumerate(zip(AXES, _UNITS, strict=True)):
         lines.append(
@@ -422,8 +526,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 DESCRIPTION: Final = (
-    "Re-run the current controller offline (no Zenoh) over a recording's states, setpoints, "
-    "resets and bridge statuses in log-time order, rebuilt from the recorded config, vehicle and "
+    "Re-run the current controller offline (no Zenoh) over a recording's states (log-time order), "
+    "with its setpoints, resets and bridge statuses at the steps dp-service applied them, rebuilt "
+    "from the recorded config, vehicle and "
     "scenario, and compare every wrench with the recorded one of the same stamp. Prints per-axis "
     "max and RMS differences and the first time they exceed the tolerance. Exit code 0: within "
     "tolerance; 1: different (or nothing to compare); 2: the file cannot be replayed."

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import sys
@@ -10,7 +11,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from interfaces.messages import BridgeStatus, ControllerStatus, VehicleState, Wrench
+from interfaces.messages import (
+    BridgeStatus,
+    ControllerInput,
+    ControllerStatus,
+    Setpoint,
+    VehicleState,
+    Wrench,
+)
 
 pytestmark = pytest.mark.integration
 
@@ -76,24 +84,45 @@ def test_reset_query_zeroes_the_estimates(spawn: Any, net: Any, session: Any, al
     assert np.abs(after.theta_hat).max() < 0.1 * np.abs(before.theta_hat).max()
 
 
-def test_hil_setpoint_reaches_the_running_controller(spawn: Any, net: Any, session: Any,
-                                                     alive: Any, inbox: Any) -> None:  # fmt: skip
+def test_hil_setpoint_is_applied_at_the_next_state_and_acknowledged(
+    spawn: Any, net: Any, session: Any, alive: Any, inbox: Any
+) -> None:
     status = inbox(net.keys.controller_status, ControllerStatus.from_bytes)
+    inputs = inbox(net.keys.controller_input, ControllerInput.from_bytes)
     spawn("dp_service", *net.service_args(), "--status-rate", "0")
     alive.wait("controller")
-    out = subprocess.run(
+    cli = subprocess.Popen(
         [sys.executable, "-m", "hil", "setpoint", "1", "-2", "3", "0", "0", "90",
-         "--namespace", net.keys.namespace, "--connect", net.endpoint],
-        capture_output=True, text=True, timeout=60, check=False,
+         "--namespace", net.keys.namespace, "--connect", net.endpoint, "--wait", "60"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    assert out.returncode == 0, out.stderr
-    assert "setpoint sent" in out.stdout
     pub = session.declare_publisher(net.keys.state)
-    pub.put(_state(0))
-    _, st = status.next()
-    # z1 = [p - p_d; 2 eps_e]: p_d = (1, -2, 3); yaw error of -90 deg -> 2 eps_e = (0, 0, -sqrt 2)
-    np.testing.assert_allclose(st.z1[:3], [-1.0, 2.0, -3.0], atol=1e-12)
-    np.testing.assert_allclose(st.z1[3:], [0.0, 0.0, -np.sqrt(2.0)], atol=1e-9)
+    # states until the command has its acknowledgement: the setpoint applies at one of them
+    z1_by_step: dict[int, Any] = {}
+    k = 0
+    while cli.poll() is None and k < 5000:
+        pub.put(_state(k))
+        _, st = status.wait_for(lambda m, n=k + 1: m.steps == n)
+        z1_by_step[st.steps] = st.z1
+        k += 1
+    out, err = cli.communicate(timeout=60)
+    assert cli.returncode == 0, err
+    found = re.search(r"setpoint applied by the controller after step (\d+)", out)
+    assert found is not None, out
+    n = int(found[1])
+    _, rec = inputs.next()
+    assert (rec.kind, rec.steps, rec.after_state) == (ControllerInput.SETPOINT, n, n > 0)
+    assert Setpoint.from_bytes(rec.payload).eta_d[:3].tolist() == [1.0, -2.0, 3.0]
+    # before it, the first pose is held; from step n + 1 on: z1 = [p - p_d; 2 eps_e] with
+    # p_d = (1, -2, 3) and a yaw error of -90 deg -> 2 eps_e = (0, 0, -sqrt 2)
+    if n > 0:
+        np.testing.assert_allclose(z1_by_step[n], 0.0, atol=1e-12)
+    if n + 1 not in z1_by_step:
+        pub.put(_state(k))
+        _, st = status.wait_for(lambda m: m.steps == n + 1)
+        z1_by_step[n + 1] = st.z1
+    np.testing.assert_allclose(z1_by_step[n + 1][:3], [-1.0, 2.0, -3.0], atol=1e-12)
+    np.testing.assert_allclose(z1_by_step[n + 1][3:], [0.0, 0.0, -np.sqrt(2.0)], atol=1e-9)
 
 
 def test_the_estimates_reset_when_the_bridge_drives_the_vehicle_again(

@@ -20,6 +20,8 @@ from interfaces.errors import EncodingError, RejectReason
 from interfaces.messages import (
     BRIDGE_STATUS_MSG,
     BRIDGE_STATUS_SCHEMA,
+    CONTROLLER_INPUT_MSG,
+    CONTROLLER_INPUT_SCHEMA,
     CONTROLLER_STATUS_MSG,
     CONTROLLER_STATUS_SCHEMA,
     MESSAGE_TYPES,
@@ -29,6 +31,7 @@ from interfaces.messages import (
     THRUSTER_COMMAND_SCHEMA,
     WRENCH_STAMPED_SCHEMA,
     BridgeStatus,
+    ControllerInput,
     ControllerStatus,
     Message,
     Setpoint,
@@ -331,6 +334,10 @@ def example(cls: type[Message]) -> Message:
             reject_reasons=("non_finite",),
             reject_counts=(2,),
         )
+    if cls is ControllerInput:
+        return ControllerInput(stamp_ns=STAMP, after_state=True, steps=41, sequence=3,
+                               kind=ControllerInput.SETPOINT, superseded=2,
+                               payload=Setpoint(stamp_ns=STAMP, eta_d=[4.0, 5.0, 6.0, *Q]).to_bytes())
     assert cls is ThrusterCommand
     return ThrusterCommand(
         stamp_ns=STAMP,
@@ -423,6 +430,7 @@ def test_schema_layout_is_rosbag2_style() -> None:
         (CONTROLLER_STATUS_SCHEMA, ["std_msgs/Header", "builtin_interfaces/Time"]),
         (THRUSTER_COMMAND_SCHEMA, ["std_msgs/Header", "builtin_interfaces/Time"]),
         (BRIDGE_STATUS_SCHEMA, ["std_msgs/Header", "builtin_interfaces/Time"]),
+        (CONTROLLER_INPUT_SCHEMA, ["std_msgs/Header", "builtin_interfaces/Time"]),
     ]:
         assert re.findall(r"^MSG: (\S+)$", schema, flags=re.MULTILINE) == deps
 
@@ -433,6 +441,7 @@ def test_schema_layout_is_rosbag2_style() -> None:
         ("ControllerStatus.msg", CONTROLLER_STATUS_MSG, ControllerStatus),
         ("ThrusterCommand.msg", THRUSTER_COMMAND_MSG, ThrusterCommand),
         ("BridgeStatus.msg", BRIDGE_STATUS_MSG, BridgeStatus),
+        ("ControllerInput.msg", CONTROLLER_INPUT_MSG, ControllerInput),
     ],
 )
 def test_msg_files_are_the_schema_roots(filename: str, text: str, cls: type[Message]) -> None:
@@ -451,6 +460,7 @@ def test_class_variables() -> None:
         "dp_hil_msgs/msg/ControllerStatus",
         "dp_hil_msgs/msg/ThrusterCommand",
         "dp_hil_msgs/msg/BridgeStatus",
+        "dp_hil_msgs/msg/ControllerInput",
     ]
     assert VehicleState.schema_text is ODOMETRY_SCHEMA
     for cls in MESSAGE_TYPES:

@@ -7,6 +7,7 @@ import numpy as np
 from interfaces.keys import Keys
 from interfaces.messages import (
     BridgeStatus,
+    ControllerInput,
     ControllerStatus,
     Setpoint,
     ThrusterCommand,
@@ -35,6 +36,7 @@ def test_every_key_of_the_contract_has_its_message_type() -> None:
         "a/b/controller/status": ControllerStatus,
         "a/b/thrusters": ThrusterCommand,
         "a/b/bridge/status": BridgeStatus,
+        "a/b/controller/input": ControllerInput,
     }
 
 
