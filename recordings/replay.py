@@ -297,7 +297,8 @@ class _AppliedInputs:
     first state it hands the loop once the loop's last answered stamp is that stamp; the step
     count, offset by where the recording starts, keeps a stamp that repeats on a restarted
     timeline from matching early, and tells when the state a record follows is missing from the
-    file (the record is then applied at once, and counted late).
+    file (before any record matched, a later stamp tells): the record is then applied at once,
+    and counted late.
     """
 
     __slots__ = ("_offset", "_records", "late", "lost", "next", "resets", "setpoints")
@@ -317,25 +318,32 @@ class _AppliedInputs:
 
     def due(self, loop: ControllerLoop) -> bool:
         """True when the next record applies before the state the loop is handed next."""
+        return self._when(loop) is not None
+
+    def _when(self, loop: ControllerLoop) -> str | None:
+        """"on time" or "late" when the next record applies now, else None."""
         if self.next >= len(self._records):
-            return False
+            return None
         rec = self._records[self.next]
         if not rec.after_state:
-            return True
-        if loop.last_stamp == rec.stamp_ns:
-            if self._offset is None:
-                self._offset = rec.steps - loop.steps
-            if rec.steps - loop.steps == self._offset:
-                return True
-        if self._offset is not None and loop.steps + self._offset > rec.steps:
-            self.late += 1
-            return True
-        return False
+            return "on time"
+        last = loop.last_stamp
+        if last == rec.stamp_ns:
+            offset = rec.steps - loop.steps if self._offset is None else self._offset
+            if rec.steps - loop.steps == offset:
+                self._offset = offset
+                return "on time"
+        if self._offset is not None:
+            overdue = loop.steps + self._offset > rec.steps
+        else:  # no record matched yet: a later stamp on the timeline says it was passed
+            overdue = last is not None and last > rec.stamp_ns
+        return "late" if overdue else None
 
     def apply_due(self, loop: ControllerLoop) -> None:
-        while self.due(loop):
+        while (when := self._when(loop)) is not None:
             rec = self._records[self.next]
             self.next += 1
+            self.late += when == "late"
             why = loop.apply_input(rec.kind, rec.payload)
             if rec.kind == ControllerInput.SETPOINT:
                 self.setpoints += 1

@@ -13,14 +13,14 @@ from dp_service.configs import controller_config_path, load_controller_config
 from dp_service.loop import ControllerLoop, LoopSettings
 from hil.__main__ import main as hil_main
 from interfaces.keys import Keys
-from interfaces.messages import BridgeStatus, Setpoint, VehicleState
+from interfaces.messages import BridgeStatus, ControllerInput, Setpoint, VehicleState
 from interfaces.quaternion import quat_from_euler
 from interfaces.scenario import load_scenario
 from interfaces.vehicle import load_vehicle
 from plant_service.integrate import integrate
 from recordings.metadata import CONTROLLER_CONFIG, RunFiles, build_metadata
 from recordings.recorder import Recorder, RecorderConfig
-from recordings.replay import ReplayError, format_result, replay
+from recordings.replay import AS_APPLIED, ReplayError, format_result, replay
 
 
 def test_every_reference_recording_replays_within_1e_9(reference_files: list[Path]) -> None:
@@ -76,11 +76,16 @@ def test_a_cut_off_recording_replays_what_it_holds(
     assert "not finished" in format_result(r)
 
 
-def _synthetic_run(tmp_path: Path, *, record_reset: bool, bridge: bool = False) -> Path:
+def _synthetic_run(tmp_path: Path, *, record_reset: bool, bridge: bool = False,
+                   applied: bool = False, drop_state: int | None = None) -> Path:  # fmt: skip
     """A closed loop driven here, through ControllerLoop as dp-service does, with an operator
     setpoint at step 30, a re-sent state at step 40 and an estimate reset at step 60, recorded
     by the Recorder class fed as Zenoh would feed it. With ``bridge``: bridge statuses too, the
-    vehicle disarmed from step 70 to 80 (a reset when it is driven again) and one bad status."""
+    vehicle disarmed from step 70 to 80 (a reset when it is driven again) and one bad status.
+
+    With ``applied``: the inputs are also recorded as dp-service publishes them
+    (ControllerInput), each received 5 steps after it applied, while the raw setpoint and reset
+    reach the recorder 3 steps early. ``drop_state``: the recorder misses that state."""
     sc = dataclasses.replace(load_scenario("pitch90"), duration=1.0)
     sc_file = tmp_path / "scenario.toml"
     sc_file.write_text(sc.to_toml())
@@ -101,14 +106,34 @@ def _synthetic_run(tmp_path: Path, *, record_reset: bool, bridge: bool = False) 
     )
     veh = load_vehicle(sc.vehicle)
     x = np.concatenate([sc.eta0, sc.nu0])
+    sp = Setpoint(stamp_ns=0, eta_d=[0.5, 0.0, 0.2, *quat_from_euler(0.0, 0.5, 0.3)])
+    late: dict[int, bytes] = {}
+    sequence = 0
+
+    def published(kind: int, payload: bytes, k: int) -> None:
+        nonlocal sequence
+        last = loop.last_stamp
+        record = ControllerInput(stamp_ns=last or 0, after_state=last is not None,
+                                 steps=loop.steps, sequence=sequence, kind=kind, payload=payload)
+        sequence += 1
+        late[k + 5] = record.to_bytes()
+
     for k in range(sc.steps + 1):
+        if applied and k in (27, 57):
+            feed(keys.setpoint if k == 27 else keys.reset, sp.to_bytes() if k == 27 else b"")
+        if k in late:
+            feed(keys.controller_input, late.pop(k))
         if k == 30:
-            sp = Setpoint(stamp_ns=0, eta_d=[0.5, 0.0, 0.2, *quat_from_euler(0.0, 0.5, 0.3)])
-            feed(keys.setpoint, sp.to_bytes())
+            if not applied:
+                feed(keys.setpoint, sp.to_bytes())
+            else:
+                published(ControllerInput.SETPOINT, sp.to_bytes(), k)
             loop.on_setpoint(sp)
         if k == 60:
-            if record_reset:
+            if record_reset and not applied:
                 feed(keys.reset, b"")
+            elif applied:
+                published(ControllerInput.RESET, b"", k)
             loop.reset()
         if bridge and k in (0, 70, 80):
             bs = BridgeStatus(stamp_ns=k * 100_000_000, link="up", output="active", armed=k != 70)
@@ -118,7 +143,8 @@ def _synthetic_run(tmp_path: Path, *, record_reset: bool, bridge: bool = False) 
             feed(keys.bridge_status, b"\x00\x01\x00\x00bad")
         st = VehicleState(stamp_ns=k * 10_000_000, eta=x[:7], nu=x[7:])
         for _ in range(2 if k == 40 else 1):
-            feed(keys.state, st.to_bytes())
+            if k != drop_state:
+                feed(keys.state, st.to_bytes())
             out_k = loop.on_state(st)
             assert out_k is not None
             feed(keys.wrench, out_k.wrench.to_bytes())
@@ -143,6 +169,26 @@ def test_a_bridge_that_drives_the_vehicle_again_resets_the_replay_too(tmp_path: 
     assert r.ok, format_result(r)
     assert (r.resets, r.rejected) == (2, 1)  # the operator's, the bridge's; the bad status
     assert np.array_equal(r.tau_replay, r.tau_recorded)
+
+
+def test_inputs_apply_where_dp_service_applied_them_whatever_the_receive_order(
+    tmp_path: Path,
+) -> None:
+    r = replay(_synthetic_run(tmp_path, record_reset=True, applied=True))
+    assert r.ok, format_result(r)
+    assert (r.inputs, r.setpoints, r.resets) == (AS_APPLIED, 1, 1)
+    assert (r.inputs_late, r.inputs_unapplied, r.inputs_lost) == (0, 0, 0)
+    assert np.array_equal(r.tau_replay, r.tau_recorded)
+
+
+@pytest.mark.parametrize("missing", [29, 59])  # before any record matched, and after
+def test_an_input_after_a_state_the_file_lacks_is_applied_late_and_said(
+    tmp_path: Path, missing: int
+) -> None:
+    r = replay(_synthetic_run(tmp_path, record_reset=True, applied=True, drop_state=missing))
+    assert (r.inputs_late, r.inputs_unapplied) == (1, 0)
+    assert not r.ok  # the input took effect a step later than it did live
+    assert "1 followed a state the file lacks (applied late)" in format_result(r)
 
 
 def test_a_reset_missing_from_the_file_shows_from_that_step_on(tmp_path: Path) -> None:
