@@ -7,8 +7,8 @@ import dataclasses
 import logging
 import sys
 from collections.abc import Sequence
-from typing import Any
 from pathlib import Path
+from typing import Any
 
 from interfaces.errors import ConfigError, EncodingError
 from interfaces.scenario import Scenario

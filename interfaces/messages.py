@@ -1195,7 +1195,7 @@ class BridgeStatus(Message):
 
 @dataclass(frozen=True, slots=True, eq=False, kw_only=True)
 class ControllerInput(Message):
-    """One input dp-service applied and the step it applied at, as ``dp_hil_msgs/msg/ControllerInput``.
+    """One input dp-service applied, and the step: ``dp_hil_msgs/msg/ControllerInput``.
 
     See interfaces/msg/ControllerInput.msg (CONTROLLER_INPUT_MSG) for each field's meaning.
     ``stamp_ns`` is the last new state answered before the input applied (0 with
@@ -1229,7 +1229,8 @@ class ControllerInput(Message):
             _set(self, name, _uint64(getattr(self, name), p + name))
         kind = _integer(self.kind, p + "kind", "")
         if not 0 <= kind < len(self.KINDS):
-            msg = f"{p}kind: expected 0..{len(self.KINDS) - 1} ({', '.join(self.KINDS)}), got {kind}"
+            names = ", ".join(self.KINDS)
+            msg = f"{p}kind: expected 0..{len(self.KINDS) - 1} ({names}), got {kind}"
             raise ValueError(msg)
         _set(self, "kind", kind)
         _set(self, "superseded", _uint32(self.superseded, p + "superseded"))

@@ -9,14 +9,14 @@ only what :data:`POLICY` grants that identity; everything else is denied. What a
 
 | identity | may put on {ns}/ | may subscribe to {ns}/ | also |
 |---|---|---|---|
-| controller | wrench, controller/status, controller/input | state, setpoint, controller/reset, bridge/status | |
+| controller | wrench, controller/status, c./input | state, setpoint, c./reset, bridge/status | |
 | plant | state, plant/** | wrench | |
 | bridge | state, thrusters, bridge/** | wrench | |
 | recorder | nothing | ** | |
 | operator (hil CLI) | setpoint, controller/reset | ** | reset queries |
 | router (zenohd) | everything | ** | it forwards others' messages |
 
-The controller also declares the reset queryable and replies to it.
+(c./ is controller/.) The controller also declares the reset queryable and replies to it.
 
 Each identity may declare its own liveliness token ``{ns}/alive/<identity>`` (the operator none)
 and watch and query ``{ns}/alive/*``. Key expressions in the rules are Zenoh's: a rule covers a

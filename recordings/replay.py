@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import itertools
 import math
 import sys
 import tempfile
@@ -308,7 +309,7 @@ class _AppliedInputs:
         self._offset: int | None = None  # live steps - replay steps, once a record matched
         self.next = 0
         self.late = self.setpoints = self.resets = self.lost = 0
-        for a, b in zip(records, records[1:], strict=False):
+        for a, b in itertools.pairwise(records):
             if b.sequence > a.sequence + 1:  # a restart of dp-service begins again at 0
                 self.lost += b.sequence - a.sequence - 1
 

@@ -335,9 +335,9 @@ def example(cls: type[Message]) -> Message:
             reject_counts=(2,),
         )
     if cls is ControllerInput:
+        sp = Setpoint(stamp_ns=STAMP, eta_d=[4.0, 5.0, 6.0, *Q])
         return ControllerInput(stamp_ns=STAMP, after_state=True, steps=41, sequence=3,
-                               kind=ControllerInput.SETPOINT, superseded=2,
-                               payload=Setpoint(stamp_ns=STAMP, eta_d=[4.0, 5.0, 6.0, *Q]).to_bytes())
+                               kind=ControllerInput.SETPOINT, superseded=2, payload=sp.to_bytes())
     assert cls is ThrusterCommand
     return ThrusterCommand(
         stamp_ns=STAMP,

@@ -1,4 +1,4 @@
-"""A realtime run steered live (setpoints, resets, a bridge arming and disarming) replays bit for bit.
+"""A realtime run steered live (setpoints, resets, a bridge arming, disarming) replays bit for bit.
 
 The inputs reach dp-service and the recorder on different links, so the recorder's receive order
 says little about the step at which dp-service applied each one; ``hil replay`` applies them
