@@ -126,8 +126,12 @@ def ping_pong(n: int, chained: bool = False) -> tuple[float, float, float]:
     return n / wall, rtt[len(rtt) // 2] / 1e3, rtt[int(len(rtt) * 0.99)] / 1e3
 
 
-def hil_loop(steps: int, rate_hz: float, mode: str, workdir: Path) -> dict[str, float]:
-    """Run plant-service + dp-service directly (no launcher) and return the plant's summary."""
+def hil_loop(steps: int, rate_hz: float, mode: str, workdir: Path,
+             beside: list[str] | None = None) -> dict[str, float]:  # fmt: skip
+    """Run plant-service + dp-service directly (no launcher) and return the plant's summary.
+
+    ``beside``: a command started with the services, given ``--connect ENDPOINT --namespace NS``
+    of the run, and killed when the run ends (bench_flood's flooder)."""
     import dataclasses
 
     sc = load_scenario("pitch90")
@@ -150,9 +154,16 @@ def hil_loop(steps: int, rate_hz: float, mode: str, workdir: Path) -> dict[str, 
     plant = subprocess.Popen([sys.executable, "-m", "plant_service", *common, "--connect",
                               f"tcp/127.0.0.1:{port}", "--summary", str(summary)],
                              stdout=logs[1], stderr=logs[1], env=env)  # fmt: skip
+    side = None
+    if beside is not None:
+        side = subprocess.Popen([*beside, "--connect", f"tcp/127.0.0.1:{port}", "--namespace", ns],
+                                env=env)  # fmt: skip
     try:
         code = plant.wait(duration * 5 + 120)
     finally:
+        if side is not None:
+            side.kill()
+            side.wait(30)
         ctrl.send_signal(2)
         ctrl.wait(30)
         for f in logs:

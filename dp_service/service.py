@@ -15,7 +15,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, Final, TypeVar
+from typing import Any, Final
 
 import numpy as np
 
@@ -29,8 +29,6 @@ from interfaces.throttle import ThrottledLog
 __all__ = ["DpService", "DpServiceConfig"]
 
 log = logging.getLogger("dp-service")
-
-M = TypeVar("M", BridgeStatus, Setpoint)
 
 RESET_PAYLOADS = (b"", b"reset")
 """What a put on ``{ns}/controller/reset`` may carry; anything else is rejected and counted."""
@@ -48,24 +46,27 @@ class DpServiceConfig:
 
 _MAX_PENDING_BRIDGE: Final = 64
 """Bridge statuses kept between two states (it sends about one a second); older ones are dropped."""
+_MAX_PENDING_SETPOINTS: Final = 8
+"""Setpoints kept between two states: the newest valid one of them applies."""
 
 
 @dataclass
 class _Pending:
     """Inputs received since the last state, applied together before the next one is answered.
 
-    Setpoints: the newest wins. Resets: merged into one. Bridge statuses: each in order (its
-    driving rule looks at every change), at most ``_MAX_PENDING_BRIDGE``.
+    Setpoints: the newest valid one wins; they are decoded only then, so a flood costs a copy per
+    sample. Resets: merged into one. Bridge statuses: each in order (its driving rule looks at
+    every change), at most ``_MAX_PENDING_BRIDGE``.
     """
 
-    setpoint: bytes | None = None
-    setpoints_superseded: int = 0
+    setpoints: deque[bytes] = field(default_factory=lambda: deque(maxlen=_MAX_PENDING_SETPOINTS))
+    setpoints_received: int = 0
     reset: bytes | None = None
     resets_merged: int = 0
     bridge: deque[bytes] = field(default_factory=lambda: deque(maxlen=_MAX_PENDING_BRIDGE))
 
     def __bool__(self) -> bool:
-        return self.setpoint is not None or self.reset is not None or bool(self.bridge)
+        return bool(self.setpoints) or self.reset is not None or bool(self.bridge)
 
 
 class DpService:
@@ -135,19 +136,14 @@ class DpService:
                 p.resets_merged += 1
             p.reset = payload
 
-    def _decode(self, cls: type[M], data: bytes, what: str) -> M | None:
-        """The message in ``data``, or None: rejected, counted under its reason and logged."""
+    def _on_bridge_status(self, sample: Any) -> None:
+        data = sample.payload.to_bytes()
         try:
-            return cls.from_bytes(data)
+            BridgeStatus.from_bytes(data)
         except EncodingError as e:
             with self._lock:
                 self.loop.rejects.add(e.reason)
-                self._reject_log.warning("rejected %s: %s", what, e)
-            return None
-
-    def _on_bridge_status(self, sample: Any) -> None:
-        data = sample.payload.to_bytes()
-        if self._decode(BridgeStatus, data, "bridge status") is None:
+                self._reject_log.warning("rejected bridge status: %s", e)
             return
         with self._lock:
             bridge = self._pending.bridge
@@ -165,13 +161,10 @@ class DpService:
 
     def _on_setpoint(self, sample: Any) -> None:
         data = sample.payload.to_bytes()
-        if self._decode(Setpoint, data, "setpoint") is None:
-            return
         with self._lock:
             p = self._pending
-            if p.setpoint is not None:
-                p.setpoints_superseded += 1
-            p.setpoint = data
+            p.setpoints.append(data)
+            p.setpoints_received += 1
 
     def _apply_pending(self) -> None:
         """Apply what arrived since the last state (the lock is held), publishing each input.
@@ -197,16 +190,24 @@ class DpService:
             self._published(ControllerInput.RESET, p.reset, p.resets_merged)
             self._reset_log.info("adaptive estimates reset (an operator's request%s)",
                                  f", {p.resets_merged + 1} merged" if p.resets_merged else "")
-        if p.setpoint is not None:
-            why = loop.apply_input(ControllerInput.SETPOINT, p.setpoint)
-            self._published(ControllerInput.SETPOINT, p.setpoint, p.setpoints_superseded)
-            eta_d = np.round(Setpoint.from_bytes(p.setpoint).eta_d, 4).tolist()
+        superseded = p.setpoints_received - 1
+        for data in reversed(p.setpoints):
+            try:
+                sp = Setpoint.from_bytes(data)
+            except EncodingError as e:
+                loop.rejects.add(e.reason)
+                self._reject_log.warning("rejected setpoint: %s", e)
+                superseded -= 1
+                continue
+            why = loop.apply_input(ControllerInput.SETPOINT, data)
+            self._published(ControllerInput.SETPOINT, data, superseded)
+            eta_d = np.round(sp.eta_d, 4).tolist()
             if why is not None:
                 self._reject_log.warning("refused setpoint %s: %s", eta_d, why)
             else:
-                self._setpoint_log.info("new setpoint: %s%s", eta_d,
-                                        f" ({p.setpoints_superseded} older ones superseded)"
-                                        if p.setpoints_superseded else "")  # fmt: skip
+                self._setpoint_log.info("new setpoint: %s%s", eta_d, f" ({superseded} older ones "
+                                        "superseded)" if superseded else "")  # fmt: skip
+            break
 
     def _published(self, kind: int, payload: bytes, superseded: int) -> None:
         last = self.loop.last_stamp

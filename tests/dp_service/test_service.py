@@ -173,3 +173,48 @@ def test_the_estimates_reset_when_the_bridge_drives_the_vehicle_again(
     resumed = "adaptive estimates reset: the bridge drives the vehicle again after 2.0 s"
     assert log.count(resumed) == 1
     assert "rejected bridge status" in log
+
+
+def test_setpoints_between_two_states_the_newest_valid_one_applies(
+    spawn: Any, net: Any, session: Any, alive: Any, inbox: Any
+) -> None:
+    status = inbox(net.keys.controller_status, ControllerStatus.from_bytes)
+    inputs = inbox(net.keys.controller_input, ControllerInput.from_bytes)
+    spawn("dp_service", *net.service_args(), "--status-rate", "0")
+    alive.wait("controller")
+    states = session.declare_publisher(net.keys.state)
+    setpoints = session.declare_publisher(net.keys.setpoint)
+    resets = session.declare_publisher(net.keys.reset)
+    states.put(_state(0))
+    status.wait_for(lambda m: m.steps == 1)
+    flood = [Setpoint(stamp_ns=i, eta_d=[0.01 * i, 0, 1, 1, 0, 0, 0]).to_bytes() for i in range(50)]
+    for data in flood:
+        setpoints.put(data)
+    setpoints.put(b"\x00\x01\x00\x00not a setpoint")  # the newest, but invalid
+    for _ in range(3):
+        resets.put(b"")
+    # samples of other keys may come before or after the next state: step until the last
+    # setpoint has been applied; each state applies what came since the one before
+    records: list[ControllerInput] = []
+    k = 1
+    while not any(r.payload == flood[-1] for r in records):
+        assert k < 500, records
+        states.put(_state(k))
+        _, st = status.wait_for(lambda m, n=k + 1: m.steps == n)
+        while inputs.count > len(records):
+            records.append(inputs.next()[1])
+        k += 1
+    states.put(_state(k))
+    _, st = status.wait_for(lambda m: m.steps == k + 1)
+    np.testing.assert_allclose(st.z1[:3], [0.0 - 0.49, 0.0, -1.0], atol=1e-12)
+    while st.rejected_total == 0:  # the bad one came after the last good one, on the same key
+        assert k < 500
+        k += 1
+        states.put(_state(k))
+        _, st = status.wait_for(lambda m, n=k + 1: m.steps == n)
+    assert dict(zip(st.reject_reasons, st.reject_counts, strict=True)) == {"truncated": 1}
+    sp_records = [r for r in records if r.kind == ControllerInput.SETPOINT]
+    assert sum(1 + r.superseded for r in sp_records) == len(flood)  # each counted once
+    assert all(r.steps == r.stamp_ns // PERIOD_NS + 1 for r in records)
+    resets_seen = [r for r in records if r.kind == ControllerInput.RESET]
+    assert sum(1 + r.superseded for r in resets_seen) == 3

@@ -1,0 +1,82 @@
+"""What a flood of operator inputs costs the realtime loop (issue 11: at most +1 ms on the p99).
+
+In alternating rounds, the same realtime run (plant-service and dp-service as separate processes,
+100 Hz, pitch90) with nothing beside it, then with a flooder: a third process that puts
+setpoints and resets on the run's namespace as fast as Zenoh takes them. dp-service checks each
+as it arrives and applies only the newest per period, so the flood should cost its callbacks'
+CPU and nothing more. Printed: the state-to-wrench latency p99 (dp-service's answer as the plant
+measures it) and late periods of each round, and the p99 difference flood - quiet (median).
+
+Usage: ``.venv/bin/python bench/bench_flood.py [--seconds S] [--rounds R]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_hil_loop import hil_loop
+
+TARGET_US = 1000.0
+
+
+def flood(connect: str, namespace: str) -> None:
+    """Put setpoints and resets on ``namespace`` as fast as possible until killed."""
+    import zenoh
+
+    from interfaces.keys import Keys
+    from interfaces.messages import Setpoint
+    from interfaces.session import SessionSettings, zenoh_config
+
+    keys = Keys(namespace)
+    with zenoh.open(zenoh_config(SessionSettings(connect=(connect,), listen=()))) as s:
+        sp = s.declare_publisher(keys.setpoint)
+        rs = s.declare_publisher(keys.reset)
+        k = 0
+        t0 = time.monotonic()
+        while True:
+            x = 0.001 * (k % 100)
+            sp.put(Setpoint(stamp_ns=k, eta_d=[x, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0]).to_bytes())
+            if k % 10 == 0:
+                rs.put(b"")
+            k += 1
+            if k % 20000 == 0:
+                print(f"  flooder: {k / (time.monotonic() - t0):.0f} setpoints/s", flush=True)
+
+
+def main() -> int:
+    if sys.argv[1:2] == ["--flood"]:  # the flooder: --flood --connect EP --namespace NS
+        flood(sys.argv[3], sys.argv[5])
+        return 0
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=15.0, help="length of each run, s")
+    ap.add_argument("--rounds", type=int, default=3, help="quiet/flood pairs")
+    args = ap.parse_args()
+    steps = int(args.seconds * 100)
+    flooder = [sys.executable, __file__, "--flood"]
+    deltas: list[float] = []
+    with tempfile.TemporaryDirectory(prefix="bench-flood-") as d:
+        work = Path(d)
+        for r in range(args.rounds):
+            quiet = hil_loop(steps, 100.0, "realtime", work)
+            loud = hil_loop(steps, 100.0, "realtime", work, beside=flooder)
+            delta = loud["latency_us_p99"] - quiet["latency_us_p99"]
+            deltas.append(delta)
+            print(f"round {r + 1}: quiet p99 {quiet['latency_us_p99']:.0f} us, late "
+                  f"{quiet['late_periods']}; flood p99 {loud['latency_us_p99']:.0f} us, late "
+                  f"{loud['late_periods']}; difference {delta:+.0f} us", flush=True)
+    med = statistics.median(deltas)
+    print(f"p99 flood - quiet: median {med:+.0f} us over {args.rounds} rounds "
+          f"(target <= {TARGET_US:.0f} us): {'met' if med <= TARGET_US else 'MISSED'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
