@@ -46,27 +46,26 @@ class DpServiceConfig:
 
 _MAX_PENDING_BRIDGE: Final = 64
 """Bridge statuses kept between two states (it sends about one a second); older ones are dropped."""
-_MAX_PENDING_SETPOINTS: Final = 8
-"""Setpoints kept between two states: the newest valid one of them applies."""
 
 
 @dataclass
 class _Pending:
     """Inputs received since the last state, applied together before the next one is answered.
 
-    Setpoints: the newest valid one wins; they are decoded only then, so a flood costs a copy per
-    sample. Resets: merged into one. Bridge statuses: each in order (its driving rule looks at
+    Setpoints: each is checked as it arrives (a bad one is rejected and counted), and the newest
+    wins. Resets: merged into one. Bridge statuses: each in order (its driving rule looks at
     every change), at most ``_MAX_PENDING_BRIDGE``.
     """
 
-    setpoints: deque[bytes] = field(default_factory=lambda: deque(maxlen=_MAX_PENDING_SETPOINTS))
-    setpoints_received: int = 0
+    setpoint: bytes | None = None
+    setpoints_superseded: int = 0
     reset: bytes | None = None
+    reset_origin: str = ""
     resets_merged: int = 0
     bridge: deque[bytes] = field(default_factory=lambda: deque(maxlen=_MAX_PENDING_BRIDGE))
 
     def __bool__(self) -> bool:
-        return bool(self.setpoints) or self.reset is not None or bool(self.bridge)
+        return self.setpoint is not None or self.reset is not None or bool(self.bridge)
 
 
 class DpService:
@@ -87,6 +86,7 @@ class DpService:
         self._reject_log = ThrottledLog(log)
         self._setpoint_log = ThrottledLog(log)
         self._reset_log = ThrottledLog(log)
+        self._request_log = ThrottledLog(log)
         self._pending = _Pending()
         self._inputs_applied = 0
         keys = config.keys
@@ -123,18 +123,20 @@ class DpService:
                 self._reject_log.warning("rejected reset: payload must be empty or b'reset', "
                                          "got %d bytes", len(payload))  # fmt: skip
             return
-        self._queue_reset(payload)
+        self._queue_reset(payload, f"put on {sample.key_expr}")
 
     def _on_reset_query(self, query: Any) -> None:
-        self._queue_reset(b"")
+        self._queue_reset(b"", f"query on {query.key_expr}")
         query.reply(self.cfg.keys.reset, b"reset")
 
-    def _queue_reset(self, payload: bytes) -> None:
+    def _queue_reset(self, payload: bytes, origin: str) -> None:
         with self._lock:
             p = self._pending
             if p.reset is not None:
                 p.resets_merged += 1
-            p.reset = payload
+            p.reset, p.reset_origin = payload, origin
+            self._request_log.info("reset requested (%s): the estimates are zeroed at the next "
+                                   "state", origin)  # fmt: skip
 
     def _on_bridge_status(self, sample: Any) -> None:
         data = sample.payload.to_bytes()
@@ -161,10 +163,18 @@ class DpService:
 
     def _on_setpoint(self, sample: Any) -> None:
         data = sample.payload.to_bytes()
+        try:
+            Setpoint.from_bytes(data)
+        except EncodingError as e:
+            with self._lock:
+                self.loop.rejects.add(e.reason)
+                self._reject_log.warning("rejected setpoint: %s", e)
+            return
         with self._lock:
             p = self._pending
-            p.setpoints.append(data)
-            p.setpoints_received += 1
+            if p.setpoint is not None:
+                p.setpoints_superseded += 1
+            p.setpoint = data
 
     def _apply_pending(self) -> None:
         """Apply what arrived since the last state (the lock is held), publishing each input.
@@ -188,26 +198,19 @@ class DpService:
         if p.reset is not None:
             loop.apply_input(ControllerInput.RESET, p.reset)
             self._published(ControllerInput.RESET, p.reset, p.resets_merged)
-            self._reset_log.info("adaptive estimates reset (an operator's request%s)",
-                                 f", {p.resets_merged + 1} merged" if p.resets_merged else "")
-        superseded = p.setpoints_received - 1
-        for data in reversed(p.setpoints):
-            try:
-                sp = Setpoint.from_bytes(data)
-            except EncodingError as e:
-                loop.rejects.add(e.reason)
-                self._reject_log.warning("rejected setpoint: %s", e)
-                superseded -= 1
-                continue
-            why = loop.apply_input(ControllerInput.SETPOINT, data)
-            self._published(ControllerInput.SETPOINT, data, superseded)
-            eta_d = np.round(sp.eta_d, 4).tolist()
+            self._reset_log.info("adaptive estimates reset (%s%s)", p.reset_origin,
+                                 f"; {p.resets_merged} earlier requests merged into it"
+                                 if p.resets_merged else "")  # fmt: skip
+        if p.setpoint is not None:
+            n = p.setpoints_superseded
+            why = loop.apply_input(ControllerInput.SETPOINT, p.setpoint)
+            self._published(ControllerInput.SETPOINT, p.setpoint, n)
+            eta_d = np.round(Setpoint.from_bytes(p.setpoint).eta_d, 4).tolist()
             if why is not None:
                 self._reject_log.warning("refused setpoint %s: %s", eta_d, why)
             else:
-                self._setpoint_log.info("new setpoint: %s%s", eta_d, f" ({superseded} older ones "
-                                        "superseded)" if superseded else "")  # fmt: skip
-            break
+                self._setpoint_log.info("new setpoint: %s%s", eta_d,
+                                        f" ({n} older ones superseded)" if n else "")  # fmt: skip
 
     def _published(self, kind: int, payload: bytes, superseded: int) -> None:
         last = self.loop.last_stamp

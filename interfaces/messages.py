@@ -261,7 +261,7 @@ uint64 steps
 uint64 sequence
 uint8 kind
 # Inputs of this kind received since the last one applied that this one replaced: setpoints
-# superseded before the next state (the newest valid one wins), resets merged into this one.
+# superseded before the next state (the newest wins), resets merged into this one.
 uint32 superseded
 
 # The input as received: a geometry_msgs/PoseStamped (setpoint) or dp_hil_msgs/BridgeStatus in

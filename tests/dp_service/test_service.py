@@ -175,7 +175,7 @@ def test_the_estimates_reset_when_the_bridge_drives_the_vehicle_again(
     assert "rejected bridge status" in log
 
 
-def test_setpoints_between_two_states_the_newest_valid_one_applies(
+def test_setpoints_between_two_states_the_newest_one_applies_bad_ones_are_counted(
     spawn: Any, net: Any, session: Any, alive: Any, inbox: Any
 ) -> None:
     status = inbox(net.keys.controller_status, ControllerStatus.from_bytes)
@@ -214,7 +214,7 @@ def test_setpoints_between_two_states_the_newest_valid_one_applies(
         _, st = status.wait_for(lambda m, n=k + 1: m.steps == n)
     assert dict(zip(st.reject_reasons, st.reject_counts, strict=True)) == {"truncated": 1}
     sp_records = [r for r in records if r.kind == ControllerInput.SETPOINT]
-    assert sum(1 + r.superseded for r in sp_records) == len(flood)  # each counted once
+    assert sum(1 + r.superseded for r in sp_records) == len(flood)  # the bad one is not among them
     assert all(r.steps == r.stamp_ns // PERIOD_NS + 1 for r in records)
     resets_seen = [r for r in records if r.kind == ControllerInput.RESET]
     assert sum(1 + r.superseded for r in resets_seen) == 3

@@ -479,7 +479,7 @@ def test_allowed_path_over_mutual_tls(
     assert ctrl.wait(30) == 0
     log = ctrl.log()
     assert "secure: mutual TLS as 'controller'" in log
-    assert "adaptive estimates reset (query on" in log
+    assert "reset requested (query on" in log  # applied at the next state: there is none
     assert "stopping after 301 steps, 0 rejected inputs" in log
 
 
