@@ -16,11 +16,14 @@ stamped upstream, by a router, keeps that stamp); publish_time is the payload's 
 
 Nothing is dropped on the way in: Zenoh queues the samples in a large channel, without taking
 Python's GIL (and on one Zenoh thread: :data:`ZENOH_RUNTIME`), and one writer thread takes them
-every 20 ms and packs the records into the chunk in progress (:class:`_McapWriter`) (the
-publishers send reliably with congestion control BLOCK, so a full channel would hold them back,
-never lose a sample). Every ``flush_interval`` (0.5 s) the chunk in progress is closed and
-flushed to the OS, so a recorder killed with SIGKILL loses at most that much and the rest of the
-file stays readable (chunks, no summary). SIGINT/SIGTERM first let the
+every 20 ms and packs the records into the chunk in progress
+(:class:`recordings.mcap_writer.McapWriter`) (the publishers send reliably with congestion
+control BLOCK, so a full channel would hold them back, never lose a sample). Every
+``flush_interval`` (0.5 s) the chunk in progress is closed and written behind the others. The
+file always ends at a record boundary with a footer: after a SIGKILL, or a write that fails
+(full disk, file size limit: the write is undone), it holds every chunk written before, which
+any MCAP reader reads (mcap's ``make_reader(f).iter_messages()`` too), and ``hil recover``
+rewrites it with the summary and index. SIGINT/SIGTERM first let the
 other processes of the namespace go away (their last samples in flight arrive), for at most
 ``drain_timeout``, then finish the file (summary and footer) and exit 0. A write that fails
 (full disk) ends the recorder with exit code 1 and a message naming the file.
@@ -32,11 +35,9 @@ import argparse
 import json
 import logging
 import os
-import struct
 import sys
 import threading
 import time
-import zlib
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -61,6 +62,7 @@ from recordings.channels import (
     stamp_ns_of,
     topic_of_key,
 )
+from recordings.mcap_writer import McapWriter
 from recordings.metadata import RecordingSetupError, RunFiles, build_metadata
 from recordings.tf import (
     SETPOINT_FRAME,
@@ -125,183 +127,6 @@ def _item(sample: Any) -> tuple[int, str, bytes, Any]:
     return log_ns, str(sample.key_expr), sample.payload.to_bytes(), sample.kind
 
 
-_MESSAGE_HEAD: Final = struct.Struct("<BQHIQQ")
-"""An MCAP Message record up to its data: opcode 0x05, record length, channel id, sequence,
-log time, publish time."""
-_MESSAGE_OP: Final = 0x05
-_MESSAGE_INDEX_OP: Final = 0x07
-_MAGIC: Final = b"\x89MCAP0\r\n"
-
-
-class _McapWriter:
-    """A chunked, indexed MCAP writer whose per-message path is one ``struct.pack`` and two
-    appends to the chunk in progress (mcap's Writer spends ~5 us a message building a record
-    object and writing it field by field; this is most of the recorder's Python time).
-
-    The file is what ``mcap.writer.Writer`` writes with its defaults (https://mcap.dev/spec):
-    schemas, channels and messages in compressed chunks, each chunk followed by its message
-    indexes; on :meth:`finish` the data end and a summary with the schemas, channels,
-    statistics, chunk and metadata indexes, summary offsets and a footer with the summary CRC.
-    The records that are not per message are written with mcap's own record classes.
-    """
-
-    def __init__(self, stream: IO[bytes], *, chunk_size: int, compression: str) -> None:
-        self._out = stream
-        self._chunk_size = chunk_size
-        self._compression = "" if compression == "none" else compression
-        if compression == "zstd":
-            import zstandard
-
-            self._compress = zstandard.ZstdCompressor().compress
-        elif compression == "lz4":
-            import lz4.frame
-
-            self._compress = lz4.frame.compress
-        self._chunk = bytearray()
-        self._index: dict[int, list[int]] = {}  # channel id -> [log_time, offset, log_time, ...]
-        self._schemas: list[Any] = []
-        self._channels: list[Any] = []
-        self._chunk_indexes: list[Any] = []
-        self._metadata_indexes: list[Any] = []
-        self._counts: dict[int, int] = {}
-        self._t_first: int | None = None
-        self._t_last = 0
-
-    def _record(self, record: Any) -> bytes:
-        from mcap.data_stream import RecordBuilder
-
-        b = RecordBuilder()
-        record.write(b)
-        return bytes(b.end())  # type: ignore[no-untyped-call]
-
-    def start(self, profile: str, library: str) -> None:
-        from mcap.records import Header
-
-        self._out.write(_MAGIC + self._record(Header(profile=profile, library=library)))
-
-    def add_metadata(self, name: str, data: dict[str, str]) -> None:
-        from mcap.records import Metadata, MetadataIndex
-
-        self._close_chunk()
-        rec = self._record(Metadata(name=name, metadata=data))
-        offset = self._out.tell()
-        self._out.write(rec)
-        self._metadata_indexes.append(MetadataIndex(offset=offset, length=len(rec), name=name))
-
-    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
-        from mcap.records import Schema
-
-        schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
-        self._schemas.append(schema)
-        self._chunk += self._record(schema)
-        return int(schema.id)
-
-    def register_channel(
-        self, topic: str, message_encoding: str, schema_id: int, metadata: dict[str, str]
-    ) -> int:
-        from mcap.records import Channel
-
-        channel = Channel(id=len(self._channels) + 1, topic=topic, schema_id=schema_id,
-                          message_encoding=message_encoding, metadata=metadata)  # fmt: skip
-        self._channels.append(channel)
-        self._chunk += self._record(channel)
-        return int(channel.id)
-
-    def add_message(
-        self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0
-    ) -> None:
-        chunk = self._chunk
-        idx = self._index.get(channel_id)
-        if idx is None:
-            idx = self._index[channel_id] = []
-        idx += (log_time, len(chunk))
-        chunk += _MESSAGE_HEAD.pack(_MESSAGE_OP, 22 + len(data), channel_id,
-                                    sequence & 0xFFFFFFFF, log_time, publish_time)  # fmt: skip
-        chunk += data
-        if len(chunk) >= self._chunk_size:
-            self._close_chunk()
-
-    def _close_chunk(self) -> None:
-        """Write the chunk in progress and its message indexes (nothing if it has no message)."""
-        from mcap.records import Chunk, ChunkIndex
-
-        if not self._index:
-            return
-        data = bytes(self._chunk)
-        packed = self._compress(data) if self._compression else data
-        t0 = min(min(idx[0::2]) for idx in self._index.values())
-        t1 = max(max(idx[0::2]) for idx in self._index.values())
-        rec = self._record(Chunk(compression=self._compression, data=packed,
-                                 message_start_time=t0, message_end_time=t1,
-                                 uncompressed_crc=zlib.crc32(data),
-                                 uncompressed_size=len(data)))  # fmt: skip
-        chunk_at = self._out.tell()
-        offsets: dict[int, int] = {}
-        indexes = bytearray()
-        for cid, idx in self._index.items():
-            offsets[cid] = chunk_at + len(rec) + len(indexes)
-            n = len(idx)
-            indexes += struct.pack(f"<BQHI{n}Q", _MESSAGE_INDEX_OP, 6 + 8 * n, cid, 8 * n, *idx)
-            self._counts[cid] = self._counts.get(cid, 0) + n // 2
-        self._out.write(rec)
-        self._out.write(indexes)
-        self._chunk_indexes.append(ChunkIndex(
-            message_start_time=t0, message_end_time=t1, chunk_start_offset=chunk_at,
-            chunk_length=len(rec), message_index_offsets=offsets,
-            message_index_length=len(indexes), compression=self._compression,
-            compressed_size=len(packed), uncompressed_size=len(data),
-        ))  # fmt: skip
-        self._t_first = t0 if self._t_first is None else min(self._t_first, t0)
-        self._t_last = max(self._t_last, t1)
-        self._chunk = bytearray()
-        self._index = {}
-
-    def flush(self) -> None:
-        """Close the chunk in progress and flush the file to the OS."""
-        self._close_chunk()
-        self._out.flush()
-
-    def finish(self) -> None:
-        """The last chunk, the data end, the summary and the footer (the stream stays open)."""
-        from mcap.opcode import Opcode
-        from mcap.records import DataEnd, Footer, Statistics, SummaryOffset
-
-        self._close_chunk()
-        self._out.write(self._record(DataEnd(data_section_crc=0)))
-        summary_start = self._out.tell()
-        summary = bytearray()
-        groups: list[Any] = []
-        stats = Statistics(
-            message_count=sum(self._counts.values()), schema_count=len(self._schemas),
-            channel_count=len(self._channels), attachment_count=0,
-            metadata_count=len(self._metadata_indexes), chunk_count=len(self._chunk_indexes),
-            message_start_time=self._t_first or 0, message_end_time=self._t_last,
-            channel_message_counts=dict(self._counts),
-        )  # fmt: skip
-        for opcode, records in (
-            (Opcode.SCHEMA, self._schemas),
-            (Opcode.CHANNEL, self._channels),
-            (Opcode.STATISTICS, [stats]),
-            (Opcode.CHUNK_INDEX, self._chunk_indexes),
-            (Opcode.METADATA_INDEX, self._metadata_indexes),
-        ):
-            start = len(summary)
-            for r in records:
-                summary += self._record(r)
-            groups.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + start,
-                                        group_length=len(summary) - start))  # fmt: skip
-        offsets_start = summary_start + len(summary)
-        for g in groups:
-            summary += self._record(g)
-        crc = zlib.crc32(summary)
-        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, offsets_start), crc)
-        self._out.write(summary)
-        footer = Footer(summary_start=summary_start, summary_offset_start=offsets_start,
-                        summary_crc=crc)  # fmt: skip
-        self._out.write(self._record(footer) + _MAGIC)
-        self._out.flush()
-
-
 @dataclass(frozen=True, slots=True)
 class RecorderConfig:
     """How to record.
@@ -354,7 +179,8 @@ class RecorderConfig:
 
 @dataclass(slots=True)
 class RecorderStats:
-    """What was written: messages per topic, samples that could not be turned into a TF, etc."""
+    """What was written: messages per key or topic that are in the file (a chunk's once it is
+    written), samples that could not be turned into a TF, etc."""
 
     messages: dict[str, int] = field(default_factory=dict)
     deletes: int = 0
@@ -376,7 +202,7 @@ def open_output(path: Path) -> IO[bytes]:
     """Open ``path`` for writing, creating its folder; RecordingSetupError saying why not."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        return path.open("wb")
+        return path.open("wb", buffering=0)  # McapWriter writes with os.pwrite
     except OSError as e:
         msg = f"cannot write the recording {path}: {e.strerror or e} ({type(e).__name__})"
         raise RecordingSetupError(msg) from None
@@ -413,9 +239,11 @@ class Recorder:
         self._fifo: Any = None
         self._thread: threading.Thread | None = None
         self._stream = open_output(config.output)
-        self._writer = _McapWriter(
+        self._writer = McapWriter(
             self._stream, chunk_size=config.chunk_size, compression=config.compression
         )
+        self._names: dict[int, str] = {}  # channel id -> the key or topic of stats.messages
+        self._seq: dict[str, int] = {}  # messages handed to the writer per key or topic
         self._finished = False
 
     # --- set-up ------------------------------------------------------------------------------
@@ -425,7 +253,7 @@ class Recorder:
             self._writer.start(profile="ros2", library="dp-hil recorder")
             for name, record in self.cfg.metadata.items():
                 self._writer.add_metadata(name, record)
-            self._stream.flush()
+            self._writer.flush()
         except OSError as e:
             self._close_stream()
             msg = f"cannot write the recording {self.cfg.output}: {e.strerror or e}"
@@ -510,9 +338,13 @@ class Recorder:
         if self.error is None:
             try:
                 self._writer.finish()
-                self._stream.flush()
             except OSError as e:
-                self._fail(f"cannot finish the recording {self.cfg.output}: {e.strerror or e}")
+                self._sync_stats()
+                self._fail(
+                    f"cannot finish the recording {self.cfg.output}: {e.strerror or e}; "
+                    f"{self._held()}"
+                )
+            self._sync_stats()
         self._close_stream()
 
     def _close_stream(self) -> None:
@@ -549,16 +381,33 @@ class Recorder:
                     return
                 if time.monotonic() >= next_flush:
                     self._writer.flush()
+                    self._sync_stats()
                     self.stats.flushes += 1
                     log.debug("flushed: %d messages in all", self.stats.total)
                     next_flush = time.monotonic() + interval
         except Exception as e:  # an OSError (full disk) above all; never die silently
             self._finished = True  # the file cannot take a summary any more
+            self._sync_stats()
             why = getattr(e, "strerror", None) or e
             self._fail(
                 f"writing the recording {self.cfg.output} failed: {why} "
-                f"({type(e).__name__}); {self.stats.total} messages were written"
+                f"({type(e).__name__}); {self._held()}"
             )
+
+    def _sync_stats(self) -> None:
+        """stats.messages from what the writer has put in the file."""
+        self.stats.messages = {self._names[c]: n for c, n in self._writer.counts.items()}
+
+    def _held(self) -> str:
+        """What the file holds after a failed write (stats synced)."""
+        lost = sum(self._seq.values()) - self.stats.total
+        damaged = self._writer.damaged
+        return (
+            f"{self.stats.total} messages were written, {lost} received ones were not; "
+            + (f"the file may be unreadable: {damaged}" if damaged else
+               f"the file is readable up to them (`hil recover {self.cfg.output}` adds the "
+               "summary and index)")
+        )  # fmt: skip
 
     def _schema(self, name: str, encoding: str, text: str) -> int:
         sid = self._schemas.get(name)
@@ -580,6 +429,7 @@ class Recorder:
             metadata={ZENOH_KEY: spec.key},
         )
         self._channels[spec.key] = cid
+        self._names[cid] = spec.key
         return cid
 
     def _derived_channel(self, topic: str, schema: tuple[str, str, str], encoding: str) -> int:
@@ -588,11 +438,11 @@ class Recorder:
             topic=topic, message_encoding=encoding, schema_id=sid, metadata={DERIVED: "true"}
         )
         self._channels[topic] = cid
+        self._names[cid] = topic
         return cid
 
     def _count(self, topic: str) -> None:
-        m = self.stats.messages
-        m[topic] = m.get(topic, 0) + 1
+        self._seq[topic] = self._seq.get(topic, 0) + 1
 
     def _write(self, item: tuple[int, str | None, Any, Any]) -> None:
         log_ns, key, data, kind = item
@@ -614,7 +464,7 @@ class Recorder:
             log_time=log_ns,
             data=data,
             publish_time=pub,
-            sequence=self.stats.messages.get(key, 0),
+            sequence=self._seq.get(key, 0),
         )
         self._count(key)
         if self.cfg.tf and key == self.cfg.keys.state:
@@ -667,7 +517,7 @@ class Recorder:
             log_time=log_ns,
             data=encode_tf_message((t,)),
             publish_time=sp.stamp_ns,
-            sequence=self.stats.messages.get(TF_TOPIC, 0),
+            sequence=self._seq.get(TF_TOPIC, 0),
         )
         self._count(TF_TOPIC)
 
@@ -701,7 +551,7 @@ class Recorder:
             log_time=log_ns,
             data=payload,
             publish_time=stamp_ns,
-            sequence=self.stats.messages.get(TF_TOPIC, 0),
+            sequence=self._seq.get(TF_TOPIC, 0),
         )
         self._count(TF_TOPIC)
 

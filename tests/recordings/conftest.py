@@ -3,7 +3,8 @@
 Fixtures:
 
 - ``read_mcap(path)``: mcap's StreamReader (which reads a file without summary or footer up to
-  where it was cut off) with mcap-ros2-support's CDR decoder.
+  where it was cut off) with mcap-ros2-support's CDR decoder; ``complete``: a DataEnd record
+  was read (a killed recorder's file ends with a footer but no DataEnd).
 - ``read_node(path)``: the @mcap/core TypeScript reader (with @foxglove/rosmsg2-serialization)
   through ``read_mcap.cjs``; skipped, with the reason, where Node.js or the packages
   (``make test`` installs them into .venv/node when npm exists) are missing.
@@ -45,7 +46,7 @@ class Decoded:
 def _read_mcap(path: Path) -> Decoded:
     """Read ``path`` with mcap's stream reader and decode CDR with mcap_ros2 (cut-off tolerant)."""
     from mcap.exceptions import EndOfFile
-    from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
+    from mcap.records import Channel, DataEnd, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -65,7 +66,7 @@ def _read_mcap(path: Path) -> Decoded:
                     out.channels[rec.topic] = rec
                 elif isinstance(rec, Metadata):
                     out.metadata[rec.name] = dict(rec.metadata)
-                elif isinstance(rec, DataEnd | Footer):
+                elif isinstance(rec, DataEnd):
                     out.complete = True
                 elif isinstance(rec, Message):
                     ch = channels[rec.channel_id]

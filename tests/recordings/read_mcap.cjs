@@ -37,7 +37,7 @@ for (let record; (record = reader.nextRecord()); ) {
   else if (record.type === "Channel") channels.set(record.id, record);
   else if (record.type === "Metadata") {
     out.push(JSON.stringify({ type: "metadata", name: record.name, metadata: Object.fromEntries(record.metadata) }));
-  } else if (record.type === "DataEnd" || record.type === "Footer") complete = true;
+  } else if (record.type === "DataEnd") complete = true;  // a killed recorder's file: footer, no DataEnd
   else if (record.type === "Message") {
     const ch = channels.get(record.channelId);
     const schema = schemas.get(ch.schemaId);

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import queue
+import re
 import resource
 import signal
 import subprocess
@@ -342,15 +343,18 @@ def test_sigkill_keeps_everything_flushed_and_the_file_readable(
 
     d = read_mcap(out)  # mcap's own stream reader, up to where the file stops
     assert not d.complete
-    stamps = [pub_t for _, pub_t, _ in d.on("/" + net.keys.state)]
+    topic = "/" + net.keys.state
+    stamps = [pub_t for _, pub_t, _ in d.on(topic)]
     assert 300 <= len(stamps) <= 400
     assert stamps == [_state(k).stamp_ns for k in range(len(stamps))]  # a prefix, no holes
     assert d.metadata["run"]["namespace"] == net.keys.namespace
-    from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
-    with out.open("rb") as f, pytest.raises((McapError, ValueError, EOFError)):
-        make_reader(f).get_summary()  # no summary, no footer: only a forgiving reader reads it
+    with out.open("rb") as f:  # the seeking reader: a footer without summary, then a linear read
+        reader = make_reader(f)
+        assert reader.get_summary() is None
+        seeking = [m.publish_time for _, c, m in reader.iter_messages() if c.topic == topic]
+    assert seeking == stamps
     from recordings.mcap_scan import scan_mcap
 
     c = scan_mcap(out)
@@ -426,20 +430,37 @@ def test_a_disk_that_fills_up_mid_run_ends_the_recorder_with_an_error(
 
     out = tmp_path / "full.mcap"
     rec = recorders(
-        "-o", str(out), *net.service_args(), "--chunk-size", "16384", preexec=small_files
-    )
+        "-o", str(out), *net.service_args(), "--chunk-size", "16384", "--compression", "none",
+        preexec=small_files,
+    )  # fmt: skip
     alive.wait("recorder")
     pub = _pub(session, net.keys.state)
     k = 0
-    while rec.proc.poll() is None and k < 20_000:  # the recorder never blocks the publisher
+    while rec.proc.poll() is None and k < 20_000:  # uncompressed, 20k states are ~7 MB
         pub.put(_state(k).to_bytes())
         k += 1
     assert rec.proc.wait(30) == 1
     text = "".join(rec.log)
     assert f"recorder: FAILED: writing the recording {out} failed: File too large" in text
+    said = re.search(r"; (\d+) messages were written, (\d+) received ones were not; the file "
+                     r"is readable up to them \(`hil recover ", text)  # fmt: skip
+    assert said is not None, text
+    written = int(said.group(1))
+    assert int(said.group(2)) > 0  # the chunk that did not fit
+    assert out.stat().st_size <= limit
     alive.wait("recorder", present=False)
     d = read_mcap(out)  # what was written before is still readable
     assert not d.complete and len(d.on("/" + net.keys.state)) > 10
+    assert len(d.messages) == written  # every message it counted, none more
+    stamps = [pt for _, pt, _ in d.on("/" + net.keys.state)]
+    assert stamps == [_state(j).stamp_ns for j in range(len(stamps))]
+    from mcap.reader import make_reader
+
+    with out.open("rb") as f:  # the seeking reader in its default, log-time order
+        assert sum(1 for _ in make_reader(f).iter_messages()) == written
+    lines = read_node(out)
+    assert lines[-1] == {"type": "end", "complete": False}
+    assert len([x for x in lines if x["type"] == "message"]) == written
 
 
 def test_config_checks_and_default_names(tmp_path: Path) -> None:
