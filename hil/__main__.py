@@ -145,6 +145,13 @@ def cmd_play(args: argparse.Namespace) -> int:
     return run_args(args)
 
 
+def cmd_recover(args: argparse.Namespace) -> int:
+    """Rewrite an unfinished recording as a complete one."""
+    from recordings.recover import run_args
+
+    return run_args(args)
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     """Metrics and a figure of a recording."""
     from recordings.report import run_args
@@ -281,7 +288,7 @@ def build_parser() -> argparse.ArgumentParser:
     ls = sub.add_parser("scenarios", help="list the built-in scenarios")
     ls.set_defaults(func=cmd_scenarios)
 
-    from recordings import play, recorder, replay, report
+    from recordings import play, recorder, recover, replay, report
 
     rec = sub.add_parser("record", help="record a namespace into an MCAP file until Ctrl-C "
                          "(next to a hardware run; hil run starts one itself)",
@@ -304,6 +311,11 @@ def build_parser() -> argparse.ArgumentParser:
                          description=report.DESCRIPTION)  # fmt: skip
     report.add_arguments(rpt)
     rpt.set_defaults(func=cmd_report)
+
+    rcv = sub.add_parser("recover", help="rewrite a killed recorder's file (no summary) as a "
+                         "complete, indexed one", description=recover.DESCRIPTION)  # fmt: skip
+    recover.add_arguments(rcv)
+    rcv.set_defaults(func=cmd_recover)
 
     s = sub.add_parser("sim", help="run a scenario in one process (no network)")
     s.add_argument("scenario", help="built-in scenario name (e.g. pitch90) or path to a .toml")

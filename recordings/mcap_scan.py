@@ -186,13 +186,16 @@ def by_topic(sinks: dict[str, Sink]) -> Route:
     return lambda channel, _contents: sinks.get(channel.topic)
 
 
-def scan_mcap(path: str | Path, route: Route | None = None) -> McapContents:
+def scan_mcap(
+    path: str | Path, route: Route | None = None, *, summary: bool = True
+) -> McapContents:
     """Walk ``path`` once, handing each message of a routed channel to its sink, in file order.
 
     Args:
         path: the .mcap file.
         route: picks a sink per channel (see :data:`Route`, :func:`by_topic`); messages of
             other channels are only counted. None: read schemas, channels, metadata and counts.
+        summary: check the summary section's CRC and place (``hil recover`` does not need it).
 
     Raises:
         McapScanError: not an MCAP file, or a corrupt one: a CRC that does not match, a record
@@ -208,7 +211,7 @@ def scan_mcap(path: str | Path, route: Route | None = None) -> McapContents:
     state = _ScanState(out, route)
     end = state.records(buf, 8, len(buf) if footer is None else footer, top=True,
                         sealed=footer is not None)  # fmt: skip
-    if footer is not None:
+    if footer is not None and summary:
         _check_summary(buf, footer, end if out.complete else footer)
     if not out.complete and not out.problem:
         out.problem = (

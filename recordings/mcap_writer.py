@@ -189,6 +189,22 @@ class McapWriter:
         self._chunk += self._record(channel)
         return int(channel.id)
 
+    def declare(self, schema: Any = None, channel: Any = None) -> None:
+        """A Schema or Channel record (mcap's classes) for the summary only: it is in a chunk
+        already written with :meth:`add_chunk` (``hil recover``)."""
+        if schema is not None:
+            self._schemas.append(schema)
+        if channel is not None:
+            self._channels.append(channel)
+
+    def add_chunk(self, record: bytes, index: dict[int, list[int]], info: Any) -> None:
+        """A whole Chunk record as it is (``info``: its mcap Chunk, for the chunk index; its data
+        may be empty), with message indexes built from ``index`` (channel id -> [log_time,
+        offset in the chunk's records, ...]), written like a chunk of :meth:`add_message`."""
+        self._close_chunk()
+        self._write_chunk(record, index, info.message_start_time, info.message_end_time,
+                          info.compression, info.uncompressed_size)  # fmt: skip
+
     def add_message(
         self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0
     ) -> None:
@@ -206,7 +222,7 @@ class McapWriter:
     def _close_chunk(self) -> None:
         """Write the pending metadata, the chunk in progress and its message indexes together
         (the chunk only if it has a message)."""
-        from mcap.records import Chunk, ChunkIndex
+        from mcap.records import Chunk
 
         if not self._index:
             if self._pending:
@@ -220,28 +236,39 @@ class McapWriter:
                                  message_start_time=t0, message_end_time=t1,
                                  uncompressed_crc=zlib.crc32(data),
                                  uncompressed_size=len(data)))  # fmt: skip
+        self._write_chunk(rec, self._index, t0, t1, self._compression, len(data))
+        self._chunk = bytearray()
+        self._index = {}
+
+    def _write_chunk(
+        self, rec: bytes, index: dict[int, list[int]], t0: int, t1: int, compression: str,
+        uncompressed_size: int,
+    ) -> None:  # fmt: skip
+        from mcap.records import ChunkIndex
+
         chunk_at = self._end + len(self._pending)
         offsets: dict[int, int] = {}
         indexes = bytearray()
         n_messages: dict[int, int] = {}
-        for cid, idx in self._index.items():
+        for cid, idx in index.items():
             offsets[cid] = chunk_at + len(rec) + len(indexes)
             n = len(idx)
             indexes += struct.pack(f"<BQHI{n}Q", _MESSAGE_INDEX_OP, 6 + 8 * n, cid, 8 * n, *idx)
             n_messages[cid] = n // 2
+        # the records' length field: after the 9-byte head, 28 fixed bytes and the compression
+        (packed_size,) = struct.unpack_from("<Q", rec, 9 + 32 + len(compression))
         chunk_index = ChunkIndex(
             message_start_time=t0, message_end_time=t1, chunk_start_offset=chunk_at,
             chunk_length=len(rec), message_index_offsets=offsets,
-            message_index_length=len(indexes), compression=self._compression,
-            compressed_size=len(packed), uncompressed_size=len(data),
+            message_index_length=len(indexes), compression=compression,
+            compressed_size=packed_size, uncompressed_size=uncompressed_size,
         )  # fmt: skip
         self._write_pending(rec + indexes, chunk_index)
         for cid, n in n_messages.items():
             self.counts[cid] = self.counts.get(cid, 0) + n
-        self._t_first = t0 if self._t_first is None else min(self._t_first, t0)
-        self._t_last = max(self._t_last, t1)
-        self._chunk = bytearray()
-        self._index = {}
+        if index:
+            self._t_first = t0 if self._t_first is None else min(self._t_first, t0)
+            self._t_last = max(self._t_last, t1)
 
     def _write_pending(self, chunk_records: bytes, chunk_index: Any) -> None:
         from mcap.records import MetadataIndex
