@@ -53,7 +53,7 @@ _U32: Final = struct.Struct("<I")
 _MSG: Final = struct.Struct("<HIQQ")  # channel_id, sequence, log_time, publish_time
 _CHUNK: Final = struct.Struct("<QQQI")  # start, end, uncompressed_size, uncompressed_crc
 _U64: Final = struct.Struct("<Q")
-_FOOTER_LEN: Final = 37  # opcode, length, summary start, summary offset start, summary CRC
+_FOOTER_LEN: Final = 29  # opcode, length, summary start, summary offset start, summary CRC
 _MAX_CHUNK_SIZE: Final = 1 << 30
 """The largest uncompressed chunk accepted: a corrupt size field never allocates more."""
 _NOT_IN_CHUNKS: Final = frozenset((_HEADER_OP, _FOOTER_OP, _CHUNK_OP, 0x07, 0x08, 0x09, 0x0A,
@@ -267,7 +267,8 @@ class _ScanState:
                 what = f"a string is not UTF-8 ({what})"
             elif isinstance(e, struct.error):
                 what = "a field runs past the record's end"
-            msg = f"{where}record (opcode 0x{op:02x}) at byte {off} is corrupt: {what}"
+            rec = "chunk" if op == _CHUNK_OP else f"record (opcode 0x{op:02x})"
+            msg = f"{where}{rec} at byte {off} is corrupt: {what}"
             raise McapScanError(msg) from None
 
     def _walk(self, buf: bytes, off: int, end: int, *, top: bool, sealed: bool, chunk: int) -> int:

@@ -12,9 +12,9 @@ Crash safety. Between two writes the file always ends with a Footer whose summar
 data section linearly, and stream readers stop at it. A chunk and its message indexes (and any
 metadata record before them) are placed behind that footer in three ``pwrite`` calls:
 
-1. a new no-summary footer at the new end of the file (45 bytes, never across a page boundary);
-2. the new records, except their first 45 bytes, behind the old footer;
-3. those first 45 bytes over the old footer (in place, within one page).
+1. a new no-summary footer at the new end of the file (37 bytes, never across a page boundary);
+2. the new records, except their first 37 bytes, behind the old footer;
+3. those first 37 bytes over the old footer (in place, within one page).
 
 A SIGKILL can stop a write between two pages, so only writes within one page are taken as
 atomic: until step 3 the old footer still ends every reader's walk, and the records behind it
@@ -45,7 +45,7 @@ _MESSAGE_OP: Final = 0x05
 _MESSAGE_INDEX_OP: Final = 0x07
 _FOOTER: Final = struct.Struct("<BQQQI")
 TAIL: Final = _FOOTER.size + len(MAGIC)
-"""A Footer record and the closing magic: 45 bytes."""
+"""A Footer record and the closing magic: 37 bytes."""
 _PAGE: Final[int] = mmap.PAGESIZE
 
 

@@ -248,7 +248,10 @@ def run_args(args: argparse.Namespace) -> int:
         if settings.block_wait_us is not None:  # None: a --zenoh-config file decides
             settings = dataclasses.replace(settings, block_wait_us=PLAY_BLOCK_WAIT_US)
         conf: Any = zenoh_config(settings)
-    except (McapScanError, OSError, ValueError) as e:
+    except McapScanError as e:
+        print(f"hil play: {args.recording}: cannot be read: {e}", file=sys.stderr)
+        return EXIT_UNUSABLE
+    except (OSError, ValueError) as e:
         print(f"hil play: {e}", file=sys.stderr)
         return EXIT_UNUSABLE
     if not plan:

@@ -265,7 +265,7 @@ def _scan(path: Path) -> tuple[McapContents, list[tuple[int, int, int, bytes]], 
 
     try:
         contents = scan_mcap(path, route)
-    except (McapScanError, OSError) as e:
+    except (McapScanError, ValueError, OSError) as e:  # ValueError: a namespace in the metadata
         msg = f"{path}: cannot be read: {e}"
         raise ReplayError(msg) from None
     events.sort()

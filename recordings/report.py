@@ -451,7 +451,7 @@ def run_args(args: argparse.Namespace) -> int:
     """``hil report`` with parsed flags; exit 2 if the file cannot be read."""
     try:
         rec = load_recording(args.recording)
-    except (McapScanError, OSError) as e:
+    except (McapScanError, ValueError, OSError) as e:  # ValueError: a namespace in the metadata
         print(f"hil report: {args.recording}: {e}", file=sys.stderr)
         return 2
     if not len(rec.state_stamp_ns):
