@@ -13,6 +13,7 @@ import sys
 import traceback
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -36,7 +37,7 @@ def _call(main: Callable[[Sequence[str]], int], argv: list[str]) -> tuple[int, s
     return rc, out.getvalue(), err.getvalue()
 
 
-def _scan(path: Path) -> tuple[str, object]:
+def _scan(path: Path) -> tuple[str, Any]:
     try:
         c = scan_mcap(path)
     except McapScanError as e:
@@ -44,19 +45,19 @@ def _scan(path: Path) -> tuple[str, object]:
     return "ok", (c.counts, c.metadata, c.complete, c.library, sorted(c.channels))
 
 
-def _check(path: Path, ref: Path, base: dict[str, object], png: Path | None, *, cut: bool) -> str:
+def _check(path: Path, ref: Path, base: dict[str, Any], png: Path | None, *, cut: bool) -> str:
     """One corrupt copy through the three readers; returns what they did. The figure is drawn
     only where ``png`` is given (it takes seconds)."""
     kind, got = _scan(path)
     if kind == "error":
         assert re.search(r"bytes? \d+", str(got)), got
     else:
-        counts, metadata, complete, _library, _channels = got  # type: ignore[misc]
+        counts, metadata, complete, _library, _channels = got
         if not cut:
             assert got == base["scan"], "a flip the scanner did not see changed what it read"
         else:  # a truncated file: the complete chunks before the cut
-            assert not complete and metadata == base["scan"][1]  # type: ignore[index]
-            full = base["scan"][0]  # type: ignore[index]
+            assert not complete and metadata == base["scan"][1]
+            full = base["scan"][0]
             assert all(n <= full[c] for c, n in counts.items())
     rc, out, err = _call(replay.main, [str(path)])
     if rc == 2:
@@ -91,7 +92,7 @@ def test_bit_flips_and_truncations_are_refused_or_harmless(
         assert data_end[0] == 0x0F and data_end[9:] != bytes(4), (
             f"{ref} has no data-section CRC: re-record it, or `hil recover --in-place` it"
         )
-        base: dict[str, object] = {"scan": _scan(ref)[1]}
+        base: dict[str, Any] = {"scan": _scan(ref)[1]}
         rc, base["replay"], _ = _call(replay.main, [str(ref)])
         assert rc == 0
         rc, base["report"], _ = _call(report.main, [str(ref), "--no-png"])
