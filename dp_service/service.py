@@ -204,7 +204,7 @@ class DpService:
         if p.setpoint is not None:
             n = p.setpoints_superseded
             why = loop.apply_input(ControllerInput.SETPOINT, p.setpoint)
-            self._published(ControllerInput.SETPOINT, p.setpoint, n)
+            self._published(ControllerInput.SETPOINT, p.setpoint, n, why or "")
             eta_d = np.round(Setpoint.from_bytes(p.setpoint).eta_d, 4).tolist()
             if why is not None:
                 self._reject_log.warning("refused setpoint %s: %s", eta_d, why)
@@ -212,11 +212,12 @@ class DpService:
                 self._setpoint_log.info("new setpoint: %s%s", eta_d,
                                         f" ({n} older ones superseded)" if n else "")  # fmt: skip
 
-    def _published(self, kind: int, payload: bytes, superseded: int) -> None:
+    def _published(self, kind: int, payload: bytes, superseded: int, refused: str = "") -> None:
         last = self.loop.last_stamp
         record = ControllerInput(stamp_ns=last or 0, after_state=last is not None,
                                  steps=self.loop.steps, sequence=self._inputs_applied, kind=kind,
-                                 superseded=superseded, payload=payload)  # fmt: skip
+                                 superseded=superseded, refused=refused,
+                                 payload=payload)  # fmt: skip
         self._inputs_applied += 1
         self._input_pub.put(record.to_bytes())
 

@@ -225,6 +225,10 @@ def cmd_setpoint(args: argparse.Namespace) -> int:
               "running?)", file=sys.stderr)  # fmt: skip
         return 1
     rec = applied[0]
+    if rec.refused:
+        print(f"hil setpoint: the controller refused the setpoint ({where}): {rec.refused}",
+              file=sys.stderr)  # fmt: skip
+        return 1
     print(f"setpoint applied by the controller after step {rec.steps}: {where}")
     return 0
 

@@ -263,6 +263,8 @@ uint8 kind
 # Inputs of this kind received since the last one applied that this one replaced: setpoints
 # superseded before the next state (the newest wins), resets merged into this one.
 uint32 superseded
+# Why the controller refused the input ("" when it took it): a setpoint out of its limits.
+string refused
 
 # The input as received: a geometry_msgs/PoseStamped (setpoint) or dp_hil_msgs/BridgeStatus in
 # CDR; for a reset, the put's payload ("" or "reset"), empty for a reset query.
@@ -1218,11 +1220,13 @@ class ControllerInput(Message):
     sequence: int
     kind: int
     superseded: int = 0
+    refused: str = ""
     payload: bytes = b""
     frame_id: str = ""
 
     def __post_init__(self) -> None:
         p = "ControllerInput."
+        _set(self, "refused", _frame(self.refused, p + "refused"))
         _set(self, "stamp_ns", _stamp(self.stamp_ns, p + "stamp_ns"))
         _set(self, "after_state", _flag(self.after_state, p + "after_state"))
         for name in ("steps", "sequence"):
@@ -1249,6 +1253,7 @@ class ControllerInput(Message):
         w.uint64(self.sequence)
         w.uint8(self.kind)
         w.uint32(self.superseded)
+        w.string(_raw(self.refused))
         w.octet_sequence(self.payload)
         return w.to_bytes()
 
@@ -1261,13 +1266,14 @@ class ControllerInput(Message):
         sequence = r.uint64("sequence")
         kind = r.uint8("kind")
         superseded = r.uint32("superseded")
+        refused = r.string("refused")
         payload = r.octet_sequence("payload")
         r.finish()
         if kind >= len(cls.KINDS):
             msg = f"{cls.ros_type}: kind: expected 0..{len(cls.KINDS) - 1}, got {kind}"
             raise EncodingError(msg, reason=RejectReason.BAD_VALUE)
-        return cls._trusted(stamp_ns, after_state, steps, sequence, kind, superseded, payload,
-                            frame_id)  # fmt: skip
+        return cls._trusted(stamp_ns, after_state, steps, sequence, kind, superseded, refused,
+                            payload, frame_id)  # fmt: skip
 
 
 MESSAGE_TYPES: Final[tuple[type[Message], ...]] = (

@@ -24,6 +24,8 @@ uint8 kind
 # Inputs of this kind received since the last one applied that this one replaced: setpoints
 # superseded before the next state (the newest wins), resets merged into this one.
 uint32 superseded
+# Why the controller refused the input ("" when it took it): a setpoint out of its limits.
+string refused
 
 # The input as received: a geometry_msgs/PoseStamped (setpoint) or dp_hil_msgs/BridgeStatus in
 # CDR; for a reset, the put's payload ("" or "reset"), empty for a reset query.
