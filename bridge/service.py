@@ -27,6 +27,12 @@ housekeeping thread (our GCS heartbeat, status). One lock guards the core; sends
 so commands leave in the order they were decided.
 
 Time: everything runs on the injected monotonic Clock (never wall-clock time for decisions).
+
+One controller per namespace: only the wrenches of the source it follows are realised, by the
+rules of :mod:`interfaces.sources` (a source is live while its ``{ns}/alive/controller/<zid>``
+token is there); another source's are refused, counted under ``foreign_wrench_source`` and
+logged, and the summary names them (``wrench_sources``). Its own states carry its source id and
+it declares ``{ns}/alive/bridge/<zid>`` next to ``{ns}/alive/bridge``.
 """
 
 from __future__ import annotations
@@ -75,6 +81,7 @@ from interfaces.errors import EncodingError, RejectCounter
 from interfaces.keys import Keys, Role
 from interfaces.messages import BridgeStatus, ThrusterCommand, VehicleState, Wrench
 from interfaces.quaternion import QUAT_NORM_TOLERANCE, rotation_matrix
+from interfaces.sources import SourceFollower, sample_source, source_info
 from interfaces.t200 import PWM_NEUTRAL, T200Curve, t200_curve
 from interfaces.vehicle import VehicleParams
 
@@ -1144,12 +1151,15 @@ class BridgeService:
         self._threads: list[threading.Thread] = []
         self._halt = threading.Event()  # stops the output and housekeeping threads
         self._rx_halt = threading.Event()
-        self._warn = {k: _Throttle() for k in ("wrench", "telemetry", "send", "disarmed")}
+        self._warn = {k: _Throttle() for k in ("wrench", "telemetry", "send", "disarmed",
+                                                "foreign")}  # fmt: skip
         self._session = session
         keys = config.keys
         reliable = {"congestion_control": zenoh.CongestionControl.BLOCK,
                     "reliability": zenoh.Reliability.RELIABLE}  # fmt: skip
         self._state_pub = session.declare_publisher(keys.state, express=True, **reliable)
+        self._state_source = source_info(self._state_pub)
+        self.sources = SourceFollower((Role.CONTROLLER,))
         self._thrusters_pub = session.declare_publisher(keys.thrusters, express=True, **reliable)
         self._status_pub = session.declare_publisher(status_key(keys), **reliable)
         liveliness = session.liveliness()
@@ -1159,6 +1169,8 @@ class BridgeService:
         self._subs = [
             liveliness.declare_subscriber(keys.alive(Role.CONTROLLER), self._on_controller,
                                           history=True),
+            liveliness.declare_subscriber(f"{keys.alive(Role.CONTROLLER)}/*",
+                                          self._on_controller_source, history=True),
         ]
         self._token: Any = None
 
@@ -1176,6 +1188,20 @@ class BridgeService:
 
     def _on_wrench(self, sample: Any) -> None:
         rx = self.clock.now_ns()
+        source = sample_source(sample)
+        if source != self.sources.followed:
+            with self._lock:
+                admitted = self.sources.admit(source)
+                if not admitted.accepted:
+                    self.core.rejects.add("foreign_wrench_source")
+                    refused = self.sources.refused
+            if not admitted.accepted:
+                if refused == 1 or self._warn["foreign"].ok(rx):
+                    log.warning("refused a wrench from a second source %s (following %s): %d "
+                                "refused so far", source or "without source id",
+                                self.sources.followed or "no source id", refused)  # fmt: skip
+                return
+            log.info("realising the wrenches of %s", source or "a source without id")
         try:
             w = Wrench.from_bytes(bytes(sample.payload))
             cmd = self.mapper.command(w.tau)
@@ -1192,6 +1218,12 @@ class BridgeService:
             self._apply(step)
         if step.send and len(self.stats.latencies_ns) < _MAX_LATENCIES:
             self.stats.latencies_ns.append(self.clock.now_ns() - rx)
+
+    def _on_controller_source(self, sample: Any) -> None:
+        import zenoh
+
+        with self._lock:
+            self.sources.on_token(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
     def _on_controller(self, sample: Any) -> None:
         import zenoh
@@ -1253,7 +1285,7 @@ class BridgeService:
             if not self.core.publishing_states:
                 return
             self.core.note_state(st.stamp_ns, now)
-        self._state_pub.put(st.to_bytes())
+        self._state_pub.put(st.to_bytes(), source_info=self._state_source)
 
     def _on_local_position(self, m: Any, now: int) -> None:
         if self._from_vehicle(m):
@@ -1469,7 +1501,10 @@ class BridgeService:
                 self._armed_by_us = True
         with self._lock:
             self._apply(self.core.set_ready(self.clock.now_ns()))
-        self._token = self._session.liveliness().declare_token(self.cfg.keys.alive(Role.BRIDGE))
+        keys = self.cfg.keys
+        self._source_token = self._session.liveliness().declare_token(
+            keys.alive_source(Role.BRIDGE, self._session.zid()))
+        self._token = self._session.liveliness().declare_token(keys.alive(Role.BRIDGE))
         log.info("ready: %s output at %g Hz, wrench timeout %g s%s", self.cfg.output.mode.value,
                  self.cfg.output.rate_hz, self.cfg.output.wrench_timeout,
                  " (dry run)" if self.cfg.dry_run else "")  # fmt: skip
@@ -1542,7 +1577,9 @@ class BridgeService:
 
     def summary(self) -> dict[str, Any]:
         with self._lock:
-            return self.stats.as_dict(self.core, self.fusion, self.clock.now_ns())
+            out = self.stats.as_dict(self.core, self.fusion, self.clock.now_ns())
+            out["wrench_sources"] = self.sources.summary()
+            return out
 
     def write_summary(self, path: str | Path) -> None:
         """Write the run's figures as JSON."""

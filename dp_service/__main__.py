@@ -77,7 +77,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         log.info("controller up on %s (%d scheduled setpoints)", cfg.keys.namespace,
                  len(cfg.loop.schedule))
         stop.wait()
-        log.info("stopping after %d steps, %d rejected inputs", svc.steps, svc.rejects.total)
+        log.info("stopping after %d steps, %d rejected inputs (%d states from another source)",
+                 svc.steps, svc.rejects.total, svc.sources.refused)
     return 0
 
 

@@ -117,9 +117,12 @@ class LoopSettings:
         dt_min_factor, dt_max_factor: dt from stamps is clamped to [f_min, f_max] / rate_hz.
         schedule: setpoint steps; t in s after the first state's stamp.
         setpoint_limits: bounds a setpoint must satisfy.
-        max_stamp_jump_s: a state stamped more than this after the last one is rejected...
-        resync_after: ...unless this many rejected states in a row agree on a new timeline
-            (a restarted plant): then the loop follows it.
+        max_stamp_jump_s: a forward jump longer than this is a restart of the timeline (the
+            scenario time goes on from where it was); a shorter one a gap (it counts).
+        max_gap_periods: a forward jump of more than this many nominal periods is a new
+            timeline, followed only on evidence (see ``ControllerLoop``); a shorter one is a late
+            state (dt clamped to ``dt_max_factor`` periods).
+        resync_after: how many states in a row a new timeline needs (see ``ControllerLoop``).
         max_position_m, max_speed, max_rate: a state beyond these (|p| m, |v| m/s, |omega|
             rad/s) is implausible and rejected.
         resume_reset_after_s: the estimates are zeroed when the bridge drives the vehicle again
@@ -132,6 +135,7 @@ class LoopSettings:
     schedule: tuple[SetpointStep, ...] = ()
     setpoint_limits: SetpointLimits = field(default_factory=SetpointLimits)
     max_stamp_jump_s: float = 10.0
+    max_gap_periods: float = 20.0
     resync_after: int = 3
     max_position_m: float = 1.0e4
     max_speed: float = 20.0
@@ -166,6 +170,19 @@ class ControllerLoop:
     ``kernel.answer_odometry``: the usual state is answered in that one compiled call, and the
     rest (the first state, a re-sent one, a scheduled setpoint, anything rejected) by
     ``answer``, with the same results bit for bit.
+
+    Timeline: a state stamped after the last one by more than zero and at most the gap bound
+    (``max_gap_periods / rate_hz``, 0.2 s at 100 Hz; a lockstep plant steps one period, a
+    realtime one a few more when it was starved) continues it. Any other stamp, a step back or
+    a longer forward jump, starts a new timeline, and a new timeline needs the evidence a new
+    plant gives: the source's liveliness (``on_source_liveliness``, from the service) and
+    ``resync_after`` states in a row that agree with each other (each within [0, gap bound] of
+    the one before: a lockstep plant re-sends its state until it is answered).
+    Until then each of them is rejected (``stamp_not_increasing`` or ``stamp_jump``) and the
+    schedule does not move; the state that completes the evidence is answered with the nominal
+    dt. A step back, or a jump beyond ``max_stamp_jump_s``, is a restart: scenario time goes on
+    from where it was. A shorter forward jump is a gap (a plant that was stopped): it counts.
+    Without liveliness input (``hil replay``) the source counts as live.
     """
 
     controller: ControllerConfig
@@ -193,6 +210,8 @@ class ControllerLoop:
     _driving: bool | None = None  # does the bridge drive the vehicle? None: no status yet
     _idle_since_ns: int | None = None  # the stamp of the status that said it no longer did
     _bridge_stamp_ns: int | None = None  # the last bridge status's stamp
+    _source_live: bool = True  # does the state source have its liveliness token?
+    _gap_ns: float = 0.0  # the gap bound: the longest step that continues the timeline, ns
 
     def __post_init__(self) -> None:
         kernel.warm()  # load the compiled law now, not on the first state
@@ -201,6 +220,7 @@ class ControllerLoop:
         nominal = 1.0 / s.rate_hz
         self._dt_min, self._dt_max = s.dt_min_factor * nominal, s.dt_max_factor * nominal
         self._max_jump_ns = s.max_stamp_jump_s * 1e9
+        self._gap_ns = min(s.max_gap_periods * nominal * 1e9, self._max_jump_ns)
         S = np.zeros(kernel.LOOP_SIZE)
         S[_D + 3] = 1.0  # eta_d, until there is one: only ever read once there is
         S[_D + 7 : _D + 11] = (s.max_position_m**2, s.max_speed**2, s.max_rate**2,
@@ -231,6 +251,16 @@ class ControllerLoop:
     def reset(self) -> None:
         """Zero Theta_hat and tau_d_hat."""
         self.estimates = Estimates.zero()
+
+    def on_source_liveliness(self, live: bool) -> None:
+        """Whether the state source the service follows has its liveliness token now: a new
+        timeline is followed only while it does (see the class docstring)."""
+        self._source_live = live
+
+    def on_new_source(self) -> None:
+        """The service follows another state source: what the old one sent is no evidence for
+        the new one's timeline."""
+        self._rejected_run.clear()
 
     @property
     def driving(self) -> bool | None:
@@ -326,7 +356,7 @@ class ControllerLoop:
             sec, nanosec = _SEC_NANOSEC(data, 4)
             stamp = sec * 1_000_000_000 + nanosec
             jump = stamp - last
-            if 0 < jump <= self._max_jump_ns:
+            if 0 < jump <= self._gap_ns:
                 t_rel = (stamp - (self._t0_ns or 0)) / 1e9
                 sched = self._schedule
                 if not sched or sched[0].t > t_rel + 1e-9:
@@ -364,15 +394,20 @@ class ControllerLoop:
                 resent: list[float] = self._S[kernel.TAU].tolist()
                 return resent
             jump = stamp - self._last_stamp
-            if jump <= 0 or jump > s.max_stamp_jump_s * 1e9:
+            if jump <= 0 or jump > self._gap_ns:
                 if not self._resync(stamp):
                     reason = "stamp_not_increasing" if jump <= 0 else "stamp_jump"
                     self._reject(reason, f"stamp {stamp} ns after {self._last_stamp} ns")
                     return None
-                log.warning("the state timeline restarted (stamp %d ns after %d ns; a restarted "
-                            "vehicle side?): following it", stamp, self._last_stamp)  # fmt: skip
+                if jump <= 0 or jump > self._max_jump_ns:
+                    log.warning("the state timeline restarted (stamp %d ns after %d ns; a "
+                                "restarted vehicle side?): following it", stamp,
+                                self._last_stamp)  # fmt: skip
+                    self._t0_ns = stamp - round(self._t_rel * 1e9)  # scenario time goes on
+                else:
+                    log.warning("the state timeline jumped %.3f s ahead (a stopped vehicle "
+                                "side?): following it", jump / 1e9)  # fmt: skip
                 self._last_stamp = None
-                self._t0_ns = stamp - round(self._t_rel * 1e9)  # scenario time goes on
         if self._rejected_run:
             self._rejected_run.clear()
         if self._last_stamp is None:
@@ -424,15 +459,16 @@ class ControllerLoop:
         return None
 
     def _resync(self, stamp: int) -> bool:
-        """True once ``resync_after`` rejected stamps in a row form a consistent timeline
-        (non-decreasing, no jump beyond ``max_stamp_jump_s``)."""
+        """True once ``resync_after`` stamps in a row off the timeline form a consistent one
+        (each within [0, gap bound] of the one before) while the source is live."""
         run = self._rejected_run
-        limit = self.settings.max_stamp_jump_s * 1e9
         # non-decreasing: a lockstep plant re-sends its first state until it is answered
-        if run and not 0 <= stamp - run[-1] <= limit:
+        if run and not 0 <= stamp - run[-1] <= self._gap_ns:
             run.clear()
         run.append(stamp)
-        if len(run) >= self.settings.resync_after:
+        if len(run) > self.settings.resync_after:  # a source that is not live: the last ones
+            del run[0]
+        if self._source_live and len(run) >= self.settings.resync_after:
             run.clear()
             return True
         return False

@@ -4,6 +4,17 @@ It answers each ``{ns}/state`` with one ``{ns}/wrench`` stamped with that state'
 publishes ``{ns}/controller/status``. ``{ns}/controller/reset`` (a put, or a query that gets a
 reply) zeroes the adaptive estimates. So does ``{ns}/bridge/status`` when the bridge drives the
 vehicle again after it was disarmed, neutral or stopped (``ControllerLoop.on_bridge_status``).
+
+One plant per namespace: it follows one source of ``{ns}/state`` by the rules of
+:mod:`interfaces.sources`. A source is live while its ``{ns}/alive/plant/<zid>`` or
+``{ns}/alive/bridge/<zid>`` token is there. The first state's source is followed (if it is live,
+or if no source is live at all); another source's states are refused, counted under
+``foreign_state_source`` in the status' reject counts and logged (its first state, then at most
+one line per 10 s); the controller moves to another source only once the followed one has no
+token and the other one has. Its own wrenches carry its source id, and it declares
+``{ns}/alive/controller/<zid>`` next to ``{ns}/alive/controller``, so the vehicle side can do the
+same. Whether the followed source is live goes to the loop (``on_source_liveliness``): a new
+timeline of its states is followed only while it is.
 """
 
 from __future__ import annotations
@@ -21,6 +32,7 @@ from dp_service.loop import ControllerLoop, LoopSettings
 from interfaces.errors import EncodingError
 from interfaces.keys import Keys, Role
 from interfaces.messages import BridgeStatus, Setpoint
+from interfaces.sources import SourceFollower, sample_source, source_info, token_zid
 from interfaces.throttle import ThrottledLog
 
 __all__ = ["DpService", "DpServiceConfig"]
@@ -53,10 +65,13 @@ class DpService:
         self.loop = ControllerLoop(config.controller, config.loop)
         self._lock = threading.Lock()
         self._reject_log = ThrottledLog(log)
+        self.sources = SourceFollower((Role.PLANT, Role.BRIDGE))
+        self._foreign_log = ThrottledLog(log, burst=1, every_s=10.0)
         keys = config.keys
         reliable = {"congestion_control": zenoh.CongestionControl.BLOCK,
                     "reliability": zenoh.Reliability.RELIABLE}  # fmt: skip
         self._wrench_pub = session.declare_publisher(keys.wrench, express=True, **reliable)
+        self._wrench_source = source_info(self._wrench_pub)
         self._status_pub = session.declare_publisher(keys.controller_status, **reliable)
         self._subs = [
             session.declare_subscriber(keys.state, self._on_state),
@@ -64,9 +79,14 @@ class DpService:
             session.declare_subscriber(keys.reset, self._on_reset_put),
             session.declare_subscriber(keys.bridge_status, self._on_bridge_status),
             session.liveliness().declare_subscriber(keys.alive_any, self._on_peer, history=True),
+            session.liveliness().declare_subscriber(keys.alive_sources, self._on_peer,
+                                                    history=True),
         ]
+        self._loop_live()
         self._queryable = session.declare_queryable(keys.reset, self._on_reset_query)
-        # Declared last: once peers see the token, the subscriptions above are in place.
+        # Declared last: once peers see the tokens, the subscriptions above are in place.
+        self._source_token = session.liveliness().declare_token(
+            keys.alive_source(Role.CONTROLLER, session.zid()))
         self._token = session.liveliness().declare_token(keys.alive(Role.CONTROLLER))
 
     @property
@@ -126,7 +146,30 @@ class DpService:
         import zenoh
 
         joined = sample.kind == zenoh.SampleKind.PUT
-        log.info("peer %s %s", "joined:" if joined else "left:", sample.key_expr)
+        key = str(sample.key_expr)
+        with self._lock:
+            followed_live = self.sources.on_token(key, joined)
+            if followed_live is not None:
+                self._loop_live()
+        if followed_live is None:
+            log.info("peer %s %s", "joined:" if joined else "left:", key)
+        elif not joined and (token_zid(key) or ("", ""))[1] == self.sources.followed:
+            log.warning("the state source followed (%s) lost its liveliness token: another live "
+                        "source may now take its place", key)  # fmt: skip
+
+    def _loop_live(self) -> None:
+        """Tell the loop whether the followed state source is live; caller holds the lock (or
+        is the constructor)."""
+        self.loop.on_source_liveliness(self.sources.followed_live)
+
+    def _refuse_state(self, source: str) -> None:
+        """A state from a source that is not followed: counted, logged; caller holds the lock."""
+        self.loop.rejects.add("foreign_state_source")
+        self._foreign_log.warning(
+            "refused a state from a second source %s (following %s, %s): %d refused so far",
+            source or "without source id", self.sources.followed or "no source id",
+            "live" if self.sources.followed_live else "no liveliness token",
+            self.sources.refused)  # fmt: skip
 
     def _on_setpoint(self, sample: Any) -> None:
         sp = self._decode(Setpoint, sample, "setpoint")
@@ -141,12 +184,22 @@ class DpService:
     def _on_state(self, sample: Any) -> None:
         t_start = time.perf_counter_ns()
         data = sample.payload.to_bytes()
+        source = sample_source(sample)
         with self._lock:
             loop = self.loop
+            if source != self.sources.followed:
+                admitted = self.sources.admit(source)
+                if not admitted.accepted:
+                    self._refuse_state(source)
+                    return
+                loop.on_new_source()
+                self._loop_live()
+                log.info("following the states of %s (%s)", source or "a source without id",
+                         "live" if self.sources.followed_live else "no liveliness token")
             payload = loop.answer_payload(data)
             if payload is None:
                 self._reject_log.warning("rejected state: %s", loop.last_rejection)
                 return
-            self._wrench_pub.put(payload)
+            self._wrench_pub.put(payload, source_info=self._wrench_source)
             if loop.fresh and loop.steps % self.cfg.status_every == 0:
                 self._status_pub.put(loop.status_payload(time.perf_counter_ns() - t_start))

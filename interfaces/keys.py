@@ -9,7 +9,9 @@
 | thrusters | {ns}/thrusters | ThrusterCommand |
 | reset | {ns}/controller/reset | (a request to reset the controller's estimates) |
 | alive(role) | {ns}/alive/{role} | liveliness token of a plant, controller, bridge or recorder |
+| alive_source(role, zid) | {ns}/alive/{role}/{zid} | the same token naming the Zenoh session |
 | alive_any | {ns}/alive/* | every liveliness token of the namespace |
+| alive_sources | {ns}/alive/*/* | every token that names its session (interfaces.sources) |
 | all | {ns}/** | everything of the namespace (what the recorder subscribes to) |
 """
 
@@ -130,6 +132,25 @@ class Keys:
             msg = f"role: expected one of {[m.value for m in Role]}, got {role!r}"
             raise ValueError(msg) from None
         return f"{self.namespace}/alive/{r.value}"
+
+    def alive_source(self, role: Role | str, zid: object) -> str:
+        """The token ``{ns}/alive/{role}/{zid}`` that ties ``role`` to one Zenoh session (zid: a
+        ``zenoh.ZenohId`` or its hex), declared next to ``alive(role)`` by the processes whose
+        samples others follow (see :mod:`interfaces.sources`).
+
+        Raises:
+            ValueError: naming the roles if ``role`` is not one of them, or if ``zid`` is not hex.
+        """
+        z = str(zid)
+        if not z or any(c not in "0123456789abcdef" for c in z):
+            msg = f"zid: expected a Zenoh session id in lowercase hex, got {z!r}"
+            raise ValueError(msg)
+        return f"{self.alive(role)}/{z}"
+
+    @property
+    def alive_sources(self) -> str:
+        """Every ``alive_source`` token of the namespace (for a liveliness subscriber)."""
+        return f"{self.namespace}/alive/*/*"
 
     @property
     def alive_any(self) -> str:

@@ -7,6 +7,13 @@ It is the clock of a simulated run. It publishes ``{ns}/state`` at a fixed rate 
   Deterministic; runs as fast as the loop allows. Stamps are simulated time (k * period).
 - realtime: integrate on the monotonic clock; stamps are the clock's ns. A wrench older than
   ``wrench_timeout`` means zero thrust.
+
+One controller per namespace: it applies the wrenches of one source only, by the rules of
+:mod:`interfaces.sources` (a source is live while its ``{ns}/alive/controller/<zid>`` token is
+there). Another source's wrenches are refused, counted under ``foreign_wrench_source`` and
+logged (its first wrench, then at most a line per 10 s); the summary names the source followed
+and what was refused (``wrench_sources``). Its own states carry its source id, next to
+``{ns}/alive/plant`` it declares ``{ns}/alive/plant/<zid>``.
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ from interfaces.histogram import LatencyHistogram
 from interfaces.keys import Keys, Role
 from interfaces.messages import RejectCounter, pack_state, pack_wrench, unpack_wrench
 from interfaces.scenario import Mode
+from interfaces.sources import SourceFollower, sample_source, source_info
 from interfaces.throttle import ThrottledLog
 from interfaces.vehicle import VehicleParams
 from plant_service import kernel
@@ -95,7 +103,8 @@ class PlantStats:
     overruns: int = 0
     wall_time_s: float = 0.0
 
-    def as_dict(self, rejects: RejectCounter) -> dict[str, Any]:
+    def as_dict(self, rejects: RejectCounter,
+                sources: SourceFollower | None = None) -> dict[str, Any]:  # fmt: skip
         pct = self.latencies.percentile_us
         return {
             "steps": self.steps, "wrenches": self.wrenches, "stale_wrenches": self.stale_wrenches,
@@ -105,6 +114,7 @@ class PlantStats:
             "rate_hz": self.steps / self.wall_time_s if self.wall_time_s > 0 else None,
             "rejected_total": rejects.total,
             "rejected": dict(zip(*rejects.as_lists(), strict=True)),
+            "wrench_sources": None if sources is None else sources.summary(),
         }  # fmt: skip
 
 
@@ -126,6 +136,8 @@ class PlantService:
         self.stats = PlantStats()
         self.rejects = RejectCounter()
         self._reject_log = ThrottledLog(log)
+        self.sources = SourceFollower((Role.CONTROLLER,))
+        self._foreign_log = ThrottledLog(log, burst=1, every_s=10.0)
         self._lock = threading.Lock()
         self._stepper = PeriodStepper(config.vehicle, config.current, config.period_ns / 1e9,
                                       h=config.plant_step)  # fmt: skip
@@ -146,11 +158,17 @@ class PlantService:
         reliable = {"congestion_control": zenoh.CongestionControl.BLOCK,
                     "reliability": zenoh.Reliability.RELIABLE}  # fmt: skip
         self._pub = session.declare_publisher(keys.state, express=True, **reliable)
+        self._state_source = source_info(self._pub)
         self._applied_pub = session.declare_publisher(keys.applied_wrench, **reliable)
         self._sub = session.declare_subscriber(keys.wrench, self._on_wrench)
         self._alive_sub = session.liveliness().declare_subscriber(
             keys.alive(Role.CONTROLLER), self._on_controller, history=True
         )
+        self._sources_sub = session.liveliness().declare_subscriber(
+            f"{keys.alive(Role.CONTROLLER)}/*", self._on_controller_source, history=True
+        )
+        self._source_token = session.liveliness().declare_token(
+            keys.alive_source(Role.PLANT, session.zid()))
         self._token = session.liveliness().declare_token(keys.alive(Role.PLANT))
 
     @property
@@ -163,6 +181,9 @@ class PlantService:
     def _on_wrench(self, sample: Any) -> None:
         rx = self.clock.now_ns()
         data = sample.payload.to_bytes()
+        source = sample_source(sample)
+        if source != self.sources.followed and not self._admit(source):
+            return
         if self._lockstep:
             with self._lock:
                 if self._lockstep_period(data, rx):
@@ -184,6 +205,28 @@ class PlantService:
             self._wrench = w
             self._wrench_rx_ns = rx
             self._answered(rx, pub)
+
+    def _admit(self, source: str) -> bool:
+        """A wrench from a source other than the followed one: take it (the follower moves to
+        it) or refuse it (counted, logged)."""
+        with self._lock:
+            admitted = self.sources.admit(source)
+            if not admitted.accepted:
+                self.rejects.add("foreign_wrench_source")
+                self._foreign_log.warning(
+                    "refused a wrench from a second source %s (following %s): %d refused so far",
+                    source or "without source id", self.sources.followed or "no source id",
+                    self.sources.refused)  # fmt: skip
+                return False
+        log.info("applying the wrenches of %s (%s)", source or "a source without id",
+                 "live" if self.sources.is_live(source) else "no liveliness token")
+        return True
+
+    def _on_controller_source(self, sample: Any) -> None:
+        import zenoh
+
+        with self._lock:
+            self.sources.on_token(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
     def _on_controller(self, sample: Any) -> None:
         import zenoh
@@ -242,7 +285,7 @@ class PlantService:
     def _send(self, stamp_ns: int, payload: bytes) -> None:
         """Put a state payload stamped ``stamp_ns`` and note when, for its answer's latency."""
         self._pub_ns[stamp_ns] = self.clock.now_ns()
-        self._pub.put(payload)
+        self._pub.put(payload, source_info=self._state_source)
         self.stats.steps = self._k + 1
         if len(self._pub_ns) > 64:  # answers that never came: forget the oldest
             for s in sorted(self._pub_ns)[:-64]:
@@ -354,4 +397,5 @@ class PlantService:
 
     def write_summary(self, path: str | Path) -> None:
         """Write the run's figures as JSON (hil run reads it)."""
-        Path(path).write_text(json.dumps(self.stats.as_dict(self.rejects), indent=2))
+        Path(path).write_text(json.dumps(self.stats.as_dict(self.rejects, self.sources),
+                                         indent=2))  # fmt: skip

@@ -2,10 +2,10 @@
 
 The usual state goes through ``kernel.answer_odometry`` in one call; everything else through
 ``unpack_state`` and ``answer``. A run of payloads with every kind of irregularity (re-sent,
-late, far-off and restarted stamps, schedule steps, setpoints and resets in between, other
-layouts, near-unit and bad quaternions, implausible states, hostile bytes) must give the same
-wrench bytes, rejections, estimates and status bytes either way; and ``answer`` itself is the
-pure law (``controller.step_values``) with dt from stamps.
+late, far-off and restarted stamps, gaps that need evidence, schedule steps, setpoints and
+resets in between, other layouts, near-unit and bad quaternions, implausible states, hostile
+bytes) must give the same wrench bytes, rejections, estimates and status bytes either way;
+and ``answer`` itself is the pure law (``controller.step_values``) with dt from stamps.
 """
 
 from __future__ import annotations
@@ -64,7 +64,9 @@ def _payloads(rng: random.Random, n: int) -> list[tuple[str, object]]:
         if r < 0.065:
             out.append(("reset", None))
             continue
-        stamp += rng.choice([T, T, T, T - 3000, T + 5000, 3 * T, 200, 40 * T])
+        stamp += rng.choice([T, T, T, T - 3000, T + 5000, 3 * T, 200, 15 * T])
+        if r < 0.0675:
+            stamp += 40 * T  # a gap beyond max_gap_periods: followed after resync_after states
         s = stamp
         if r < 0.08:
             s = stamp - 5 * T  # late: not increasing

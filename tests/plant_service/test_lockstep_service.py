@@ -27,7 +27,7 @@ class _Pub:
     key: str
     sent: list[bytes] = field(default_factory=list)
 
-    def put(self, payload: bytes) -> None:
+    def put(self, payload: bytes, **_: Any) -> None:
         self.sent.append(payload)
 
 
@@ -45,6 +45,9 @@ class _Session:
 
     def liveliness(self) -> _Session:
         return self
+
+    def zid(self) -> str:
+        return "5eed"
 
     def declare_token(self, *_: Any) -> object:
         return object()
@@ -73,6 +76,7 @@ class _Payload:
 @dataclass
 class _Sample:
     payload: _Payload
+    source_info: None = None  # no source id: the one source, followed
 
 
 def _service(compiled: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[PlantService, _Session]:
@@ -81,6 +85,7 @@ def _service(compiled: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[PlantServ
                       current=np.array([0.1, 0.0, 0.0]), eta0=np.array([0, 0, 1.0, 1, 0, 0, 0]),
                       nu0=np.zeros(6), steps=120, keys=Keys("test/plant"))  # fmt: skip
     session = _Session()
+    monkeypatch.setattr("plant_service.service.source_info", lambda pub: None)
     svc = PlantService(cfg, session, clock=_Clock())
     if not compiled:  # every wrench then takes the general path
         monkeypatch.setattr(svc, "_lockstep_period", lambda data, rx: False)
