@@ -92,6 +92,12 @@ def cmd_run(args: argparse.Namespace) -> int:
               f"zero-thrust periods {ps.get('zero_thrust_periods', 0)}")  # fmt: skip
     rej_c = st.rejected_total if st else 0
     print(f"  rejected messages: controller {rej_c}, plant {ps.get('rejected_total', 0)}")
+    foreign_states = dict(zip(st.reject_reasons, st.reject_counts, strict=True)).get(
+        "foreign_state_source", 0) if st else 0
+    foreign_wrenches = ps.get("rejected", {}).get("foreign_wrench_source", 0)
+    if foreign_states or foreign_wrenches:
+        print(f"  a second source was refused: {foreign_states} states (controller), "
+              f"{foreign_wrenches} wrenches (plant)", file=sys.stderr)
     print(f"  logs: {', '.join(str(p) for p in res.logs.values())}")
     recorded = _print_recording(res.recording, res.recorder_error)
     ok = m.finite and m.position_settling_s is not None and m.attitude_settling_s is not None
