@@ -4,6 +4,7 @@ bounds."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -212,3 +213,69 @@ def test_a_dry_run_bridge_never_counts_as_driving(loop: ControllerLoop) -> None:
     assert loop.on_bridge_status(_bridge(9.0, dry_run=True)) is None
     assert loop.driving is False and np.abs(loop.estimates.tau_d_hat).max() > 1e-3
     assert ControllerLoop.not_driving_reason(_bridge(0.0, dry_run=True)) == "dry run"
+
+
+def _schedule_loop(**kw: Any) -> ControllerLoop:
+    q = quat_from_euler(0.0, 0.0, 1.0)
+    return ControllerLoop(load_controller_config("bluerov2_heavy"), LoopSettings(schedule=(
+        SetpointStep(0.0, np.array([0.0, 0, 0, *LEVEL])),
+        SetpointStep(12.0, np.array([1.0, 0, 0, *q]))), **kw))  # fmt: skip
+
+
+def test_one_state_just_under_the_jump_limit_is_rejected_and_never_moves_the_schedule() -> None:
+    lp = _schedule_loop()
+    for k in range(200):  # 2 s
+        assert lp.on_state(_st(k * T)) is not None
+    assert lp.on_state(_st(199 * T + 9_900_000_000)) is None  # 9.9 s ahead: under 10 s
+    assert lp.last_rejection.startswith("stamp_jump")
+    for k in range(200, 400):  # the real plant goes on, on its own timeline
+        assert lp.on_state(_st(k * T)) is not None
+    assert lp.eta_d is not None and lp.eta_d[0] == 0.0  # the 12 s step has not fired at 4 s
+    assert lp.rejects.as_lists() == (["stamp_jump"], [1])
+
+
+def test_a_forward_jump_is_followed_on_liveliness_and_consistent_states_only() -> None:
+    lp = _schedule_loop()
+    for k in range(100):
+        assert lp.on_state(_st(k * T)) is not None
+    jump = 99 * T + 9_900_000_000
+    lp.on_source_liveliness(False)  # the source's token went away
+    for i in range(6):  # consistent, but without liveliness: never followed
+        assert lp.on_state(_st(jump + i * T)) is None
+    assert lp.eta_d is not None and lp.eta_d[0] == 0.0
+    lp.on_source_liveliness(True)
+    # the jumped run goes on: with liveliness the next consistent state completes the evidence
+    out = lp.on_state(_st(jump + 6 * T))
+    assert out is not None and out.dt == pytest.approx(0.01)  # the nominal dt, not a clamp
+    # a gap (under max_stamp_jump_s) counts as scenario time: 10.89 s, the 12 s step still waits
+    assert lp.eta_d[0] == 0.0
+    assert lp.on_state(_st(jump + 7 * T)) is not None
+    assert lp.rejects.count("stamp_jump") == 6
+
+
+def test_a_gap_up_to_max_gap_periods_continues_the_timeline_a_longer_one_needs_evidence() -> None:
+    lp = _schedule_loop()
+    assert lp.on_state(_st(0)) is not None
+    out = lp.on_state(_st(20 * T))  # 20 periods: a starved realtime plant, dt clamped to 5 T
+    assert out is not None and out.dt == pytest.approx(0.05)
+    assert lp.on_state(_st(41 * T)) is None  # 21 periods: a new timeline
+    assert lp.on_state(_st(42 * T)) is None
+    assert lp.on_state(_st(43 * T)) is not None  # resync_after = 3 consistent states
+    # states that jump about among themselves are no evidence
+    lp2 = _schedule_loop()
+    assert lp2.on_state(_st(0)) is not None
+    for i in range(10):
+        assert lp2.on_state(_st((100 + 30 * i) * T)) is None
+    assert lp2.rejects.count("stamp_jump") == 10
+
+
+def test_a_restart_needs_liveliness_too() -> None:
+    lp = _schedule_loop()
+    for k in range(100, 110):
+        assert lp.on_state(_st(k * T)) is not None
+    lp.on_source_liveliness(False)
+    for k in range(5):
+        assert lp.on_state(_st(k * T)) is None
+    lp.on_source_liveliness(True)
+    assert lp.on_state(_st(5 * T)) is not None  # scenario time goes on from 0.09 s
+    assert lp.on_state(_st(6 * T)) is not None

@@ -144,3 +144,29 @@ def test_the_estimates_reset_when_the_bridge_drives_the_vehicle_again(
     resumed = "adaptive estimates reset: the bridge drives the vehicle again after 2.0 s"
     assert log.count(resumed) == 1
     assert "rejected bridge status" in log
+
+
+def test_forged_jumps_just_under_the_limit_never_move_the_schedule(
+    spawn: Any, net: Any, session: Any, alive: Any, inbox: Any
+) -> None:
+    import zenoh
+
+    status = inbox(net.keys.controller_status, ControllerStatus.from_bytes)
+    svc = spawn("dp_service", *net.service_args(), "--scenario", "schedule")
+    alive.wait("controller")
+    # this session's states carry no source id and it has no plant token: the controller follows
+    # it (no other source), but it is not live, so no new timeline of it is ever followed
+    pub = session.declare_publisher(net.keys.state, congestion_control=zenoh.CongestionControl.BLOCK)
+    for k in range(200):  # 2 s of a 100 Hz plant
+        pub.put(_state(k))
+    for i in range(6):  # 9.9 s ahead (max_stamp_jump_s = 10), six consistent states
+        pub.put(_state(199 + 990 + i))
+    for k in range(200, 400):
+        pub.put(_state(k))
+    _, st = status.wait_for(lambda m: m.steps == 400)
+    counts = dict(zip(st.reject_reasons, st.reject_counts, strict=True))
+    assert counts == {"stamp_jump": 6}
+    # the schedule's first step (2 m north) holds; its 12 s step (1 m down) has not fired at 4 s
+    np.testing.assert_allclose(st.z1[:3], [-2.0, 0.0, 0.0], atol=1e-12)
+    svc.signal(signal.SIGTERM)
+    assert svc.wait() == 0
