@@ -14,20 +14,37 @@ only what :data:`POLICY` grants that identity; everything else is denied. What a
 | bridge | state, thrusters, bridge/** | wrench | |
 | recorder | nothing | ** | |
 | operator (hil CLI) | setpoint, controller/reset | ** | reset queries |
-| router (zenohd) | everything | ** | it forwards others' messages |
+| router (zenohd) | everything, only through a router | ** | it forwards others' messages |
 
 The controller also declares the reset queryable and replies to it.
 
-Each identity may declare its own liveliness token ``{ns}/alive/<identity>`` (the operator none)
-and watch and query ``{ns}/alive/*``. Key expressions in the rules are Zenoh's: a rule covers a
-message only if the rule's key expression *includes* the message's (a subscription to
+Each identity may declare its own liveliness tokens ``{ns}/alive/<identity>`` and
+``{ns}/alive/<identity>/<zid>`` (:mod:`interfaces.sources`; the operator none) and watch and
+query ``{ns}/alive/*`` and ``{ns}/alive/*/*``. Key expressions in the rules are Zenoh's: a
+rule covers a message only if the rule's key expression *includes* the message's (a subscription to
 ``{ns}/**`` needs a rule on ``{ns}/**``; one on ``{ns}/state`` does not cover it).
 
 Access control sees the certificate of the *link*: through a router every message carries the
 router's name, so a router must run this same profile (it then checks each sender on its
-ingress) and is trusted by its peers.
+ingress) and is trusted by its peers. A peer cannot tell a message the router forwards from one
+it made up, so the ``router`` identity gets its rights only where a router is the way in: in
+``client`` and ``router`` mode. In ``peer`` mode (``hil run --secure``, peers on one host) it
+has none: a process with the router's certificate can connect, but nothing it sends is taken,
+not even a subscription. Inside the namespace, the services also follow one source of
+``{ns}/state`` and ``{ns}/wrench`` by its Zenoh source id (:mod:`interfaces.sources`), which a
+router forwards unchanged.
 
-Make test certificates with ``scripts/make-test-certs.sh DIR``.
+What a denial leaves: Zenoh (1.10) drops a denied message silently on the receiving side; the
+sender is not told, no callback or counter sees it, and its log names no denied message. The
+only trace is at trace level (:data:`ACL_LOG`, e.g. ``RUST_LOG=error,`` followed by it): when a
+link first uses a key, the receiver logs which messages that peer may and may not send on it
+("... CertCommonName(operator) ... is unauthorized to Put"), once per key and link, not per
+message. So denials cannot be counted; the counts a service keeps are of what access control let
+through and the service refused (``foreign_state_source``, ``foreign_wrench_source``).
+
+Make test certificates with ``scripts/make-test-certs.sh DIR``: it keeps the CA's key in
+``DIR/private/`` and the router's certificate and key in ``DIR/router/`` (give that folder to
+the router: ``--secure DIR/router``), so ``--secure DIR`` gives a service neither.
 """
 
 from __future__ import annotations
@@ -45,9 +62,11 @@ from interfaces.errors import ConfigError
 from interfaces.keys import DEFAULT_NAMESPACE, Keys
 
 __all__ = [
+    "ACL_LOG",
     "ALL_MESSAGES",
     "IDENTITIES",
     "POLICY",
+    "ROUTED_ONLY",
     "Grant",
     "SecureSettings",
     "access_control",
@@ -79,31 +98,37 @@ class Grant:
     keys: tuple[str, ...]
 
 
-_WATCH_ALIVE: Final = Grant(("declare_liveliness_subscriber", "liveliness_query"), ("alive/*",))
+_WATCH_ALIVE: Final = Grant(("declare_liveliness_subscriber", "liveliness_query"),
+                            ("alive/*", "alive/*/*"))
+
+
+def _token(role: str) -> Grant:
+    return Grant(("liveliness_token",), (f"alive/{role}", f"alive/{role}/*"))
+
 
 POLICY: Final[Mapping[str, tuple[Grant, ...]]] = {
     "controller": (
         Grant(("put",), ("wrench", "controller/status")),
         Grant(("declare_subscriber",), ("state", "setpoint", "controller/reset", "bridge/status")),
         Grant(("declare_queryable", "reply"), ("controller/reset",)),
-        Grant(("liveliness_token",), ("alive/controller",)),
+        _token("controller"),
         _WATCH_ALIVE,
     ),
     "plant": (
         Grant(("put",), ("state", "plant/**")),
         Grant(("declare_subscriber",), ("wrench",)),
-        Grant(("liveliness_token",), ("alive/plant",)),
+        _token("plant"),
         _WATCH_ALIVE,
     ),
     "bridge": (
         Grant(("put",), ("state", "thrusters", "bridge/**")),
         Grant(("declare_subscriber",), ("wrench",)),
-        Grant(("liveliness_token",), ("alive/bridge",)),
+        _token("bridge"),
         _WATCH_ALIVE,
     ),
     "recorder": (
         Grant(("declare_subscriber",), ("**",)),
-        Grant(("liveliness_token",), ("alive/recorder",)),
+        _token("recorder"),
         _WATCH_ALIVE,
     ),
     "operator": (
@@ -113,10 +138,18 @@ POLICY: Final[Mapping[str, tuple[Grant, ...]]] = {
         _WATCH_ALIVE,
     ),
     # A Zenoh router forwards what others sent, under its own certificate: access control is per
-    # link, so the router enforces this policy on what it receives and its peers trust it.
+    # link, so the router enforces this policy on what it receives and its peers trust it; only
+    # where a router is the way in (access_control(via_router=True)).
     "router": (Grant(ALL_MESSAGES, ("**",)),),
 }
 """What each identity (its certificate's CN) may send to a process, by namespace-relative key."""
+
+ROUTED_ONLY: Final = frozenset({"router"})
+"""Identities of :data:`POLICY` whose grants apply only in client or router mode."""
+
+ACL_LOG: Final = "zenoh::net::routing::interceptor::access_control=trace"
+"""The Zenoh log filter under which a receiver says, per link and key, what access control lets
+that peer send (for ``RUST_LOG``; off by default: some 20 lines per key and link)."""
 
 IDENTITIES: Final = tuple(POLICY)
 """The identities the policy knows: controller, plant, bridge, recorder, operator, router."""
@@ -221,18 +254,23 @@ def tls_config(settings: SecureSettings) -> dict[str, Any]:
     }  # fmt: skip
 
 
-def access_control(namespace: str | None = DEFAULT_NAMESPACE) -> dict[str, Any]:
+def access_control(namespace: str | None = DEFAULT_NAMESPACE, *,
+                   via_router: bool = False) -> dict[str, Any]:  # fmt: skip
     """The ``access_control`` section enforcing :data:`POLICY` under ``namespace``.
 
     Ingress rules per identity (matched by certificate CN), one egress rule allowing everything to
     the identities of the policy, default deny (so a peer whose CN is not in the policy gets
-    nothing and can send nothing).
+    nothing and can send nothing). ``via_router`` (client or router mode): the identities of
+    :data:`ROUTED_ONLY` get their grants; otherwise they are like an unknown name.
     """
     prefix = "**" if namespace is None else Keys(namespace).namespace
     rules: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
-    subjects = [{"id": ident, "cert_common_names": [ident]} for ident in IDENTITIES]
+    known = [i for i in IDENTITIES if via_router or i not in ROUTED_ONLY]
+    subjects = [{"id": ident, "cert_common_names": [ident]} for ident in known]
     for ident, grants in POLICY.items():
+        if ident not in known:
+            continue
         ids = []
         for i, g in enumerate(grants):
             rid = f"{ident}-in-{i}"
@@ -243,7 +281,7 @@ def access_control(namespace: str | None = DEFAULT_NAMESPACE) -> dict[str, Any]:
         policies.append({"id": f"{ident}-in", "rules": ids, "subjects": [ident]})
     rules.append({"id": "egress-to-known", "permission": "allow", "flows": ["egress"],
                   "messages": list(ALL_MESSAGES), "key_exprs": ["**"]})  # fmt: skip
-    policies.append({"id": "egress", "rules": ["egress-to-known"], "subjects": list(IDENTITIES)})
+    policies.append({"id": "egress", "rules": ["egress-to-known"], "subjects": known})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}  # fmt: skip
 
@@ -253,8 +291,9 @@ def _join(prefix: str, key: str) -> str:
     return "**" if prefix == key == "**" else f"{prefix}/{key}"
 
 
-def secure_profile(settings: SecureSettings) -> dict[str, Any]:
-    """The Zenoh config fragment of ``--secure``: TLS links only, mutual TLS, access control.
+def secure_profile(settings: SecureSettings, mode: str = "peer") -> dict[str, Any]:
+    """The Zenoh config fragment of ``--secure``: TLS links only, mutual TLS, access control
+    (the router identity trusted only in ``client`` and ``router`` mode).
 
     Keys are Zenoh config paths (for ``Config.insert_json5``); see :func:`profile_document` for
     the same as one nested JSON5 document.
@@ -262,8 +301,9 @@ def secure_profile(settings: SecureSettings) -> dict[str, Any]:
     return {
         "transport/link/protocols": ["tls"],
         "transport/link/tls": tls_config(settings),
-        "access_control": access_control(settings.namespace),
-    }
+        "access_control": access_control(settings.namespace,
+                                         via_router=mode in ("client", "router")),
+    }  # fmt: skip
 
 
 def profile_document(
@@ -274,7 +314,7 @@ def profile_document(
     doc: dict[str, Any] = {"mode": mode, "scouting": {"multicast": {"enabled": False}},
                            "listen": {"endpoints": list(listen)},
                            "connect": {"endpoints": list(connect)}}  # fmt: skip
-    for path, value in secure_profile(settings).items():
+    for path, value in secure_profile(settings, mode).items():
         node = doc
         *parents, leaf = path.split("/")
         for p in parents:

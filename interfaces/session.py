@@ -176,7 +176,7 @@ def _apply_secure(conf: zenoh.Config, secure: SecureSettings) -> None:
             endpoints = endpoints.get(mode) or []
         check_tls_endpoints(endpoints, what)
     check_cert_files(secure)
-    for path, value in secure_profile(secure).items():
+    for path, value in secure_profile(secure, mode).items():
         conf.insert_json5(path, json.dumps(value))
     _log_tls_warnings()
     log.info("secure: mutual TLS as %r (%s, CA %s); access control on %s, default deny",

@@ -69,21 +69,53 @@ def _parser(identity: str | None = "plant", namespace: bool = True) -> argparse.
 
 
 # --- the certificate script ----------------------------------------------------------------------
+def _dir(certs: Path, name: str) -> Path:
+    """Where the script puts the certificate of ``name``: the router's in its own folder."""
+    return certs / "router" if name == "router" else certs
+
+
 def test_script_makes_a_ca_and_one_certificate_per_identity(certs: Path) -> None:
     for name in LEAVES:
-        subject = _openssl("x509", "-in", str(certs / f"{name}.pem"), "-noout", "-subject")
+        d = _dir(certs, name)
+        subject = _openssl("x509", "-in", str(d / f"{name}.pem"), "-noout", "-subject")
         assert subject.strip().endswith(f"CN = {'controller' if name == 'intruder' else name}")
-        assert (certs / f"{name}-key.pem").stat().st_mode & 0o777 == 0o600
-        text = _openssl("x509", "-in", str(certs / f"{name}.pem"), "-noout", "-text")
+        assert (d / f"{name}-key.pem").stat().st_mode & 0o777 == 0o600
+        text = _openssl("x509", "-in", str(d / f"{name}.pem"), "-noout", "-text")
         assert "TLS Web Server Authentication, TLS Web Client Authentication" in text
         assert "DNS:localhost, IP Address:127.0.0.1" in text
     verify = _openssl("verify", "-CAfile", str(certs / "ca.pem"),
-                      *(str(certs / f"{n}.pem") for n in LEAVES))  # fmt: skip
+                      *(str(_dir(certs, n) / f"{n}.pem") for n in LEAVES))  # fmt: skip
     ok = {line.split(":")[0] for line in verify.splitlines() if line.endswith(": OK")}
-    assert ok == {str(certs / f"{n}.pem") for n in LEAVES if n != "intruder"}
-    other = _openssl("verify", "-CAfile", str(certs / "other-ca" / "ca.pem"),
+    assert ok == {str(_dir(certs, n) / f"{n}.pem") for n in LEAVES if n != "intruder"}
+    other = _openssl("verify", "-CAfile", str(certs / "private" / "other-ca" / "ca.pem"),
                      str(certs / "intruder.pem"))
     assert other.strip() == f"{certs / 'intruder.pem'}: OK"
+
+
+def test_the_services_folder_holds_neither_the_ca_key_nor_the_router_key(certs: Path) -> None:
+    keys = {p.name for p in certs.glob("*-key.pem")}
+    assert keys == {f"{n}-key.pem" for n in LEAVES if n != "router"}
+    assert (certs / "private" / "ca-key.pem").stat().st_mode & 0o777 == 0o600
+    # a service given DIR cannot present the router's certificate; the router's folder can
+    with pytest.raises(ConfigError, match=r"identity 'router' .*router.pem does not exist"):
+        check_cert_files(SecureSettings(str(certs), "router"))
+    check_cert_files(SecureSettings(str(certs / "router"), "router"))
+    for role in ("controller", "plant", "operator"):
+        check_cert_files(SecureSettings(str(certs), role))
+
+
+def test_script_moves_an_older_folder_to_the_private_layout(tmp_path: Path) -> None:
+    _script(tmp_path)
+    before = (tmp_path / "private" / "ca-key.pem").read_bytes()
+    # the layout of the script's older version: every key in DIR itself
+    (tmp_path / "private" / "ca-key.pem").rename(tmp_path / "ca-key.pem")
+    for f in ("router.pem", "router-key.pem"):
+        (tmp_path / "router" / f).rename(tmp_path / f)
+    out = _script(tmp_path)
+    assert f"moved {tmp_path}/ca-key.pem to {tmp_path}/private/ca-key.pem" in out
+    assert "made  " not in out  # every certificate still verifies: kept
+    assert (tmp_path / "private" / "ca-key.pem").read_bytes() == before
+    assert not list(tmp_path.glob("ca-key.pem")) and not list(tmp_path.glob("router*.pem"))
 
 
 def _script(d: Path) -> str:
@@ -329,28 +361,49 @@ def test_policy_who_may_do_what() -> None:
     assert may("declare_subscriber", k.bridge_status) == {"controller", "recorder", "operator"}
     assert may("declare_subscriber", "lab/**") == set()  # not outside the namespace
     assert may("declare_liveliness_subscriber", k.alive_any) == set(IDENTITIES) - {"router"}
+    assert may("declare_liveliness_subscriber", k.alive_sources) == set(IDENTITIES) - {"router"}
     assert may("liveliness_query", k.alive(Role.CONTROLLER)) == set(IDENTITIES) - {"router"}
     for role in Role:
         assert may("liveliness_token", k.alive(role)) == {role.value}
+        assert may("liveliness_token", k.alive_source(role, "0a1b")) == {role.value}
     for message in ("put", "delete", "declare_subscriber", "query", "liveliness_token"):
         assert may(message, "other/ns/wrench") == set()
     assert may("delete", k.wrench) == set()
-    # the router (it forwards) may send anything in the namespace, and only there
-    assert _who_may(acl, "put", k.wrench) == {"controller", "router"}
-    assert _who_may(acl, "put", "other/ns/wrench") == set()
+    # peer mode (no router on the way): the router's identity may send nothing at all
+    assert _who_may(acl, "put", k.wrench) == {"controller"}
+    assert _who_may(acl, "put", k.state) == {"plant", "bridge"}
+    assert not any("router" in str(r) for r in acl["subjects"] + acl["policies"])
+    # client or router mode: the router (it forwards) may send anything in the namespace only
+    routed = access_control(ns, via_router=True)
+    assert _who_may(routed, "put", k.wrench) == {"controller", "router"}
+    assert _who_may(routed, "put", k.state) == {"plant", "bridge", "router"}
+    assert _who_may(routed, "put", "other/ns/wrench") == set()
     # egress: everything, but only to the identities of the policy; nothing else is allowed
-    egress = [r for r in acl["rules"] if r["flows"] == ["egress"]]
-    assert [(r["key_exprs"], r["permission"]) for r in egress] == [(["**"], "allow")]
-    assert {r["permission"] for r in acl["rules"]} == {"allow"}
-    assert {s["id"] for s in acl["subjects"]} == set(IDENTITIES) == set(POLICY)
-    assert "unauthorised" not in set().union(*(s["cert_common_names"] for s in acl["subjects"]))
+    for a, known in ((acl, set(IDENTITIES) - {"router"}), (routed, set(IDENTITIES))):
+        egress = [r for r in a["rules"] if r["flows"] == ["egress"]]
+        assert [(r["key_exprs"], r["permission"]) for r in egress] == [(["**"], "allow")]
+        assert {r["permission"] for r in a["rules"]} == {"allow"}
+        assert {s["id"] for s in a["subjects"]} == known
+        assert "unauthorised" not in set().union(*(s["cert_common_names"] for s in a["subjects"]))
+    assert set(IDENTITIES) == set(POLICY)
+
+
+def test_the_router_identity_is_trusted_in_client_and_router_mode_only(certs: Path) -> None:
+    for mode, trusted in (("peer", False), ("client", True), ("router", True)):
+        conf = zenoh_config(SessionSettings(
+            mode=mode, listen=() if mode == "client" else ("tls/127.0.0.1:0",),
+            connect=("tls/127.0.0.1:7447",) if mode == "client" else (),
+            secure=SecureSettings(str(certs), "plant", "lab/rov-1")))  # fmt: skip
+        acl = json.loads(conf.get_json("access_control"))
+        assert ("router" in _who_may(acl, "put", "lab/rov-1/wrench")) is trusted, mode
 
 
 def test_policy_for_any_namespace() -> None:
-    acl = access_control(None)
+    acl = access_control(None, via_router=True)
     assert _who_may(acl, "put", "a/b/wrench") == {"controller", "router"}
     assert _who_may(acl, "put", "a/b/state") == {"plant", "bridge", "router"}
     assert _who_may(acl, "declare_subscriber", "**") == {"recorder", "operator", "router"}
+    assert _who_may(access_control(None), "put", "a/b/state") == {"plant", "bridge"}
 
 
 def test_profile_printer_writes_a_config_zenoh_accepts(
@@ -358,15 +411,15 @@ def test_profile_printer_writes_a_config_zenoh_accepts(
 ) -> None:
     import zenoh
 
-    assert security_main([str(certs), "--identity", "recorder", "-l", "tls/127.0.0.1:7447",
-                          "--mode", "router"]) == 0  # fmt: skip
+    assert security_main([str(certs / "router"), "--identity", "router", "-l",
+                          "tls/127.0.0.1:7447", "--mode", "router"]) == 0  # fmt: skip
     text = capsys.readouterr().out
     doc = json.loads(text)
     assert doc["mode"] == "router" and doc["listen"]["endpoints"] == ["tls/127.0.0.1:7447"]
-    assert doc["access_control"] == access_control("hil/bluerov2")
+    assert doc["access_control"] == access_control("hil/bluerov2", via_router=True)
     conf = zenoh.Config.from_json5(text)
     cert = json.loads(conf.get_json("transport/link/tls/listen_certificate"))
-    assert cert == str(certs / "recorder.pem")
+    assert cert == str(certs / "router" / "router.pem")
     assert security_main([str(certs), "--identity", "nobody"]) == 2
     assert f"{certs}/nobody.pem does not exist" in capsys.readouterr().err
 
@@ -410,7 +463,7 @@ class Peer:
 
 def secure_peer(certs: Path, identity: str, keys: Keys, *, listen: tuple[str, ...] = (),
                 connect: tuple[str, ...] = ()) -> Peer:  # fmt: skip
-    secure = SecureSettings(str(certs), identity, keys.namespace)
+    secure = SecureSettings(str(_dir(certs, identity)), identity, keys.namespace)
     return Peer(SessionSettings(listen=listen, connect=connect, secure=secure), keys)
 
 
@@ -529,13 +582,14 @@ def test_a_plain_tcp_peer_cannot_connect_to_a_tls_listener(
 
 
 @pytest.mark.integration
-@pytest.mark.parametrize("identity", ["controller", "operator", "unauthorised"])
+@pytest.mark.parametrize("identity", ["controller", "operator", "unauthorised", "router"])
 def test_only_the_controller_identity_moves_the_vehicle(
     certs: Path, net: Net, spawn: Any, operator: Peer, tmp_path: Path, identity: str
 ) -> None:
     """An attacker that knows every state's stamp (the operator relays them) answers each state
     with a 60 N surge wrench. The plant applies it only when the attacker is the controller
-    identity (the check that this harness would see an attack get through)."""
+    identity (the check that this harness would see an attack get through). The router's
+    certificate (from its own folder) gets nothing in a peer-mode run: no router is on the way."""
     keys = net.keys
     applied = Inbox(Wrench.from_bytes)
     sub = operator.session.declare_subscriber(keys.applied_wrench, applied)
@@ -580,7 +634,7 @@ def test_only_the_controller_identity_moves_the_vehicle(
         assert set(taus) == {(0.0,) * 6}
         assert fig["zero_thrust_periods"] == 150
     # what the attacker itself could see: the operator may watch, an unknown name gets nothing
-    if identity == "unauthorised":
+    if identity in ("unauthorised", "router"):
         assert (attacker.states.count, attacker.alive.ever) == (0, set())
     else:
         assert attacker.states.count >= sent[0] - 2 and "plant" in attacker.alive.ever
