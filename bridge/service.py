@@ -1222,8 +1222,8 @@ class BridgeService:
     def _on_controller_source(self, sample: Any) -> None:
         import zenoh
 
-        with self._lock:
-            self.sources.on_token(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+        # no lock: a Zenoh thread a put under the lock may wait for (the follower queues it)
+        self.sources.on_token(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
     def _on_controller(self, sample: Any) -> None:
         import zenoh

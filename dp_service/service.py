@@ -147,13 +147,13 @@ class DpService:
 
         joined = sample.kind == zenoh.SampleKind.PUT
         key = str(sample.key_expr)
-        with self._lock:
-            followed_live = self.sources.on_token(key, joined)
-            if followed_live is not None:
-                self._loop_live()
-        if followed_live is None:
-            log.info("peer %s %s", "joined:" if joined else "left:", key)
-        elif not joined and (token_zid(key) or ("", ""))[1] == self.sources.followed:
+        # No lock here: this runs on a Zenoh thread that a put under the lock may wait for.
+        # The follower queues the event; the next state takes it into account.
+        token = self.sources.on_token(key, joined)
+        if token is None:
+            if token_zid(key) is None:
+                log.info("peer %s %s", "joined:" if joined else "left:", key)
+        elif not joined and token[1] == self.sources.followed:
             log.warning("the state source followed (%s) lost its liveliness token: another live "
                         "source may now take its place", key)  # fmt: skip
 
@@ -193,9 +193,9 @@ class DpService:
                     self._refuse_state(source)
                     return
                 loop.on_new_source()
-                self._loop_live()
                 log.info("following the states of %s (%s)", source or "a source without id",
                          "live" if self.sources.followed_live else "no liveliness token")
+            self._loop_live()
             payload = loop.answer_payload(data)
             if payload is None:
                 self._reject_log.warning("rejected state: %s", loop.last_rejection)

@@ -31,6 +31,7 @@ decides who may put at all (:mod:`interfaces.security`).
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Final
 
@@ -83,7 +84,12 @@ class Admission:
 
 @dataclass
 class SourceFollower:
-    """The source a service follows on one key, by the rules of this module; not thread-safe.
+    """The source a service follows on one key, by the rules of this module.
+
+    ``on_token`` may be called from any thread without the service's lock (Zenoh's liveliness
+    callbacks run where taking a lock that a thread inside ``put`` holds would deadlock): it
+    only queues the event. The rest is not thread-safe: the service calls it under its lock, and
+    queued token events take effect there, before each decision.
 
     Attributes:
         roles: the roles whose ``alive/<role>/<zid>`` tokens make a source live (e.g. plant and
@@ -98,18 +104,25 @@ class SourceFollower:
     refused: int = 0
     refused_sources: set[str] = field(default_factory=set)
     _tokens: set[tuple[str, str]] = field(default_factory=set)  # (role, zid) present now
+    _events: deque[tuple[tuple[str, str], bool]] = field(default_factory=deque)
 
-    def on_token(self, key: str, present: bool) -> bool | None:
-        """A liveliness token appeared or went away. Returns whether the followed source is live
-        now when the token is one of its roles' ``alive/<role>/<zid>``, else None."""
+    def on_token(self, key: str, present: bool) -> tuple[str, str] | None:
+        """A liveliness token appeared or went away (any thread, no lock needed). Returns its
+        (role, zid) when it is an ``alive/<role>/<zid>`` token of an accepted role, else None."""
         parsed = token_zid(key)
         if parsed is None or parsed[0] not in self.roles:
             return None
-        if present:
-            self._tokens.add(parsed)
-        else:
-            self._tokens.discard(parsed)
-        return self.followed_live
+        self._events.append((parsed, present))  # deque.append is atomic
+        return parsed
+
+    def _take_events(self) -> None:
+        events = self._events
+        while events:
+            token, present = events.popleft()
+            if present:
+                self._tokens.add(token)
+            else:
+                self._tokens.discard(token)
 
     @property
     def followed_live(self) -> bool:
@@ -118,10 +131,12 @@ class SourceFollower:
 
     def is_live(self, source: str) -> bool:
         """Whether ``source`` has a token of an accepted role now."""
+        self._take_events()
         return any(zid == source for _, zid in self._tokens)
 
     def admit(self, source: str) -> Admission:
         """Take or refuse one sample of ``source`` (a zid, or ANONYMOUS); refusals are counted."""
+        self._take_events()
         if source == self.followed:
             return Admission(True, False, source)
         live = self.is_live(source)

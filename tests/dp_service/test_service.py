@@ -156,7 +156,8 @@ def test_forged_jumps_just_under_the_limit_never_move_the_schedule(
     alive.wait("controller")
     # this session's states carry no source id and it has no plant token: the controller follows
     # it (no other source), but it is not live, so no new timeline of it is ever followed
-    pub = session.declare_publisher(net.keys.state, congestion_control=zenoh.CongestionControl.BLOCK)
+    block = zenoh.CongestionControl.BLOCK
+    pub = session.declare_publisher(net.keys.state, congestion_control=block)
     for k in range(200):  # 2 s of a 100 Hz plant
         pub.put(_state(k))
     for i in range(6):  # 9.9 s ahead (max_stamp_jump_s = 10), six consistent states

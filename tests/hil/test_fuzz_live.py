@@ -3,7 +3,10 @@
 10,000 payloads each on state, setpoint and reset (dp-service's inputs) and on wrench
 (plant-service's input), plus wrenches that answer real states with absurd forces. Nothing
 crashes or hangs, every rejection is counted by reason, the loop keeps its rate, and the vehicle
-never gets a non-finite or out-of-limit wrench.
+never gets a non-finite or out-of-limit wrench. This test's session is a second source of states
+and wrenches beside the live plant and controller: each of its states and wrenches is refused as
+such before it is decoded (``foreign_state_source``, ``foreign_wrench_source``); decoding them is
+the codec fuzz tests' part (tests/interfaces/test_fuzz_codecs.py).
 """
 
 from __future__ import annotations
@@ -80,6 +83,9 @@ def test_hostile_payloads_on_every_input_key(spawn: Any, net: Any, session: Any,
     assert {"truncated", "too_long", "wrong_type", "non_finite", "bad_quaternion", "bad_header",
             "bad_reset"} <= set(reasons)  # fmt: skip
     assert fig["rejected_total"] >= must_reject["wrench"]
+    # this session is not the source the services follow: every state and wrench of it refused
+    assert reasons["foreign_state_source"] == N
+    assert fig["rejected"] == {"foreign_wrench_source": N + 2000}
     # the loop kept its rate (the schedule is absolute: 2001 states in about 20 s of wall time)
     # and most periods got their wrench in time despite the flood of 42,000 payloads
     assert fig["steps"] == 2001
@@ -94,5 +100,4 @@ def test_hostile_payloads_on_every_input_key(spawn: Any, net: Any, session: Any,
     assert len(taus_a) >= 2000
     assert np.isfinite(taus_a).all()
     assert (taus_a >= veh.tau_min - 1e-9).all() and (taus_a <= veh.tau_max + 1e-9).all()
-    assert np.isclose(taus_a, veh.tau_max).any()  # the absurd wrenches did arrive, clipped
     assert "Traceback" not in ctrl.log() and "Traceback" not in plant.log()
