@@ -10,10 +10,11 @@ from typing import Any
 
 from bridge.config import BridgeConfig, OutputMode, load_bridge_config
 from bridge.service import BridgeService, status_key
+from interfaces import cli
 from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
 from interfaces.keys import Keys
-from interfaces.session import add_zenoh_arguments, settings_from_args, zenoh_config
+from interfaces.session import add_zenoh_arguments, open_session, settings_from_args, zenoh_config
 
 log = logging.getLogger("mavlink-bridge")
 
@@ -38,9 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
         "(ArduSub) and publishes its telemetry as nav_msgs/Odometry on {ns}/state. Every command "
         "is published on {ns}/thrusters, the link state on {ns}/bridge/status.",
     )
-    p.add_argument("--config", default="bluerov2_heavy",
+    p.add_argument("--config", type=cli.nonempty, default="bluerov2_heavy",
                    help="bridge config name or .toml (default: bluerov2_heavy)")  # fmt: skip
-    p.add_argument("--connection", metavar="STR",
+    p.add_argument("--connection", type=cli.nonempty, metavar="STR",
                    help="pymavlink connection string, e.g. udpin:0.0.0.0:14551, "
                    "udpout:192.168.2.2:14551, tcp:192.168.2.2:5760, /dev/ttyACM0")  # fmt: skip
     p.add_argument("--output-mode", choices=[m.value for m in OutputMode],
@@ -51,7 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="no wrench for this long: neutral outputs (default 0.25)")  # fmt: skip
     p.add_argument("--voltage", type=float, metavar="V",
                    help="thruster supply voltage (default 16)")  # fmt: skip
-    p.add_argument("--system-id", type=int, metavar="N",
+    p.add_argument("--system-id", type=cli.integer(1, 255, what="a MAVLink system id"),
+                   metavar="N",
                    help="our MAVLink system id, = ArduSub's SYSID_MYGCS (default 255)")  # fmt: skip
     p.add_argument("--joystick-gain", type=float, metavar="G",
                    help="ArduSub's joystick gain (default 1.0)")  # fmt: skip
@@ -62,9 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dry-run", action="store_true",
                    help="compute and publish everything but send no actuator message, set no "
                    "mode, arm nothing")  # fmt: skip
-    p.add_argument("-n", "--namespace", default="hil/bluerov2",
+    p.add_argument("-n", "--namespace", type=cli.namespace, default="hil/bluerov2",
                    help="key-expression namespace (default hil/bluerov2)")  # fmt: skip
-    p.add_argument("--summary", metavar="FILE.json", help="write the run's figures here at exit")
+    p.add_argument("--summary", type=cli.nonempty, metavar="FILE.json",
+                   help="write the run's figures here at exit")
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_arguments(p)
     return p
@@ -89,11 +92,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cfg = config_from_args(args)
         conf: Any = zenoh_config(settings_from_args(args))  # a zenoh.Config
+        if args.summary:
+            cli.writable_file(args.summary, "--summary")  # written at exit: refused now, not then
     except (ConfigError, ValueError, FileNotFoundError) as e:
         print(f"mavlink-bridge: {e}", file=sys.stderr)
         return 2
     stop = stop_on_signals()
-    import zenoh
 
     out = cfg.output
     log.info("%s on %s: %s output (%s) at %g Hz, namespace %s, status on %s%s%s",
@@ -101,7 +105,12 @@ def main(argv: Sequence[str] | None = None) -> int:
              out.pilot.transport.value if out.mode is OutputMode.PILOT else "RC passthrough",
              out.rate_hz, cfg.keys.namespace, status_key(cfg.keys),
              ", ARM" if cfg.arm else "", ", DRY RUN" if cfg.dry_run else "")  # fmt: skip
-    with zenoh.open(conf) as session:
+    try:
+        session = open_session(conf)
+    except ConfigError as e:
+        print(f"mavlink-bridge: {e}", file=sys.stderr)
+        return 2
+    with session:
         svc = BridgeService(cfg, session)
         code = svc.run(stop)
         if args.summary:

@@ -11,11 +11,12 @@ from dp_service.config import ControllerConfig
 from dp_service.configs import controller_config_path
 from dp_service.loop import LoopSettings, SetpointLimits
 from dp_service.service import DpService, DpServiceConfig
+from interfaces import cli
 from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
 from interfaces.keys import Keys
 from interfaces.scenario import load_scenario
-from interfaces.session import add_zenoh_arguments, settings_from_args, zenoh_config
+from interfaces.session import add_zenoh_arguments, open_session, settings_from_args, zenoh_config
 
 log = logging.getLogger("dp-service")
 
@@ -26,16 +27,17 @@ def build_parser() -> argparse.ArgumentParser:
         description="Adaptive backstepping quaternion DP controller: answers each "
         "nav_msgs/Odometry on {ns}/state with a geometry_msgs/WrenchStamped on {ns}/wrench.",
     )
-    p.add_argument("--config", help="controller config name or .toml "
+    p.add_argument("--config", type=cli.nonempty, help="controller config name or .toml "
                    "(default: the scenario's, else bluerov2_heavy)")
-    p.add_argument("--scenario",
+    p.add_argument("--scenario", type=cli.nonempty,
                    help="scenario name or .toml: its controller config and setpoint schedule")
-    p.add_argument("--rate", type=float, help="nominal state rate, Hz, for the first dt and the "
-                   "dt clamp (default: scenario's, else 100)")
-    p.add_argument("--status-rate", type=float, default=50.0, metavar="HZ",
+    p.add_argument("--rate", type=cli.rate_hz, help="nominal state rate, Hz, for the first dt "
+                   "and the dt clamp (default: scenario's, else 100)")
+    p.add_argument("--status-rate", type=cli.number(0.0, cli.MAX_RATE_HZ, what="rate in Hz"),
+                   default=50.0, metavar="HZ",
                    help="publish {ns}/controller/status at about this rate "
                    "(every round(rate/HZ)-th state; default 50 Hz; 0: every state)")
-    p.add_argument("-n", "--namespace", default="hil/bluerov2",
+    p.add_argument("-n", "--namespace", type=cli.namespace, default="hil/bluerov2",
                    help="key-expression namespace (default hil/bluerov2)")
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_arguments(p, identity="controller")
@@ -48,12 +50,6 @@ def config_from_args(args: argparse.Namespace) -> DpServiceConfig:
     ctrl = ControllerConfig.from_toml(ctrl_path)
     limits = SetpointLimits.from_toml(ctrl_path)
     rate = args.rate if args.rate is not None else (sc.rate_hz if sc else 100.0)
-    if not 0 < rate <= 2000:
-        msg = f"--rate: expected 0 < rate <= 2000 Hz, got {rate}"
-        raise ConfigError(msg)
-    if args.status_rate < 0:
-        msg = f"--status-rate: expected >= 0 Hz, got {args.status_rate}"
-        raise ConfigError(msg)
     status_every = max(1, round(rate / args.status_rate)) if args.status_rate > 0 else 1
     loop = LoopSettings(rate_hz=rate, schedule=sc.setpoints if sc else (), setpoint_limits=limits)
     return DpServiceConfig(controller=ctrl, loop=loop, keys=Keys(args.namespace),
@@ -70,9 +66,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"dp-service: {e}", file=sys.stderr)
         return 2
     stop = stop_on_signals()
-    import zenoh
-
-    with zenoh.open(conf) as session:
+    try:
+        session = open_session(conf)
+    except ConfigError as e:
+        print(f"dp-service: {e}", file=sys.stderr)
+        return 2
+    with session:
         svc = DpService(cfg, session)
         log.info("controller up on %s (%d scheduled setpoints)", cfg.keys.namespace,
                  len(cfg.loop.schedule))

@@ -9,6 +9,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from interfaces import cli
 from interfaces.errors import ConfigError
 from interfaces.scenario import Scenario
 from interfaces.session import add_zenoh_arguments
@@ -23,11 +24,12 @@ def _fmt_s(v: float | None) -> str:
 def cmd_sim(args: argparse.Namespace) -> int:
     """In-process closed loop of a scenario; prints the summary."""
     from hil.sim import simulate
-    from interfaces.scenario import load_scenario
+    from interfaces.scenario import check_steps, load_scenario
 
     sc = load_scenario(args.scenario)
     if args.duration is not None:
         sc = _with_duration(sc, args.duration)
+        check_steps(sc.duration, sc.rate_hz, "--duration")
     print(f"scenario {sc.name}: {sc.description}")
     print(f"  plant {sc.vehicle}, controller {sc.controller}, {sc.duration:g} s at "
           f"{sc.rate_hz:g} Hz, plant step {sc.plant_step * 1e3:g} ms, in process")  # fmt: skip
@@ -52,19 +54,27 @@ def cmd_sim(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     """Separate-process run over Zenoh; prints progress and the summary."""
     from hil.run import EXIT_NOT_SETTLED, EXIT_PROCESS_DIED, RunFailed, RunOptions, run_scenario
-    from interfaces.scenario import Mode, load_scenario
+    from interfaces.scenario import Mode, check_steps, load_scenario
 
     sc = load_scenario(args.scenario)
     if args.duration is not None:
         sc = _with_duration(sc, args.duration)
     if args.mode:
         sc = dataclasses.replace(sc, mode=Mode(args.mode))
-    if args.rate:
+    if args.rate is not None:
         sc = dataclasses.replace(sc, rate_hz=args.rate)
+    check_steps(sc.duration, sc.rate_hz, "--duration, --rate")
+    log_dir = cli.writable_dir(args.log_dir, "--log-dir")
+    if not args.no_record:  # the recorder creates it, but a failure there would be exit 3
+        record = Path(args.record)
+        if record.suffix == ".mcap":
+            cli.writable_file(record, "--record")
+        else:
+            cli.writable_dir(record, "--record")
     print(f"scenario {sc.name}: {sc.description}")
     print(f"  plant {sc.vehicle}, controller {sc.controller}, {sc.duration:g} s at "
           f"{sc.rate_hz:g} Hz, {sc.mode.value}, as separate processes over Zenoh")  # fmt: skip
-    opts = RunOptions(port=args.port, namespace=args.namespace, log_dir=Path(args.log_dir),
+    opts = RunOptions(port=args.port, namespace=args.namespace, log_dir=log_dir,
                       secure=args.secure,
                       progress=sys.stderr,
                       recording=None if args.no_record else Path(args.record))  # fmt: skip
@@ -221,22 +231,31 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def _add_run_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--duration", type=float, help="override the scenario's duration, s")
+    p.add_argument("--duration", type=_DURATION, help="override the scenario's duration, s "
+                   f"(at most {cli.MAX_DURATION_S:g})")
     p.add_argument("--mode", choices=("lockstep", "realtime"), help="override the scenario's mode")
-    p.add_argument("--rate", type=float, help="override the scenario's state rate, Hz")
-    p.add_argument("--port", type=int, default=7447,
+    p.add_argument("--rate", type=cli.rate_hz, help="override the scenario's state rate, Hz")
+    p.add_argument("--port", type=cli.port, default=7447,
                    help="loopback port the run listens on; "
                    "`hil setpoint --connect tcp/127.0.0.1:PORT` "
-                   "reaches it (default 7447; 0 picks a free one)")  # fmt: skip
-    p.add_argument("-n", "--namespace", default="hil/bluerov2", help="key-expression namespace")
-    p.add_argument("--log-dir", default="recordings/logs", help="where the services' logs go")
-    p.add_argument("--record", "-o", default="recordings", metavar="DIR|FILE.mcap",
+                   "reaches it (default 7447; in use: an error; 0 picks a free one and "
+                   "prints it)")  # fmt: skip
+    p.add_argument("-n", "--namespace", type=cli.namespace, default="hil/bluerov2",
+                   help="key-expression namespace")
+    p.add_argument("--log-dir", type=cli.nonempty, default="recordings/logs",
+                   help="where the services' logs go")
+    p.add_argument("--record", "-o", type=cli.nonempty, default="recordings",
+                   metavar="DIR|FILE.mcap",
                    help="where the recorder writes the run (a folder: <time>-<scenario>.mcap in "
                    "it; default recordings); the report figure goes to reports/")  # fmt: skip
     p.add_argument("--no-record", action="store_true", help="run without the recorder")
-    p.add_argument("--secure", metavar="DIR",
+    p.add_argument("--secure", type=cli.nonempty, metavar="DIR",
                    help="mutual TLS and access control for every process, with the certificates in "
                    "DIR (make them with scripts/make-test-certs.sh DIR)")  # fmt: skip
+
+
+_DURATION = cli.seconds(hi=cli.MAX_DURATION_S)
+_ANGLE = cli.number(-360.0, 360.0, what="angle in deg")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -256,7 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run a scenario as separate processes "
                        "(plant-service, dp-service) over Zenoh")
-    r.add_argument("scenario",
+    r.add_argument("scenario", type=cli.nonempty,
                    help="built-in scenario name (see `hil scenarios`) or path to a .toml")
     _add_run_flags(r)
     r.set_defaults(func=cmd_run)
@@ -264,9 +283,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("setpoint", help="publish a setpoint into a running system")
     for name, unit in (("x", "m, north"), ("y", "m, east"), ("z", "m, down"), ("roll", "deg"),
                        ("pitch", "deg"), ("yaw", "deg")):  # fmt: skip
-        sp.add_argument(name, type=float, help=unit)
-    sp.add_argument("-n", "--namespace", default="hil/bluerov2")
-    sp.add_argument("--wait", type=float, default=5.0,
+        sp.add_argument(name, type=_ANGLE if unit == "deg" else cli.finite_float, help=unit)
+    sp.add_argument("-n", "--namespace", type=cli.namespace, default="hil/bluerov2")
+    sp.add_argument("--wait", type=cli.seconds(), default=5.0,
                     help="how long to wait for the controller, s")
     add_zenoh_arguments(sp, identity="operator")
     sp.set_defaults(func=cmd_setpoint)
@@ -306,8 +325,9 @@ def build_parser() -> argparse.ArgumentParser:
     rpt.set_defaults(func=cmd_report)
 
     s = sub.add_parser("sim", help="run a scenario in one process (no network)")
-    s.add_argument("scenario", help="built-in scenario name (e.g. pitch90) or path to a .toml")
-    s.add_argument("--duration", type=float, help="override the scenario's duration, s")
+    s.add_argument("scenario", type=cli.nonempty,
+                   help="built-in scenario name (e.g. pitch90) or path to a .toml")
+    s.add_argument("--duration", type=_DURATION, help="override the scenario's duration, s")
     s.set_defaults(func=cmd_sim)
     return p
 

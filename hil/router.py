@@ -25,7 +25,9 @@ import time
 from collections.abc import Sequence
 from typing import Any, Final
 
-from interfaces.session import DEFAULT_LEASE_MS, SessionSettings, zenoh_config
+from interfaces import cli
+from interfaces.errors import ConfigError
+from interfaces.session import DEFAULT_LEASE_MS, SessionSettings, open_session, zenoh_config
 
 __all__ = [
     "DEFAULT_BLOCK_TIMEOUT_MS",
@@ -173,15 +175,14 @@ class Router:
 
 def run(settings: SessionSettings, stop: threading.Event, *,
         block_timeout_ms: int = DEFAULT_BLOCK_TIMEOUT_MS) -> int:  # fmt: skip
-    """Route until ``stop`` is set; returns the exit code (0; 1 if the session cannot open)."""
-    import zenoh
-
+    """Route until ``stop`` is set; returns the exit code (0; 2 if the session cannot open, e.g.
+    a port in use)."""
     conf: Any = router_config(settings, block_timeout_ms=block_timeout_ms)
     try:
-        session = zenoh.open(conf)
-    except zenoh.ZError as e:
-        log.error("cannot open the router session on %s: %s", ", ".join(settings.listen), e)
-        return 1
+        session = open_session(conf)
+    except ConfigError as e:
+        log.error("%s", e)
+        return 2
     with session:
         router = Router(session)
         log.info("%s: %s listening on %s (multicast off, lease %s ms, send-queue wait %d ms)",
@@ -197,16 +198,19 @@ def run(settings: SessionSettings, stop: threading.Event, *,
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The router's flags (``python -m hil.router``; and ``hil router`` once it is wired in)."""
     p.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
+                   type=cli.endpoint,
                    help=f"endpoint to listen on, e.g. tcp/192.168.2.1:7447 (repeatable; default "
                    f"{DEFAULT_ROUTER_LISTEN}, loopback only)")  # fmt: skip
     p.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
+                   type=cli.endpoint,
                    help="another router to connect to (repeatable; default none)")  # fmt: skip
-    p.add_argument("--zenoh-config", metavar="FILE.json5",
+    p.add_argument("--zenoh-config", type=cli.nonempty, metavar="FILE.json5",
                    help="Zenoh JSON5 config file applied first; the flags override it")  # fmt: skip
-    p.add_argument("--lease-ms", type=int, default=DEFAULT_LEASE_MS, metavar="MS",
+    p.add_argument("--lease-ms", type=cli.lease_ms, default=DEFAULT_LEASE_MS, metavar="MS",
                    help=f"transport lease: a silent session is dropped after this long "
                    f"(default {DEFAULT_LEASE_MS}; Zenoh's own is 10000)")  # fmt: skip
-    p.add_argument("--block-timeout-ms", type=int, default=DEFAULT_BLOCK_TIMEOUT_MS, metavar="MS",
+    p.add_argument("--block-timeout-ms", type=cli.integer(1, 60_000, what="a time in ms"),
+                   default=DEFAULT_BLOCK_TIMEOUT_MS, metavar="MS",
                    help=f"drop a session whose send queue stayed full this long, so a dead link "
                    f"does not stall the others (default {DEFAULT_BLOCK_TIMEOUT_MS}; Zenoh's own is "
                    f"5000)")  # fmt: skip

@@ -25,7 +25,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from hil.metrics import RunMetrics
-from interfaces.errors import EncodingError
+from interfaces.errors import ConfigError, EncodingError
 from interfaces.keys import Keys, Role
 from interfaces.messages import ControllerStatus, VehicleState
 from interfaces.scenario import Scenario
@@ -208,9 +208,12 @@ def _secure_flags(secure: str | None) -> list[str]:
 
 
 def _port_free(port: int) -> bool:
+    """Whether nothing listens on 127.0.0.1:``port`` (connections of an earlier run that are
+    still in TIME_WAIT do not count: Zenoh's listener reuses the address too)."""
     import socket
 
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             sock.bind(("127.0.0.1", port))
         except OSError:
@@ -231,21 +234,38 @@ def warm_kernels() -> float:
 
 
 def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunResult:
-    """Launch, run and stop one scenario; raises RunFailed naming a service that died."""
+    """Launch, run and stop one scenario.
+
+    Raises:
+        RunFailed: naming a service that died or never came up.
+        ConfigError: ``options.port`` is in use (0 picks a free one), or a certificate file of
+            ``options.secure`` is missing or bad.
+    """
     import zenoh
 
     opts = options or RunOptions()
+    keys = Keys(opts.namespace)
+    secure = None
+    if opts.secure:
+        from interfaces.security import SecureSettings, check_cert_files
+
+        secure = SecureSettings(opts.secure, "operator", keys.namespace)
+        check_cert_files(secure)
+    if opts.port == 0:
+        port = free_tcp_port()
+        if opts.progress is not None:
+            print(f"  listening on {_endpoint(port, opts.secure)} (--port 0: a free port)",
+                  file=opts.progress, flush=True)  # fmt: skip
+    elif not _port_free(opts.port):
+        msg = (f"--port {opts.port}: in use on 127.0.0.1 (another run or Zenoh router?); "
+               "stop it, give another port, or --port 0 for any free one")  # fmt: skip
+        raise ConfigError(msg)
+    else:
+        port = opts.port
     # Once here rather than in each service at once (they would each compile the same code).
     took = warm_kernels()
     if took > 2.0:
         log.info("compiled the numba kernels in %.1f s (once after an install or a change)", took)
-    keys = Keys(opts.namespace)
-    port = opts.port or free_tcp_port()
-    if not _port_free(port):
-        other = free_tcp_port()
-        log.warning("port %d is in use (another Zenoh router or run?): using %d instead",
-                    port, other)
-        port = other
     run_id = time.strftime("%Y%m%d-%H%M%S") + f"-{scenario.name}"
     opts.log_dir.mkdir(parents=True, exist_ok=True)
     summary_path = opts.log_dir / f"{run_id}-plant-summary.json"
@@ -254,20 +274,20 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
     scenario_file = opts.log_dir / f"{run_id}-scenario.toml"
     scenario_file.write_text(scenario.to_toml())
     scenario = dataclasses.replace(scenario, path=str(scenario_file))
-    secure = None
-    if opts.secure:
-        from interfaces.security import SecureSettings, check_cert_files
-
-        secure = SecureSettings(opts.secure, "operator", keys.namespace)
-        check_cert_files(secure)
     settings = SessionSettings(listen=(_endpoint(port, opts.secure),), secure=secure)
     children: list[_Child] = []
     recording = _recording_path(opts.recording, run_id)
     recorder: _Child | None = None
     recorder_error: str | None = None
     t_wall = time.monotonic()
-    with zenoh.open(zenoh_config(settings)) as session:
-        watcher = _Watcher(session, keys, scenario.steps + 1)
+    try:
+        session = zenoh.open(zenoh_config(settings))
+    except zenoh.ZError as e:  # taken since the check above
+        msg = f"--port {port}: cannot listen on {settings.listen[0]}: {e}"
+        raise ConfigError(msg) from None
+    with session:
+        # it grows as states arrive: memory follows the run, not what the scenario announces
+        watcher = _Watcher(session, keys, min(scenario.steps + 1, 1 << 16))
 
         def check() -> None:
             for c in children:

@@ -800,7 +800,8 @@ class Setpoint(Message):
         stamp_ns: when it was issued, ns (>= 0); header.stamp.
         eta_d: (7,) [x, y, z, qw, qx, qy, qz] like VehicleState.eta: NED position, m, and the
             desired body->NED unit quaternion scalar first (normalised on construction).
-        frame_id: header.frame_id, the NED world frame.
+        frame_id: header.frame_id, the NED world frame; decoding refuses a setpoint in any other
+            frame (BAD_VALUE).
     """
 
     ros_type: ClassVar[str] = "geometry_msgs/msg/PoseStamped"
@@ -824,6 +825,10 @@ class Setpoint(Message):
     @classmethod
     def _decode(cls, data: bytes) -> Self:
         stamp_ns, (frame_id,), v = _POSE_CODEC.decode(data)
+        if frame_id != WORLD_FRAME:  # a pose in another frame would be flown as if NED
+            msg = (f"{cls.ros_type}: header.frame_id: expected {WORLD_FRAME!r} (a setpoint is a "
+                   f"NED pose), got {frame_id!r}")  # fmt: skip
+            raise EncodingError(msg, reason=RejectReason.BAD_VALUE)
         w, x, y, z = _wire_quaternion(v[3], v[4], v[5], v[6], cls.ros_type, "pose.orientation")
         return cls._trusted(stamp_ns, _array((v[0], v[1], v[2], w, x, y, z)), frame_id)
 

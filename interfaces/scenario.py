@@ -16,11 +16,43 @@ from typing import Any
 import numpy as np
 
 from interfaces.arrays import Vec
+from interfaces.cli import MAX_DURATION_S, MAX_RATE_HZ, MAX_WAIT_S
 from interfaces.errors import ConfigError, load_toml
 from interfaces.quaternion import check_unit_quaternion, quat_from_euler
 
-__all__ = ["Mode", "Scenario", "SetpointStep", "builtin_scenarios", "load_scenario",
-           "scenario_path"]
+__all__ = ["MAX_ANGLE_DEG", "MAX_POSITION_M", "MAX_STEPS", "Mode", "Scenario", "SetpointStep",
+           "builtin_scenarios", "check_steps", "load_scenario", "scenario_path"]
+
+MAX_STEPS = 10_000_000
+"""The most control periods (duration x rate) a run may have. What a run keeps per period grows
+with it: `hil sim` allocates its whole time series at start (about 360 bytes a period: 3.6 GB
+here), `hil run` keeps every state it sees (112 bytes: 1.1 GB). That is 24 h at up to 115 Hz,
+or 2.8 h at 1 kHz."""
+MAX_POSITION_M = 1.0e4
+"""Largest |position| of a pose in a scenario, m: dp-service rejects a state farther from the
+NED origin (``dp_service.loop.LoopSettings.max_position_m``)."""
+MAX_SPEED = 20.0
+"""Largest |linear| and |angular| initial velocity (m/s, rad/s) and |current| (m/s): dp-service
+rejects a state moving faster (``LoopSettings.max_speed``, ``max_rate``)."""
+MAX_ANGLE_DEG = 360.0
+"""Largest |angle| of an rpy_deg entry, deg: beyond it a float's rounding makes the angle
+meaningless long before it overflows (1e308 deg is finite)."""
+
+_TOP_KEYS = frozenset({"name", "description", "duration", "mode", "rate_hz", "plant_step",
+                       "vehicle", "controller", "current", "wrench_timeout", "initial",
+                       "setpoints", "criteria"})  # fmt: skip
+_POSE_KEYS = frozenset({"position", "quaternion", "rpy_deg"})
+_CRITERIA_KEYS = frozenset({"attitude_deg", "position_m"})
+
+
+def check_steps(duration: float, rate_hz: float, where: str) -> None:
+    """ConfigError naming ``where`` if ``duration`` s at ``rate_hz`` is more than MAX_STEPS
+    periods."""
+    steps = round(duration * rate_hz)
+    if steps > MAX_STEPS:
+        msg = (f"{where}: expected at most {MAX_STEPS} control periods (duration x rate), got "
+               f"{duration:g} s at {rate_hz:g} Hz = {steps} (see interfaces.scenario.MAX_STEPS)")
+        raise ConfigError(msg)
 
 
 class Mode(Enum):
@@ -150,18 +182,33 @@ class Scenario:
                 raise err(field, f"a number {'>' if lo_open else '>='} {lo}", v)
             return float(v)
 
-        def vec(d: dict[str, Any], key: str, n: int, default: list[float], field: str) -> Vec:
+        def known(d: dict[str, Any], allowed: frozenset[str], where: str) -> None:
+            unknown = sorted(set(d) - allowed)
+            if unknown:
+                msg = (f"{path}: {where}{unknown[0]}: unknown key (expected one of "
+                       f"{', '.join(sorted(allowed))})")  # fmt: skip
+                raise ConfigError(msg)
+
+        def vec(d: dict[str, Any], key: str, n: int, default: list[float], field: str,
+                bound: float = math.inf, unit: str = "") -> Vec:  # fmt: skip
             v = d.get(key, default)
             if (not isinstance(v, list) or len(v) != n
                     or not all(isinstance(x, int | float) and not isinstance(x, bool)
                                and math.isfinite(x) for x in v)):  # fmt: skip
                 raise err(field, f"a list of {n} finite numbers", v)
-            return np.array(v, dtype=np.float64)
+            a = np.array(v, dtype=np.float64)
+            # angles one by one; a position or velocity by its length
+            size = float(np.abs(a).max()) if unit == "deg" else float(np.linalg.norm(a))
+            if size > bound:
+                what = "each within +-" if unit == "deg" else "a length of at most "
+                raise err(field, f"{what}{bound:g} {unit}", v)
+            return a
 
-        def pose(d: dict[str, Any], field: str) -> Vec:
+        def pose(d: dict[str, Any], field: str, extra: frozenset[str]) -> Vec:
             if not isinstance(d, dict):
                 raise err(field, "a table", d)
-            p_n = vec(d, "position", 3, [0.0, 0.0, 0.0], f"{field}.position")
+            known(d, extra | _POSE_KEYS, f"{field}.")
+            p_n = vec(d, "position", 3, [0.0, 0.0, 0.0], f"{field}.position", MAX_POSITION_M, "m")
             if "quaternion" in d:
                 if "rpy_deg" in d:
                     raise err(field, "either rpy_deg or quaternion, not both", sorted(d))
@@ -172,7 +219,8 @@ class Scenario:
                     msg = f"{path}: {e}"
                     raise ConfigError(msg) from None
             else:
-                rpy = vec(d, "rpy_deg", 3, [0.0, 0.0, 0.0], f"{field}.rpy_deg")
+                rpy = vec(d, "rpy_deg", 3, [0.0, 0.0, 0.0], f"{field}.rpy_deg", MAX_ANGLE_DEG,
+                          "deg")
                 q = quat_from_euler(*np.radians(rpy))
             return np.concatenate([p_n, q])
 
@@ -186,44 +234,69 @@ class Scenario:
                 return str(base / v)
             return v
 
+        if not isinstance(data, dict):
+            raise err("the top level", "a table", data)
+        known(data, _TOP_KEYS, "")
         mode_s = data.get("mode", "lockstep")
         try:
             mode = Mode(mode_s)
         except ValueError:
             raise err("mode", "'lockstep' or 'realtime'", mode_s) from None
         rate = num(data, "rate_hz", 100.0, "rate_hz", 0.0, lo_open=True)
-        if rate > 2000.0:
-            raise err("rate_hz", "at most 2000 Hz", rate)
+        if rate > MAX_RATE_HZ:
+            raise err("rate_hz", f"at most {MAX_RATE_HZ:g} Hz", rate)
         plant_step = num(data, "plant_step", 0.001, "plant_step", 0.0, lo_open=True)
         if plant_step > 0.005:
             raise err("plant_step", "at most 0.005 s (RK4 accuracy)", plant_step)
         initial = data.get("initial", {})
-        eta0 = pose(initial, "initial")
-        nu0 = vec(initial if isinstance(initial, dict) else {}, "nu", 6, [0.0] * 6, "initial.nu")
+        eta0 = pose(initial, "initial", frozenset({"nu"}))
+        nu0 = vec(initial, "nu", 6, [0.0] * 6, "initial.nu")
+        for part, unit in ((slice(0, 3), "m/s"), (slice(3, 6), "rad/s")):
+            if float(np.linalg.norm(nu0[part])) > MAX_SPEED:
+                raise err("initial.nu", f"|{'linear' if unit == 'm/s' else 'angular'} velocity| "
+                          f"<= {MAX_SPEED:g} {unit}", initial["nu"])  # fmt: skip
         raw_sps = data.get("setpoints")
         if not isinstance(raw_sps, list) or not raw_sps:
             raise err("setpoints", "at least one [[setpoints]] table", raw_sps)
         sps = []
         for i, sp in enumerate(raw_sps):
             field = f"setpoints[{i}]"
+            if not isinstance(sp, dict):
+                raise err(field, "a table", sp)
             t = num(sp, "t", 0.0 if i == 0 else None, f"{field}.t", 0.0)
-            sps.append(SetpointStep(t=t, eta_d=pose(sp, field)))
+            if t > MAX_DURATION_S:
+                raise err(f"{field}.t", f"at most {MAX_DURATION_S:g} s", t)
+            sps.append(SetpointStep(t=t, eta_d=pose(sp, field, frozenset({"t"}))))
         sps.sort(key=lambda s: s.t)
         if sps[0].t != 0.0:
             raise err("setpoints[0].t", "the first setpoint at t = 0", sps[0].t)
         crit = data.get("criteria", {})
+        if not isinstance(crit, dict):
+            raise err("criteria", "a table", crit)
+        known(crit, _CRITERIA_KEYS, "criteria.")
+        duration = num(data, "duration", None, "duration", 0.0, lo_open=True)
+        if duration > MAX_DURATION_S:
+            raise err("duration", f"at most {MAX_DURATION_S:g} s (24 h)", duration)
+        check_steps(duration, rate, f"{path}: duration")
+        name = data.get("name", Path(path).stem)
+        if not isinstance(name, str) or not name or any(c in name for c in "/\\\x00"):
+            raise err("name", "a non-empty string without '/'", name)
+        wrench_timeout = num(data, "wrench_timeout", 0.1, "wrench_timeout", 0.0, True)
+        if wrench_timeout > MAX_WAIT_S:
+            raise err("wrench_timeout", f"at most {MAX_WAIT_S:g} s", wrench_timeout)
+        description = data.get("description", "")
+        if not isinstance(description, str):
+            raise err("description", "a string", description)
         return cls(
-            name=str(data.get("name", Path(path).stem)),
-            description=str(data.get("description", "")),
-            duration=num(data, "duration", None, "duration", 0.0, lo_open=True),
+            name=name, description=description, duration=duration,
             mode=mode, rate_hz=rate, plant_step=plant_step,
             vehicle=ref("vehicle", "bluerov2_heavy"),
             controller=ref("controller", "bluerov2_heavy"),
-            current=vec(data, "current", 3, [0.0, 0.0, 0.0], "current"),
+            current=vec(data, "current", 3, [0.0, 0.0, 0.0], "current", MAX_SPEED, "m/s"),
             eta0=eta0, nu0=nu0, setpoints=tuple(sps),
             attitude_tol_deg=num(crit, "attitude_deg", 0.5, "criteria.attitude_deg", 0.0, True),
             position_tol_m=num(crit, "position_m", 0.01, "criteria.position_m", 0.0, True),
-            wrench_timeout=num(data, "wrench_timeout", 0.1, "wrench_timeout", 0.0, True),
+            wrench_timeout=wrench_timeout,
             path=path,
         )  # fmt: skip
 

@@ -18,6 +18,7 @@ import functools
 import json
 import logging
 import os
+import re
 import socket
 import struct
 import sys
@@ -26,7 +27,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Final
 
 from interfaces.errors import ConfigError
 from interfaces.security import (
@@ -51,11 +52,13 @@ __all__ = [
     "declare_publishers",
     "free_tcp_port",
     "linger",
+    "open_session",
     "settings_from_args",
     "unmatched",
     "unsent_tcp_bytes",
     "wait_for_subscribers",
     "zenoh_config",
+    "zenoh_reason",
 ]
 
 DEFAULT_LEASE_MS = 1000
@@ -124,8 +127,8 @@ def zenoh_config(settings: SessionSettings) -> zenoh.Config:
     are checked; Zenoh's TLS warnings (a refused handshake) are then logged to stdout.
 
     Raises:
-        FileNotFoundError: the config file does not exist.
-        ConfigError: with ``secure``: a non-TLS endpoint, or a certificate file that is missing,
+        ConfigError: the config file is missing or not a valid Zenoh config, Zenoh refuses an
+            endpoint; with ``secure``: a non-TLS endpoint, or a certificate file that is missing,
             unreadable or not PEM (the message names it).
     """
     import zenoh
@@ -133,9 +136,14 @@ def zenoh_config(settings: SessionSettings) -> zenoh.Config:
     if settings.config_file:
         path = Path(settings.config_file)
         if not path.is_file():
-            msg = f"zenoh config file not found: {path}"
-            raise FileNotFoundError(msg)
-        conf = zenoh.Config.from_file(str(path))
+            problem = "expected a file, got a directory" if path.is_dir() else "not found"
+            msg = f"--zenoh-config {path}: {problem}"
+            raise ConfigError(msg)
+        try:
+            conf = zenoh.Config.from_file(str(path))
+        except zenoh.ZError as e:
+            msg = f"--zenoh-config {path}: not a valid Zenoh config: {zenoh_reason(e)}"
+            raise ConfigError(msg) from None
     else:
         conf = zenoh.Config()
         # Reconnect fast after a link comes back (Zenoh's default waits 1 s, doubling to 4 s):
@@ -153,11 +161,16 @@ def zenoh_config(settings: SessionSettings) -> zenoh.Config:
         conf.insert_json5("mode", json.dumps(settings.mode))
     if settings.multicast is not None:
         conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast))
-    if settings.connect:
-        conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
-    if settings.listen or not settings.config_file:
-        # Always explicit: with none given Zenoh's peer default is tcp/[::]:0, every interface.
-        conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
+    try:
+        if settings.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+        if settings.listen or not settings.config_file:
+            # Always explicit: with none given Zenoh's peer default is tcp/[::]:0, every interface.
+            conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
+    except zenoh.ZError as e:
+        msg = (f"--connect {', '.join(settings.connect) or '(none)'}, --listen "
+               f"{', '.join(settings.listen) or '(none)'}: {zenoh_reason(e)}")  # fmt: skip
+        raise ConfigError(msg) from None
     if settings.lease_ms is not None:
         conf.insert_json5("transport/link/tx/lease", json.dumps(settings.lease_ms))
     if settings.block_wait_us is not None:
@@ -166,6 +179,28 @@ def zenoh_config(settings: SessionSettings) -> zenoh.Config:
     if settings.secure is not None:
         _apply_secure(conf, settings.secure)
     return conf
+
+
+def zenoh_reason(e: Exception) -> str:
+    """A Zenoh error on one line, without the Rust source locations it carries."""
+    text = " ".join(line.strip() for line in str(e).splitlines() if line.strip())
+    return _RUST_LOCATION.sub("", text)
+
+
+_RUST_LOCATION: Final = re.compile(r" at /\S+\.rs:\d+\.?")
+
+
+def open_session(conf: zenoh.Config) -> zenoh.Session:
+    """``zenoh.open(conf)``; ConfigError saying why if Zenoh cannot open it (an endpoint it cannot
+    listen on, such as a port in use, or a config it refuses)."""
+    import zenoh
+
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as e:
+        endpoints = json.loads(conf.get_json("listen/endpoints"))
+        msg = f"cannot open the Zenoh session (listening on {endpoints}): {zenoh_reason(e)}"
+        raise ConfigError(msg) from None
 
 
 def _apply_secure(conf: zenoh.Config, secure: SecureSettings) -> None:
@@ -207,23 +242,27 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, identity: str | None
         identity: the certificate this program presents with ``--secure`` (its role, e.g.
             ``"controller"``); None: the user must give ``--identity``.
     """
+    from interfaces import cli
+
     g = parser.add_argument_group("zenoh")
     g.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
+                   type=cli.endpoint,
                    help="endpoint to connect to, e.g. tcp/192.168.2.1:7447 (repeatable)")
     g.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
+                   type=cli.endpoint,
                    help=f"endpoint to listen on (repeatable; default {DEFAULT_LISTEN}, "
                    "loopback only)")
-    g.add_argument("--zenoh-config", metavar="FILE.json5",
+    g.add_argument("--zenoh-config", type=cli.nonempty, metavar="FILE.json5",
                    help="Zenoh JSON5 config file; --connect/--listen override its endpoints")
     g.add_argument("--zenoh-mode", choices=("peer", "client"), default=None,
                    help="Zenoh session mode (default: peer, or the --zenoh-config file's)")
     g.add_argument("--multicast", action="store_true",
                    help="enable multicast scouting (off by default so runs never cross-connect)")
-    g.add_argument("--lease-ms", type=int, default=None, metavar="MS",
+    g.add_argument("--lease-ms", type=cli.lease_ms, default=None, metavar="MS",
                    help="transport lease: a hung peer is declared gone after this long "
                    f"(default {DEFAULT_LEASE_MS}, or the --zenoh-config file's; "
                    "Zenoh's own is 10000)")
-    g.add_argument("--secure", metavar="DIR",
+    g.add_argument("--secure", type=cli.nonempty, metavar="DIR",
                    help="mutual TLS and access control with the certificates in DIR (ca.pem, "
                    "IDENTITY.pem, IDENTITY-key.pem; test ones: scripts/make-test-certs.sh DIR); "
                    f"tls/ endpoints only, default listen {DEFAULT_SECURE_LISTEN}")

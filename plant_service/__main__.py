@@ -9,15 +9,32 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from interfaces import cli
 from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
 from interfaces.keys import Keys
 from interfaces.scenario import Mode, load_scenario
-from interfaces.session import add_zenoh_arguments, linger, settings_from_args, zenoh_config
+from interfaces.session import (
+    add_zenoh_arguments,
+    linger,
+    open_session,
+    settings_from_args,
+    zenoh_config,
+)
 from interfaces.vehicle import load_vehicle
 from plant_service.service import PlantConfig, PlantService
 
 log = logging.getLogger("plant-service")
+
+
+UNTIL_STOPPED = "none"
+"""``--steps none``: run until SIGINT or SIGTERM, whatever the scenario's duration."""
+
+
+def _steps(text: str) -> int | str:
+    if text == UNTIL_STOPPED:
+        return UNTIL_STOPPED
+    return cli.integer(0, 2**62, what="a number of periods (or none)")(text)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -26,26 +43,27 @@ def build_parser() -> argparse.ArgumentParser:
         description="Simulated 6-DOF vehicle (Fossen model, RK4) publishing nav_msgs/Odometry "
         "state on {ns}/state and applying geometry_msgs/WrenchStamped from {ns}/wrench.",
     )
-    p.add_argument("--scenario",
+    p.add_argument("--scenario", type=cli.nonempty,
                    help="scenario name or .toml: initial state, current, rate, mode, duration")
-    p.add_argument("--vehicle",
+    p.add_argument("--vehicle", type=cli.nonempty,
                    help="vehicle name or .toml (default: the scenario's, else bluerov2_heavy)")
     p.add_argument("--mode", choices=[m.value for m in Mode],
                    help="lockstep or realtime (default: scenario's, else realtime)")
-    p.add_argument("--rate", type=float,
+    p.add_argument("--rate", type=cli.rate_hz,
                    help="state rate, Hz (default: scenario's, else 100; up to 2000)")
-    p.add_argument("--plant-step", type=float,
+    p.add_argument("--plant-step", type=cli.number(0.0, 0.005, lo_open=True,
+                                                   what="step in s"),
                    help="RK4 internal step, s (default 0.001, at most 0.005)")
-    p.add_argument("--steps", type=int, help="stop after this many periods "
+    p.add_argument("--steps", type=_steps, help="stop after this many periods "
                    "(default: scenario duration; none: run until stopped)")
-    p.add_argument("--wrench-timeout", type=float, help="realtime: zero thrust when the last "
-                   "wrench is older than this, s (default 0.1)")
+    p.add_argument("--wrench-timeout", type=cli.seconds(), help="realtime: zero thrust when the "
+                   "last wrench is older than this, s (default 0.1)")
     p.add_argument("--no-wait", action="store_true",
                    help="realtime: start at once instead of waiting for the controller's "
                    "liveliness token")
-    p.add_argument("-n", "--namespace", default="hil/bluerov2",
+    p.add_argument("-n", "--namespace", type=cli.namespace, default="hil/bluerov2",
                    help="key-expression namespace (default hil/bluerov2)")
-    p.add_argument("--summary", metavar="FILE.json",
+    p.add_argument("--summary", type=cli.nonempty, metavar="FILE.json",
                    help="write the run's figures (steps, latency, late periods) here at exit")
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_arguments(p, identity="plant")
@@ -58,14 +76,13 @@ def config_from_args(args: argparse.Namespace) -> PlantConfig:
     vehicle = load_vehicle(args.vehicle or (sc.vehicle if sc else "bluerov2_heavy"))
     mode = Mode(args.mode) if args.mode else (sc.mode if sc else Mode.REALTIME)
     rate = args.rate if args.rate is not None else (sc.rate_hz if sc else 100.0)
-    if not 0 < rate <= 2000:
-        msg = f"--rate: expected 0 < rate <= 2000 Hz, got {rate}"
-        raise ConfigError(msg)
     h = args.plant_step if args.plant_step is not None else (sc.plant_step if sc else 0.001)
-    if not 0 < h <= 0.005:
-        msg = f"--plant-step: expected 0 < h <= 0.005 s, got {h}"
-        raise ConfigError(msg)
-    steps = args.steps if args.steps is not None else (sc.steps if sc else None)
+    if args.steps == UNTIL_STOPPED:
+        steps = None
+    else:
+        steps = args.steps if args.steps is not None else (sc.steps if sc else None)
+    if args.summary:
+        cli.writable_file(args.summary, "--summary")  # written at exit: refused now, not then
     timeout = (args.wrench_timeout if args.wrench_timeout is not None
                else (sc.wrench_timeout if sc else 0.1))  # fmt: skip
     eta0 = sc.eta0 if sc else np.array([0.0, 0, 0, 1, 0, 0, 0])
@@ -83,15 +100,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cfg = config_from_args(args)
         conf = zenoh_config(settings_from_args(args))
-    except (ConfigError, ValueError, FileNotFoundError) as e:
+    except (ConfigError, ValueError) as e:
         print(f"plant-service: {e}", file=sys.stderr)
         return 2
     stop = stop_on_signals()
-    import zenoh
-
+    try:
+        session = open_session(conf)
+    except ConfigError as e:
+        print(f"plant-service: {e}", file=sys.stderr)
+        return 2
     log.info("%s, %s at %g Hz, plant step %g ms, namespace %s", cfg.vehicle.name, cfg.mode.value,
              cfg.rate_hz, cfg.plant_step * 1e3, cfg.keys.namespace)  # fmt: skip
-    with zenoh.open(conf) as session:
+    with session:
         svc = PlantService(cfg, session)
         code = svc.run(stop)
         if args.summary:  # before lingering: the summary is of the run, not of its aftermath

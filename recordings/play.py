@@ -146,6 +146,7 @@ def play(
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Flags of ``hil play``."""
+    from interfaces import cli
     from interfaces.session import add_zenoh_arguments
 
     p.add_argument("recording", metavar="FILE.mcap", help="a recording made by the recorder")
@@ -160,6 +161,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--namespace",
         "-n",
+        type=cli.namespace,
         metavar="NS",
         help="republish under this namespace instead of the recorded one",
     )
@@ -178,7 +180,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--wait-timeout",
-        type=float,
+        type=cli.seconds(),
         default=30.0,
         metavar="S",
         help="how long --wait-for waits (default 30 s)",

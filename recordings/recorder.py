@@ -729,43 +729,76 @@ DESCRIPTION: Final = (
 )
 
 
+def _label(text: str) -> str:
+    if "/" in text or "\x00" in text:
+        msg = f"expected a file-name suffix without '/', got {text!r}"
+        raise argparse.ArgumentTypeError(msg)
+    return text
+
+
+def _nice(text: str) -> int:
+    from interfaces import cli
+
+    return cli.integer(0, 19, what="a niceness increment")(text)
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The recorder's flags (``python -m recordings.recorder`` and ``hil record``)."""
+    from interfaces import cli
     from interfaces.session import add_zenoh_arguments
 
     p.add_argument(
         "-o",
         "--output",
+        type=cli.nonempty,
         metavar="FILE.mcap",
         help="file to write (default: DIR/YYYYmmdd-HHMMSS[-LABEL].mcap)",
     )
     p.add_argument(
-        "--dir", default="recordings", help="folder for the default file name (default: recordings)"
+        "--dir",
+        type=cli.nonempty,
+        default="recordings",
+        help="folder for the default file name (default: recordings)",
     )
     p.add_argument(
-        "--label", default="", help="suffix of the default file name, e.g. the scenario name"
+        "--label",
+        type=_label,
+        default="",
+        help="suffix of the default file name, e.g. the scenario name",
     )
     p.add_argument(
         "-n",
         "--namespace",
+        type=cli.namespace,
         default=DEFAULT_NAMESPACE,
         help=f"namespace to record: everything under NS/** (default {DEFAULT_NAMESPACE})",
     )
     g = p.add_argument_group("what the run was (stored as MCAP metadata, for hil replay)")
-    g.add_argument("--scenario", help="scenario name or .toml the services were started with")
     g.add_argument(
-        "--plant-vehicle", help="the plant's vehicle, name or .toml (default: the scenario's)"
+        "--scenario",
+        type=cli.nonempty,
+        help="scenario name or .toml the services were started with",
     )
     g.add_argument(
-        "--controller-config", help="dp-service --config, name or .toml (default: the scenario's)"
+        "--plant-vehicle",
+        type=cli.nonempty,
+        help="the plant's vehicle, name or .toml (default: the scenario's)",
+    )
+    g.add_argument(
+        "--controller-config",
+        type=cli.nonempty,
+        help="dp-service --config, name or .toml (default: the scenario's)",
     )
     g.add_argument(
         "--controller-vehicle",
+        type=cli.nonempty,
         help="the controller's vehicle .toml (default: the one its config names)",
     )
     g.add_argument("--mode", choices=("lockstep", "realtime"), help="default: the scenario's")
-    g.add_argument("--rate", type=float, help="state rate, Hz (default: the scenario's)")
-    g.add_argument("--controller-rate", type=float, help="dp-service --rate, Hz (default: --rate)")
+    g.add_argument("--rate", type=cli.rate_hz, help="state rate, Hz (default: the scenario's)")
+    g.add_argument(
+        "--controller-rate", type=cli.rate_hz, help="dp-service --rate, Hz (default: --rate)"
+    )
     g.add_argument(
         "--meta",
         action="append",
@@ -782,21 +815,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     w.add_argument(
         "--flush-interval",
-        type=float,
+        type=cli.seconds(hi=10.0),
         default=0.5,
         metavar="S",
         help="flush the file at least this often: the most a SIGKILL loses (default 0.5 s)",
     )
     w.add_argument(
         "--chunk-size",
-        type=int,
+        type=cli.integer(1024, 1 << 30, what="a size in bytes"),
         default=1 << 20,
         metavar="BYTES",
         help="chunk size (default 1 MiB)",
     )
     w.add_argument(
         "--drain-timeout",
-        type=float,
+        type=cli.seconds(positive=False),
         default=1.0,
         metavar="S",
         help="on SIGINT/SIGTERM, wait at most this long for the namespace's other processes "
@@ -805,7 +838,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     w.add_argument("--no-tf", action="store_true", help="do not write /tf and /tf_static")
     w.add_argument(
         "--nice",
-        type=int,
+        type=_nice,
         default=10,
         metavar="N",
         help="run the writer thread (encoding, compression, disk) N steps nicer than normal "
@@ -814,7 +847,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     w.add_argument(
         "--receive-nice",
-        type=int,
+        type=_nice,
         default=0,
         metavar="N",
         help="run the whole recorder, Zenoh's receive thread included, N steps nicer (default 0; "

@@ -38,6 +38,7 @@ import numpy.typing as npt
 
 from dp_service.controller import ControllerConfig
 from dp_service.loop import ControllerLoop, LoopSettings
+from interfaces.cli import number
 from interfaces.errors import ConfigError, EncodingError
 from interfaces.keys import Keys
 from interfaces.messages import BridgeStatus, Setpoint, VehicleState
@@ -405,7 +406,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("recording", metavar="FILE.mcap", help="a recording made by the recorder")
     p.add_argument(
         "--tolerance",
-        type=float,
+        type=number(0.0, what="relative difference"),
         default=DEFAULT_TOLERANCE,
         metavar="REL",
         help="largest relative wrench difference accepted, per axis and step: "

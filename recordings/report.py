@@ -448,7 +448,10 @@ DESCRIPTION: Final = (
 
 
 def run_args(args: argparse.Namespace) -> int:
-    """``hil report`` with parsed flags; exit 2 if the file cannot be read."""
+    """``hil report`` with parsed flags; exit 2 if the file cannot be read or the figure
+    cannot be written."""
+    from interfaces.cli import writable_file
+
     try:
         rec = load_recording(args.recording)
     except (McapScanError, OSError) as e:
@@ -457,11 +460,17 @@ def run_args(args: argparse.Namespace) -> int:
     if not len(rec.state_stamp_ns):
         print(f"hil report: {args.recording}: no states recorded", file=sys.stderr)
         return 2
+    png = Path(args.png) if args.png else default_png_path(rec.path)
+    if not args.no_png:
+        try:
+            writable_file(png, "--png")
+        except ConfigError as e:
+            print(f"hil report: {e}", file=sys.stderr)
+            return 2
     report = compute_report(rec)
     print(format_report(report))
     if not args.no_png:
-        png = plot_report(rec, report, Path(args.png) if args.png else default_png_path(rec.path))
-        print(f"  figure: {png}")
+        print(f"  figure: {plot_report(rec, report, png)}")
     return 0
 
 

@@ -100,4 +100,4 @@ def test_router_with_a_missing_config_file_exits_2(ps: Procs, tmp_path: Path) ->
     router = ps.start("router", router_command([f"tcp/127.0.0.1:{free_tcp_port()}"],
                                                extra=["--zenoh-config", str(missing)]))  # fmt: skip
     assert router.proc.wait(20) == 2
-    router.wait_line(f"router: zenoh config file not found: {missing}")
+    router.wait_line(f"router: --zenoh-config {missing}: not found")

@@ -27,6 +27,7 @@ from interfaces.messages import (
     POSE_STAMPED_SCHEMA,
     THRUSTER_COMMAND_MSG,
     THRUSTER_COMMAND_SCHEMA,
+    WORLD_FRAME,
     WRENCH_STAMPED_SCHEMA,
     BridgeStatus,
     ControllerStatus,
@@ -195,7 +196,8 @@ def vehicle_states(draw: st.DrawFn) -> VehicleState:
 
 
 wrenches = st.builds(Wrench, stamp_ns=stamps, tau=vec(6), frame_id=frames)
-setpoints = st.builds(Setpoint, stamp_ns=stamps, eta_d=poses(), frame_id=frames)
+# a setpoint decodes only in the contract's NED frame (test_setpoint_in_another_frame_is_refused)
+setpoints = st.builds(Setpoint, stamp_ns=stamps, eta_d=poses(), frame_id=st.just(WORLD_FRAME))
 bools6 = st.lists(st.booleans(), min_size=6, max_size=6).map(tuple)
 
 
@@ -962,6 +964,18 @@ def test_bad_string_is_rejected(cls: type[Message], old: bytes, new: bytes, text
     err = rejected(cls, patched(cls, old, new))
     assert err.reason is RejectReason.BAD_STRING
     assert str(err) == f"{cls.ros_type}: {text}"
+
+
+@pytest.mark.parametrize("frame", ["base_link_frd", "map", "", "NED", "ned "])
+def test_setpoint_in_another_frame_is_refused(frame: str) -> None:
+    # taken as NED, a body-frame or z-up pose would send the vehicle somewhere else
+    data = Setpoint(stamp_ns=1, eta_d=[1.0, 2.0, 3.0, *Q], frame_id=frame).to_bytes()
+    err = rejected(Setpoint, data)
+    assert err.reason is RejectReason.BAD_VALUE
+    assert str(err) == (f"geometry_msgs/msg/PoseStamped: header.frame_id: expected 'ned' (a "
+                        f"setpoint is a NED pose), got {frame!r}")  # fmt: skip
+    ned = Setpoint(stamp_ns=1, eta_d=[1.0, 2.0, 3.0, *Q]).to_bytes()
+    assert Setpoint.from_bytes(ned).frame_id == WORLD_FRAME
 
 
 def test_zero_length_string_is_read_as_empty() -> None:
