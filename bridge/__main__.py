@@ -32,7 +32,7 @@ _OVERRIDES = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = cli.ArgumentParser(
         prog="mavlink-bridge",
         description="The real vehicle on the dp-hil Zenoh contract: realises each "
         "geometry_msgs/WrenchStamped from {ns}/wrench as thruster commands on a MAVLink autopilot "

@@ -22,7 +22,7 @@ log = logging.getLogger("dp-service")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = cli.ArgumentParser(
         prog="dp-service",
         description="Adaptive backstepping quaternion DP controller: answers each "
         "nav_msgs/Odometry on {ns}/state with a geometry_msgs/WrenchStamped on {ns}/wrench.",

@@ -64,6 +64,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.rate is not None:
         sc = dataclasses.replace(sc, rate_hz=args.rate)
     check_steps(sc.duration, sc.rate_hz, "--duration, --rate")
+    _check_files(sc)
     log_dir = cli.writable_dir(args.log_dir, "--log-dir")
     if not args.no_record:  # the recorder creates it, but a failure there would be exit 3
         record = Path(args.record)
@@ -216,6 +217,16 @@ def _wait_controller(session: object, keys: object, timeout: float) -> bool:
     return False
 
 
+def _check_files(sc: Scenario) -> None:
+    """The services' vehicle and controller files, read here: a bad one is a ConfigError now
+    rather than a service that dies at start."""
+    from dp_service.configs import load_controller_config
+    from interfaces.vehicle import load_vehicle
+
+    load_vehicle(sc.vehicle)
+    load_controller_config(sc.controller)
+
+
 def _with_duration(sc: Scenario, duration: float) -> Scenario:
     return dataclasses.replace(sc, duration=duration)
 
@@ -260,7 +271,7 @@ _ANGLE = cli.number(-360.0, 360.0, what="angle in deg")
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``hil`` (also used to render --help in the README)."""
-    p = argparse.ArgumentParser(
+    p = cli.ArgumentParser(
         prog="hil",
         description="dp-hil: run the adaptive backstepping DP controller against a simulated "
         "BlueROV2 Heavy (in process, or as separate processes over Zenoh).",

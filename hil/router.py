@@ -218,7 +218,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def build_parser(prog: str = "python -m hil.router") -> argparse.ArgumentParser:
     """The router's argument parser."""
-    p = argparse.ArgumentParser(prog=prog, description=DESCRIPTION)
+    p = cli.ArgumentParser(prog=prog, description=DESCRIPTION)
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     add_arguments(p)
     return p

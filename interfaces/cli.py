@@ -1,7 +1,8 @@
 """What every command's ``main`` shares: signal handling, logging set-up, and the argument checks.
 
-The checks are argparse ``type=`` functions: a bad value makes argparse exit with code 2 and a
-one-line ``PROG: error: argument --FLAG: expected ..., got ...`` before anything starts. Limits
+The checks are argparse ``type=`` functions: with :class:`ArgumentParser` a bad value makes the
+command exit with code 2 and one line, ``PROG: error: argument --FLAG: expected ..., got ...``,
+before anything starts. Limits
 that need more than one flag, or a file, are checked after parsing and raise ConfigError, which
 each ``main`` turns into the same exit code 2 and a one-line message.
 """
@@ -14,11 +15,12 @@ import math
 import os
 import re
 import signal
+import tempfile
 import threading
 from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
-from typing import Final
+from typing import Final, NoReturn
 
 from interfaces.errors import ConfigError
 
@@ -26,6 +28,7 @@ __all__ = [
     "MAX_DURATION_S",
     "MAX_RATE_HZ",
     "MAX_WAIT_S",
+    "ArgumentParser",
     "endpoint",
     "finite_float",
     "integer",
@@ -72,6 +75,14 @@ def stop_on_signals() -> threading.Event:
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
     return stop
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser with a usage error on one line, ``PROG: error: MESSAGE (see PROG
+    --help)``, instead of the whole usage first; exit code 2 as argparse's."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 # --- argparse type= functions ------------------------------------------------------------------
@@ -125,16 +136,17 @@ def rate_hz(text: str) -> float:
     return number(0.0, MAX_RATE_HZ, lo_open=True, what="rate in Hz")(text)
 
 
-def integer(lo: int, hi: int, *, what: str = "an integer") -> Callable[[str], int]:
-    """An int in [lo, hi]."""
+def integer(lo: int, hi: int | None = None, *, what: str = "an integer") -> Callable[[str], int]:
+    """An int in [lo, hi] (None: no upper bound)."""
+    expected = f"{what} in [{lo}, {hi}]" if hi is not None else f"{what} >= {lo}"
 
     def parse(text: str) -> int:
         try:
             v = int(text)
         except ValueError:
             v = None
-        if v is None or not lo <= v <= hi:
-            msg = f"expected {what} in [{lo}, {hi}], got {text!r}"
+        if v is None or v < lo or (hi is not None and v > hi):
+            msg = f"expected {expected}, got {text!r}"
             raise argparse.ArgumentTypeError(msg)
         return v
 
@@ -209,9 +221,12 @@ def writable_dir(path: str | Path, flag: str) -> Path:
     if not p.is_dir():
         msg = f"{flag} {p}: expected a directory, got a file"
         raise ConfigError(msg)
-    if not os.access(p, os.W_OK | os.X_OK):
-        msg = f"{flag} {p}: the directory is not writable"
-        raise ConfigError(msg)
+    try:  # a file made and removed: permissions alone tell nothing to root or on a read-only mount
+        with tempfile.TemporaryFile(dir=p):
+            pass
+    except OSError as e:
+        msg = f"{flag} {p}: cannot write into the directory: {e.strerror or e}"
+        raise ConfigError(msg) from None
     return p
 
 
@@ -222,7 +237,7 @@ def writable_file(path: str | Path, flag: str) -> Path:
     if p.is_dir():
         msg = f"{flag} {p}: expected a file, got a directory"
         raise ConfigError(msg)
-    writable_dir(p.parent, flag)
+    writable_dir(p.parent, f"{flag} {p}: folder")
     if p.exists() and not os.access(p, os.W_OK):
         msg = f"{flag} {p}: the file is not writable"
         raise ConfigError(msg)

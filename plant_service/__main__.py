@@ -34,11 +34,11 @@ UNTIL_STOPPED = "none"
 def _steps(text: str) -> int | str:
     if text == UNTIL_STOPPED:
         return UNTIL_STOPPED
-    return cli.integer(0, 2**62, what="a number of periods (or none)")(text)
+    return cli.integer(0, what="a number of periods (or none)")(text)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = cli.ArgumentParser(
         prog="plant-service",
         description="Simulated 6-DOF vehicle (Fossen model, RK4) publishing nav_msgs/Odometry "
         "state on {ns}/state and applying geometry_msgs/WrenchStamped from {ns}/wrench.",

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
+from interfaces import cli
 from interfaces.keys import Keys, Role
 from interfaces.session import declare_publishers, linger, unmatched, wait_for_subscribers
 from recordings import metadata as meta
@@ -146,7 +147,6 @@ def play(
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Flags of ``hil play``."""
-    from interfaces import cli
     from interfaces.session import add_zenoh_arguments
 
     p.add_argument("recording", metavar="FILE.mcap", help="a recording made by the recorder")
@@ -311,7 +311,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``python -m recordings.play FILE.mcap``."""
     from interfaces.cli import setup_logging
 
-    p = argparse.ArgumentParser(prog="python -m recordings.play", description=DESCRIPTION)
+    p = cli.ArgumentParser(prog="python -m recordings.play", description=DESCRIPTION)
     add_arguments(p)
     args = p.parse_args(argv)
     setup_logging("play", False)

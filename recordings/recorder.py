@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Final
 
+from interfaces import cli
 from interfaces.errors import EncodingError
 from interfaces.keys import DEFAULT_NAMESPACE, Keys, Role
 from interfaces.messages import Setpoint, VehicleState
@@ -737,14 +738,11 @@ def _label(text: str) -> str:
 
 
 def _nice(text: str) -> int:
-    from interfaces import cli
-
     return cli.integer(0, 19, what="a niceness increment")(text)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The recorder's flags (``python -m recordings.recorder`` and ``hil record``)."""
-    from interfaces import cli
     from interfaces.session import add_zenoh_arguments
 
     p.add_argument(
@@ -862,7 +860,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def build_parser(prog: str = "python -m recordings.recorder") -> argparse.ArgumentParser:
     """The recorder's argument parser."""
-    p = argparse.ArgumentParser(prog=prog, description=DESCRIPTION)
+    p = cli.ArgumentParser(prog=prog, description=DESCRIPTION)
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging (a line per flush)")
     add_arguments(p)
     return p
@@ -920,13 +918,15 @@ def run(config: RecorderConfig, conf: Any, stop: threading.Event) -> int:
     """
     import zenoh
 
+    from interfaces.session import zenoh_reason
+
     rec = Recorder(config)
     rec.start()
     try:
         session = zenoh.open(conf)
     except Exception as e:  # zenoh.ZError and config errors: nothing recorded
         rec.close()
-        msg = f"cannot open the Zenoh session: {e}"
+        msg = f"cannot open the Zenoh session: {zenoh_reason(e)}"
         raise RecordingSetupError(msg) from None
     with session:
         rec.attach(session)

@@ -33,6 +33,7 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
+from interfaces import cli
 from interfaces.errors import ConfigError
 from interfaces.quaternion import quat_conj, quat_multiply
 from interfaces.scenario import Scenario, SetpointStep
@@ -450,8 +451,6 @@ DESCRIPTION: Final = (
 def run_args(args: argparse.Namespace) -> int:
     """``hil report`` with parsed flags; exit 2 if the file cannot be read or the figure
     cannot be written."""
-    from interfaces.cli import writable_file
-
     try:
         rec = load_recording(args.recording)
     except (McapScanError, OSError) as e:
@@ -463,7 +462,7 @@ def run_args(args: argparse.Namespace) -> int:
     png = Path(args.png) if args.png else default_png_path(rec.path)
     if not args.no_png:
         try:
-            writable_file(png, "--png")
+            cli.writable_file(png, "--png")
         except ConfigError as e:
             print(f"hil report: {e}", file=sys.stderr)
             return 2
@@ -491,7 +490,7 @@ def report_file(recording: str | Path, png: str | Path | None = None) -> tuple[R
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m recordings.report FILE.mcap``."""
-    p = argparse.ArgumentParser(prog="python -m recordings.report", description=DESCRIPTION)
+    p = cli.ArgumentParser(prog="python -m recordings.report", description=DESCRIPTION)
     add_arguments(p)
     return run_args(p.parse_args(argv))
 
