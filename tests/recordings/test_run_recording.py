@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 import resource
 import subprocess
 import sys
@@ -180,6 +181,7 @@ def test_hil_run_prints_the_recording_and_report_paths(tmp_path: Path) -> None:
         cmd, capture_output=True, text=True, env=env, timeout=120, cwd=tmp_path, check=False
     )
     assert res.returncode in (0, 1), res.stdout + res.stderr
+    assert re.search(r"listening on tcp/127\.0\.0\.1:\d+ \(--port 0: a free port\)", res.stderr)
     lines = res.stdout.splitlines()
     rec_line = next(s for s in lines if s.startswith("  recording: "))
     rec = Path(rec_line.split(": ", 1)[1])
