@@ -137,10 +137,13 @@ class VehicleParams:
     def from_dict(cls, data: dict[str, Any], *, path: str = "<dict>") -> VehicleParams:
         """Build from the parsed TOML layout (see ``interfaces/vehicles/bluerov2_heavy.toml``)."""
         r = _Reader(data, path)
+        r.only({"name", "source", "environment", "rigid_body", "hydrodynamics", "thrusters"})
         env = r.table("environment", required=False)
+        env.only({"rho", "g"})
         rho = env.number("rho", default=1000.0, positive=True)
         g = env.number("g", default=9.82, positive=True)
         rb = r.table("rigid_body")
+        rb.only({"m", "W", "B", "volume", "inertia", "r_g", "r_b"})
         m = rb.number("m", positive=True)
         W = rb.number("W", default=m * g, positive=True)
         if "B" in rb.data:
@@ -153,8 +156,10 @@ class VehicleParams:
         else:
             I_g = rb.matrix("inertia", (3, 3))
         hd = r.table("hydrodynamics")
+        hd.only({"added_mass", "linear_damping", "quadratic_damping"})
         thrusters: list[Thruster] = []
         th = r.table("thrusters", required=False)
+        th.only({"model", "voltage", "unit"})
         if th.data:
             model = th.get("model", "T200")
             if model != "T200":
@@ -172,6 +177,7 @@ class VehicleParams:
                 raise ConfigError(msg)
             for i, u in enumerate(units, start=1):
                 ur = _Reader(u, path, f"thrusters.unit[{i}]")
+                ur.only({"position", "direction"})
                 e = ur.vector("direction", 3)
                 n = float(np.linalg.norm(e))
                 if abs(n - 1.0) > 0.01:
@@ -278,6 +284,14 @@ class _Reader:
 
     def get(self, key: str, default: Any = None) -> Any:
         return self.data.get(key, default)
+
+    def only(self, known: set[str]) -> None:
+        """ConfigError naming the first key of this table that is not in ``known`` (a typo)."""
+        unknown = sorted(set(self.data) - known)
+        if unknown:
+            msg = (f"{self._name(unknown[0])}: unknown key (expected one of "
+                   f"{', '.join(sorted(known))})")  # fmt: skip
+            raise ConfigError(msg)
 
     def table(self, key: str, *, required: bool = True) -> _Reader:
         sub = f"{self.section}.{key}" if self.section else key

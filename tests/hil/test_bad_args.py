@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from interfaces.messages import ControllerStatus, Setpoint, VehicleState, Wrench
+from interfaces.vehicle import vehicle_path
 
 HIL, PLANT, DP, BRIDGE = "hil.__main__", "plant_service.__main__", "dp_service.__main__", \
     "bridge.__main__"  # fmt: skip
@@ -204,7 +205,9 @@ CASES: list[tuple[str, list[str], str]] = [
     (PLANT, ["--scenario", "{d}/unknown_key.toml"], "{d}/unknown_key.toml: durration: unknown"),
     (PLANT, ["--scenario", "{d}/huge_angle.toml"], "{d}/huge_angle.toml: setpoints[0].rpy_deg"),
     (PLANT, ["--vehicle", "{d}/dir"], "{d}/dir: expected a vehicle file, got a directory"),
-    (PLANT, ["--vehicle", "{d}/ok.toml"], "{d}/ok.toml: missing table [rigid_body]"),
+    (PLANT, ["--vehicle", "{d}/ok.toml"], "{d}/ok.toml: duration: unknown key"),
+    (PLANT, ["--vehicle", "{d}/typo_vehicle.toml"], "{d}/typo_vehicle.toml: [rigid_body] mass: "
+     "unknown key"),
     (PLANT, ["--summary", "/proc/nope/s.json"], "--summary /proc/nope/s.json"),
     (PLANT, ["--summary", "{d}/dir"], "--summary {d}/dir: expected a file, got a directory"),
     (PLANT, ["-n", "a b"], "argument -n/--namespace"),
@@ -247,6 +250,8 @@ def folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
     for name, text in SCENARIOS.items():
         (d / name).write_text(text)
     (d / "dir").mkdir()
+    heavy = vehicle_path("bluerov2_heavy").read_text()
+    (d / "typo_vehicle.toml").write_text(heavy.replace("m = 13.5", "mass = 13.5", 1))
     return d
 
 

@@ -28,7 +28,8 @@ def _run(*args: str) -> subprocess.CompletedProcess[str]:
          "rigid_body.inertia: expected a positive definite inertia"),
         (("quadratic_damping = [141.0", "quadratic_damping = [-141.0"),
          "[hydrodynamics] quadratic_damping: expected values >= 0"),
-        (("[hydrodynamics]", "[hydro]"), "missing table [hydrodynamics]"),
+        (("[hydrodynamics]", "[hydro]"), "hydro: unknown key (expected one of environment, "
+         "hydrodynamics,"),
         # the four horizontal thrusters made vertical: nothing can push sideways (rank < 6)
         (("direction = [0.707, -0.707, 0.0]", "direction = [0.0, 0.0, 1.0]"), None),
     ],
