@@ -19,6 +19,7 @@ expected and what was given; a value given on the command line is named by its f
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import tomllib
 from collections.abc import Mapping
@@ -404,6 +405,10 @@ def _connection(m: _Reader) -> str:
         host, sep2, port = rest.rpartition(":")
         if not sep2 or not host or not port.isdigit() or not 0 < int(port) < 65536:
             raise m.error("connection", f"'{prefix}:HOST:PORT' with a port 1..65535", c)
+    elif not sep and importlib.util.find_spec("serial") is None:
+        # pymavlink opens anything else as a serial device, through pyserial
+        raise m.error("connection", "a serial device with the pyserial package installed "
+                      "(it is not), or udpin:/udpout:/tcp:HOST:PORT", c)  # fmt: skip
     return c
 
 

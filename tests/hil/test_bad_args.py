@@ -236,6 +236,7 @@ CASES: list[tuple[str, list[str], str]] = [
     (BRIDGE, ["--system-id", "0"], "argument --system-id"),
     (BRIDGE, ["--system-id", "256"], "argument --system-id"),
     (BRIDGE, ["--connection", ""], "argument --connection"),
+    (BRIDGE, ["--connection", "udpin:0.0.0.0:0"], "--connection (overriding"),
     (BRIDGE, ["--output-mode", "x"], "argument --output-mode"),
     (BRIDGE, ["--config", "{d}/missing.toml"], "{d}/missing.toml: bridge config file not found"),
     (BRIDGE, ["--config", "{d}/ok.toml"], "{d}/ok.toml: the top level: unknown key 'duration'"),
