@@ -11,7 +11,7 @@ from pathlib import Path
 
 from interfaces import cli
 from interfaces.errors import ConfigError
-from interfaces.scenario import Scenario
+from interfaces.scenario import MAX_ANGLE_DEG, MAX_POSITION_M, Scenario
 from interfaces.session import add_zenoh_arguments
 
 __all__ = ["main"]
@@ -266,7 +266,8 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
 
 
 _DURATION = cli.seconds(hi=cli.MAX_DURATION_S)
-_ANGLE = cli.number(-360.0, 360.0, what="angle in deg")
+_ANGLE = cli.number(-MAX_ANGLE_DEG, MAX_ANGLE_DEG, what="angle in deg")
+_POSITION = cli.number(-MAX_POSITION_M, MAX_POSITION_M, what="position in m")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -294,7 +295,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("setpoint", help="publish a setpoint into a running system")
     for name, unit in (("x", "m, north"), ("y", "m, east"), ("z", "m, down"), ("roll", "deg"),
                        ("pitch", "deg"), ("yaw", "deg")):  # fmt: skip
-        sp.add_argument(name, type=_ANGLE if unit == "deg" else cli.finite_float, help=unit)
+        sp.add_argument(name, type=_ANGLE if unit == "deg" else _POSITION, help=unit)
     sp.add_argument("-n", "--namespace", type=cli.namespace, default="hil/bluerov2")
     sp.add_argument("--wait", type=cli.seconds(), default=5.0,
                     help="how long to wait for the controller, s")

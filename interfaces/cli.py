@@ -30,7 +30,6 @@ __all__ = [
     "MAX_WAIT_S",
     "ArgumentParser",
     "endpoint",
-    "finite_float",
     "integer",
     "lease_ms",
     "namespace",
@@ -99,31 +98,22 @@ def _float(text: str) -> float:
 
 
 def number(lo: float = -math.inf, hi: float = math.inf, *, lo_open: bool = False,
-           allow_inf: bool = False, what: str = "number") -> ArgType:  # fmt: skip
-    """A finite float in [lo, hi] (``lo_open``: > lo); ``allow_inf``: +inf too (e.g. "as fast
-    as possible"). NaN never passes. ``what`` names the kind of number in the message."""
+           what: str = "number") -> ArgType:  # fmt: skip
+    """A finite float in [lo, hi] (``lo_open``: > lo); NaN and inf never pass. ``what`` names
+    the kind of number in the message."""
     lo_s = f"{'>' if lo_open else '>='} {lo:g}" if lo > -math.inf else ""
     hi_s = f"<= {hi:g}" if hi < math.inf else ""
     bounds = " and ".join(s for s in (lo_s, hi_s) if s)
-    expected = (f"a finite {what}{' ' + bounds if bounds else ''}"
-                f"{' (or inf)' if allow_inf else ''}")  # fmt: skip
+    expected = f"a finite {what}{' ' + bounds if bounds else ''}"
 
     def parse(text: str) -> float:
         v = _float(text)
-        if v == math.inf and allow_inf:
-            return v
         if not math.isfinite(v) or v < lo or (lo_open and v == lo) or v > hi:
             msg = f"expected {expected}, got {text!r}"
             raise argparse.ArgumentTypeError(msg)
         return v
 
-    parse.__name__ = "number"
     return parse
-
-
-def finite_float(text: str) -> float:
-    """Any finite float."""
-    return number()(text)
 
 
 def seconds(*, positive: bool = True, hi: float = MAX_WAIT_S) -> ArgType:
@@ -150,7 +140,6 @@ def integer(lo: int, hi: int | None = None, *, what: str = "an integer") -> Call
             raise argparse.ArgumentTypeError(msg)
         return v
 
-    parse.__name__ = "integer"
     return parse
 
 

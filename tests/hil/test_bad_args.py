@@ -75,7 +75,8 @@ SCENARIOS = {
 RUN = ["run", "current", "--no-record", "--log-dir", "{d}/logs"]
 SETPOINT = ["setpoint", "0", "0", "0", "0", "0", "0", "--wait", "0.1"]
 
-# (module, argv, what stderr must name); {d}: the folder holding SCENARIOS and a directory dir/
+# (module, argv, what stderr must name); {d}: the folder holding SCENARIOS and a directory dir/;
+# {ref}: a reference recording
 CASES: list[tuple[str, list[str], str]] = [
     # hil run / demo / sim: flags
     (HIL, [*RUN, "--duration", "-1"], "argument --duration: expected a finite number of seconds"),
@@ -136,9 +137,10 @@ CASES: list[tuple[str, list[str], str]] = [
     (HIL, ["run", "{d}/dir", "--no-record"], "{d}/dir: expected a scenario file, got a directory"),
     (HIL, ["run", "", "--no-record"], "argument scenario: expected a name or a path, got ''"),
     # hil setpoint
-    (HIL, ["setpoint", "nan", "0", "0", "0", "0", "0"], "argument x: expected a finite number, "
-     "got 'nan'"),
-    (HIL, ["setpoint", "0", "0", "inf", "0", "0", "0"], "argument z: expected a finite number"),
+    (HIL, ["setpoint", "nan", "0", "0", "0", "0", "0"], "argument x: expected a finite position "
+     "in m >= -10000 and <= 10000, got 'nan'"),
+    (HIL, ["setpoint", "0", "0", "inf", "0", "0", "0"], "argument z: expected a finite position"),
+    (HIL, ["setpoint", "0", "1e308", "0", "0", "0", "0"], "argument y: expected a finite position"),
     (HIL, ["setpoint", "0", "0", "0", "0", "1e308", "0"], "argument pitch: expected a finite angle "
      "in deg >= -360 and <= 360"),
     (HIL, ["setpoint", "0", "0", "0", "0", "0", "nan"], "argument yaw"),
@@ -182,6 +184,10 @@ CASES: list[tuple[str, list[str], str]] = [
     (HIL, ["replay", "{d}/ok.toml", "--tolerance", "-1"], "argument --tolerance"),
     (HIL, ["report", "{d}/missing.mcap"], "{d}/missing.mcap"),
     (HIL, ["report", "{d}/ok.toml"], "not an MCAP file"),
+    (HIL, ["report", "{ref}", "--png", "/proc/x.png"], "--png /proc/x.png: folder /proc: cannot "
+     "write into the directory"),
+    (HIL, ["replay", "{ref}", "--config", "{d}/dir"], "{d}/dir: expected a controller config "
+     "file, got a directory"),
     (HIL, ["play", "{d}/missing.mcap"], "{d}/missing.mcap"),
     (HIL, ["play", "{d}/ok.toml", "--rate", "nan"], "--rate: expected a speed factor > 0"),
     (HIL, ["play", "{d}/ok.toml", "--rate", "0"], "--rate: expected a speed factor > 0"),
@@ -256,8 +262,11 @@ def folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return d
 
 
+REFERENCE = Path(__file__).parents[2] / "recordings" / "reference" / "current.mcap"
+
+
 def _fill(argv: list[str], d: Path) -> list[str]:
-    return [a.replace("{d}", str(d)) for a in argv]
+    return [a.replace("{d}", str(d)).replace("{ref}", str(REFERENCE)) for a in argv]
 
 
 @pytest.fixture(scope="module")
