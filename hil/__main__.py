@@ -168,7 +168,6 @@ def cmd_setpoint(args: argparse.Namespace) -> int:
     import math
 
     import numpy as np
-    import zenoh
 
     from interfaces.keys import Keys
     from interfaces.messages import Setpoint
@@ -176,6 +175,7 @@ def cmd_setpoint(args: argparse.Namespace) -> int:
     from interfaces.session import (
         declare_publishers,
         linger,
+        open_session,
         settings_from_args,
         wait_for_subscribers,
         zenoh_config,
@@ -186,7 +186,7 @@ def cmd_setpoint(args: argparse.Namespace) -> int:
     eta_d = np.array([args.x, args.y, args.z, *q.tolist()])
     msg = Setpoint(stamp_ns=0, eta_d=eta_d)
     settings = settings_from_args(args)
-    with zenoh.open(zenoh_config(settings)) as session:
+    with open_session(zenoh_config(settings)) as session:
         if not _wait_controller(session, keys, args.wait):
             print(f"hil setpoint: no controller alive on {keys.namespace} within {args.wait:g} s "
                   f"(connect with --connect tcp/HOST:PORT)", file=sys.stderr)  # fmt: skip

@@ -223,10 +223,9 @@ def _wait_token(session: Any, key: str, timeout: float) -> bool:
 
 def run_args(args: argparse.Namespace) -> int:
     """``hil play`` with parsed flags."""
-    import zenoh
-
     from interfaces.cli import stop_on_signals
-    from interfaces.session import settings_from_args, zenoh_config
+    from interfaces.errors import ConfigError
+    from interfaces.session import open_session, settings_from_args, zenoh_config
 
     if not args.rate > 0:
         print(
@@ -258,7 +257,12 @@ def run_args(args: argparse.Namespace) -> int:
         return EXIT_UNUSABLE
     stop = stop_on_signals()
     ns = args.namespace or contents.metadata.get(meta.RUN, {}).get("namespace")
-    with zenoh.open(conf) as session:
+    try:
+        session = open_session(conf)
+    except ConfigError as e:
+        print(f"hil play: {e}", file=sys.stderr)
+        return EXIT_UNUSABLE
+    with session:
         if args.wait_for:
             if not ns:
                 print(

@@ -345,11 +345,12 @@ def test_hil_run_on_a_port_in_use_is_an_error(busy_port: int, tmp_path: Path) ->
     assert not list(tmp_path.iterdir())  # refused before any service or log
 
 
-def test_a_service_or_router_listening_on_a_port_in_use_exits_2(busy_port: int) -> None:
+def test_a_command_listening_on_a_port_in_use_exits_2(busy_port: int) -> None:
     listen = ["--listen", f"tcp/127.0.0.1:{busy_port}"]
     procs = [subprocess.Popen([sys.executable, "-m", *cmd, *listen], stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True)
-             for cmd in (["plant_service", "--no-wait"], ["hil", "router"])]  # fmt: skip
+             for cmd in (["plant_service", "--no-wait"], ["hil", "router"],
+                         ["hil", "setpoint", "0", "0", "0", "0", "0", "0"])]  # fmt: skip
     for p in procs:
         _, stderr = p.communicate(timeout=60)
         assert p.returncode == 2 and "Traceback" not in stderr, stderr
