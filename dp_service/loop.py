@@ -136,7 +136,7 @@ class LoopSettings:
     schedule: tuple[SetpointStep, ...] = ()
     setpoint_limits: SetpointLimits = field(default_factory=SetpointLimits)
     max_stamp_jump_s: float = 10.0
-    max_gap_periods: float = 20.0
+    max_gap_periods: float = 100.0
     resync_after: int = 3
     max_position_m: float = 1.0e4
     max_speed: float = 20.0
@@ -173,8 +173,8 @@ class ControllerLoop:
     ``answer``, with the same results bit for bit.
 
     Timeline: a state stamped after the last one by more than zero and at most the gap bound
-    (``max_gap_periods / rate_hz``, 0.2 s at 100 Hz; a lockstep plant steps one period, a
-    realtime one a few more when it was starved) continues it. Any other stamp, a step back or
+    (``max_gap_periods / rate_hz``, 1 s at 100 Hz; a lockstep plant steps one period, a realtime
+    one more when it was starved: on a loaded machine, stalls of 0.2-0.5 s happen) continues it. Any other stamp, a step back or
     a longer forward jump, starts a new timeline, and a new timeline needs the evidence a new
     plant gives: the source's liveliness (``on_source_liveliness``, from the service) and
     ``resync_after`` states in a row that agree with each other (each within [0, gap bound] of

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
+from interfaces import cli
 from interfaces.keys import Keys, Role
 from interfaces.session import declare_publishers, linger, unmatched, wait_for_subscribers
 from recordings import metadata as meta
@@ -160,6 +161,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--namespace",
         "-n",
+        type=cli.namespace,
         metavar="NS",
         help="republish under this namespace instead of the recorded one",
     )
@@ -178,7 +180,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--wait-timeout",
-        type=float,
+        type=cli.seconds(),
         default=30.0,
         metavar="S",
         help="how long --wait-for waits (default 30 s)",
@@ -221,10 +223,9 @@ def _wait_token(session: Any, key: str, timeout: float) -> bool:
 
 def run_args(args: argparse.Namespace) -> int:
     """``hil play`` with parsed flags."""
-    import zenoh
-
     from interfaces.cli import stop_on_signals
-    from interfaces.session import settings_from_args, zenoh_config
+    from interfaces.errors import ConfigError
+    from interfaces.session import open_session, settings_from_args, zenoh_config
 
     if not args.rate > 0:
         print(
@@ -259,7 +260,12 @@ def run_args(args: argparse.Namespace) -> int:
         return EXIT_UNUSABLE
     stop = stop_on_signals()
     ns = args.namespace or contents.metadata.get(meta.RUN, {}).get("namespace")
-    with zenoh.open(conf) as session:
+    try:
+        session = open_session(conf)
+    except ConfigError as e:
+        print(f"hil play: {e}", file=sys.stderr)
+        return EXIT_UNUSABLE
+    with session:
         if args.wait_for:
             if not ns:
                 print(
@@ -312,7 +318,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``python -m recordings.play FILE.mcap``."""
     from interfaces.cli import setup_logging
 
-    p = argparse.ArgumentParser(prog="python -m recordings.play", description=DESCRIPTION)
+    p = cli.ArgumentParser(prog="python -m recordings.play", description=DESCRIPTION)
     add_arguments(p)
     args = p.parse_args(argv)
     setup_logging("play", False)

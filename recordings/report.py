@@ -33,6 +33,7 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
+from interfaces import cli
 from interfaces.errors import ConfigError
 from interfaces.quaternion import quat_conj, quat_multiply
 from interfaces.scenario import Scenario, SetpointStep
@@ -448,7 +449,8 @@ DESCRIPTION: Final = (
 
 
 def run_args(args: argparse.Namespace) -> int:
-    """``hil report`` with parsed flags; exit 2 if the file cannot be read."""
+    """``hil report`` with parsed flags; exit 2 if the file cannot be read or the figure
+    cannot be written."""
     try:
         rec = load_recording(args.recording)
     except (McapScanError, ValueError, OSError) as e:  # ValueError: a namespace in the metadata
@@ -457,11 +459,17 @@ def run_args(args: argparse.Namespace) -> int:
     if not len(rec.state_stamp_ns):
         print(f"hil report: {args.recording}: no states recorded", file=sys.stderr)
         return 2
+    png = Path(args.png) if args.png else default_png_path(rec.path)
+    if not args.no_png:
+        try:
+            cli.writable_file(png, "--png")
+        except ConfigError as e:
+            print(f"hil report: {e}", file=sys.stderr)
+            return 2
     report = compute_report(rec)
     print(format_report(report))
     if not args.no_png:
-        png = plot_report(rec, report, Path(args.png) if args.png else default_png_path(rec.path))
-        print(f"  figure: {png}")
+        print(f"  figure: {plot_report(rec, report, png)}")
     return 0
 
 
@@ -482,7 +490,7 @@ def report_file(recording: str | Path, png: str | Path | None = None) -> tuple[R
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m recordings.report FILE.mcap``."""
-    p = argparse.ArgumentParser(prog="python -m recordings.report", description=DESCRIPTION)
+    p = cli.ArgumentParser(prog="python -m recordings.report", description=DESCRIPTION)
     add_arguments(p)
     return run_args(p.parse_args(argv))
 

@@ -66,7 +66,7 @@ def _payloads(rng: random.Random, n: int) -> list[tuple[str, object]]:
             continue
         stamp += rng.choice([T, T, T, T - 3000, T + 5000, 3 * T, 200, 15 * T])
         if r < 0.0675:
-            stamp += 40 * T  # a gap beyond max_gap_periods: followed after resync_after states
+            stamp += 150 * T  # a gap beyond max_gap_periods: followed after resync_after states
         s = stamp
         if r < 0.08:
             s = stamp - 5 * T  # late: not increasing

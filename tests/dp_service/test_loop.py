@@ -256,16 +256,16 @@ def test_a_forward_jump_is_followed_on_liveliness_and_consistent_states_only() -
 def test_a_gap_up_to_max_gap_periods_continues_the_timeline_a_longer_one_needs_evidence() -> None:
     lp = _schedule_loop()
     assert lp.on_state(_st(0)) is not None
-    out = lp.on_state(_st(20 * T))  # 20 periods: a starved realtime plant, dt clamped to 5 T
+    out = lp.on_state(_st(100 * T))  # 100 periods: a starved realtime plant, dt clamped to 5 T
     assert out is not None and out.dt == pytest.approx(0.05)
-    assert lp.on_state(_st(41 * T)) is None  # 21 periods: a new timeline
-    assert lp.on_state(_st(42 * T)) is None
-    assert lp.on_state(_st(43 * T)) is not None  # resync_after = 3 consistent states
+    assert lp.on_state(_st(201 * T)) is None  # 101 periods: a new timeline
+    assert lp.on_state(_st(202 * T)) is None
+    assert lp.on_state(_st(203 * T)) is not None  # resync_after = 3 consistent states
     # states that jump about among themselves are no evidence
     lp2 = _schedule_loop()
     assert lp2.on_state(_st(0)) is not None
     for i in range(10):
-        assert lp2.on_state(_st((100 + 30 * i) * T)) is None
+        assert lp2.on_state(_st((200 + 150 * i) * T)) is None
     assert lp2.rejects.count("stamp_jump") == 10
 
 
