@@ -174,11 +174,12 @@ class ControllerLoop:
 
     Timeline: a state stamped after the last one by more than zero and at most the gap bound
     (``max_gap_periods / rate_hz``, 1 s at 100 Hz; a lockstep plant steps one period, a realtime
-    one more when it was starved: on a loaded machine, stalls of 0.2-0.5 s happen) continues it. Any other stamp, a step back or
-    a longer forward jump, starts a new timeline, and a new timeline needs the evidence a new
-    plant gives: the source's liveliness (``on_source_liveliness``, from the service) and
-    ``resync_after`` states in a row that agree with each other (each within [0, gap bound] of
-    the one before: a lockstep plant re-sends its state until it is answered).
+    one more when it was starved: on a loaded machine, stalls of 0.2-0.5 s happen) continues
+    it. Any other stamp, a step back or a longer forward jump, starts a new timeline, and a new
+    timeline needs the evidence a new plant gives: the source's liveliness
+    (``on_source_liveliness``, from the service) and ``resync_after`` states in a row that agree
+    with each other (each within [0, gap bound] of the one before: a lockstep plant re-sends
+    its state until it is answered).
     Until then each of them is rejected (``stamp_not_increasing`` or ``stamp_jump``) and the
     schedule does not move; the state that completes the evidence is answered with the nominal
     dt. A step back, or a jump beyond ``max_stamp_jump_s``, is a restart: scenario time goes on
