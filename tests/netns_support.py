@@ -40,6 +40,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from support import deadline
+
 PREFIX = "dph"
 _NAME = re.compile(rf"^{PREFIX}-(\d+)-[0-9a-f]+-[a-z0-9]+$")
 
@@ -254,7 +256,8 @@ class Proc:
         """The first output line matching regex ``pattern``; TimeoutError (with the output) after
         ``timeout`` s or if the process ended without one."""
         rx = re.compile(pattern)
-        deadline = time.monotonic() + timeout
+        timeout = deadline(timeout)
+        end = time.monotonic() + timeout
         with self._cond:
             i = 0
             while True:
@@ -262,7 +265,7 @@ class Proc:
                     if rx.search(line):
                         return line
                 i = len(self.lines)
-                left = deadline - time.monotonic()
+                left = end - time.monotonic()
                 ended = self.proc.poll() is not None and not self._reader.is_alive()
                 if left <= 0 or ended:
                     tail = "\n".join(self.lines[-20:])
@@ -364,10 +367,12 @@ class Observed:
         self.q[s.kind].put(s)
 
     def wait_for(self, kind: str, pred: Callable[[Seen], bool], timeout: float = 20.0) -> Seen:
-        """The next ``kind`` line for which ``pred`` holds; TimeoutError after ``timeout`` s."""
-        deadline = time.monotonic() + timeout
+        """The next ``kind`` line for which ``pred`` holds; TimeoutError after
+        ``deadline(timeout)`` s."""
+        timeout = deadline(timeout)
+        end = time.monotonic() + timeout
         while True:
-            left = deadline - time.monotonic()
+            left = end - time.monotonic()
             if left <= 0:
                 msg = f"no {kind} line matching within {timeout} s"
                 raise TimeoutError(msg)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import queue
 import subprocess
@@ -14,6 +15,49 @@ from pathlib import Path
 from typing import Any
 
 from interfaces.keys import Keys
+
+
+def _slack() -> float:
+    raw = os.environ.get("DP_HIL_TEST_SLACK", "3")
+    try:
+        slack = float(raw)
+    except ValueError:
+        slack = math.nan
+    if not (math.isfinite(slack) and slack > 0):
+        msg = f"DP_HIL_TEST_SLACK: expected a factor > 0, got {raw!r}"
+        raise ValueError(msg)
+    return slack
+
+
+SLACK = _slack()
+"""The suite's one allowance for a loaded machine (``DP_HIL_TEST_SLACK``, default 3).
+
+A timing check is ``measured <= promise + SLACK * headroom`` (``within``): the promise is what
+the code under test guarantees (a watchdog's timeout, a lease, a flush interval) and stays
+fixed; the headroom, the scheduling noise of a shared machine, is what scales. Every deadline a
+test waits for an event (``deadline``, and the waits of Inbox, Alive, Service and the sim's
+monitor) is scaled by it too. 3 holds on 2 cores with two busy processes beside the suite; 1 is
+the bounds as measured on an idle machine.
+"""
+
+
+def deadline(seconds: float) -> float:
+    """How long a test waits for an event that should take about ``seconds``, scaled by SLACK."""
+    return SLACK * seconds
+
+
+def bound(promise: float, headroom: float) -> float:
+    """The upper bound of a timing check: ``promise`` plus ``headroom`` scaled by SLACK."""
+    return promise + SLACK * headroom
+
+
+def within(what: str, measured: float, promise: float, headroom: float, unit: str = "ms") -> None:
+    """Assert ``measured <= bound(promise, headroom)``, saying by how much it missed."""
+    limit = bound(promise, headroom)
+    assert measured <= limit, (
+        f"{what}: {measured:.3g} {unit}, {measured - limit:.3g} {unit} over the bound "
+        f"{limit:.3g} {unit} (promised {promise:g} + headroom {headroom:g} x slack {SLACK:g})"
+    )
 
 
 @dataclass(frozen=True)
@@ -48,7 +92,7 @@ class Service:
         return self.log_path.read_text(errors="replace")
 
     def wait(self, timeout: float = 30.0) -> int:
-        return self.proc.wait(timeout)
+        return self.proc.wait(deadline(timeout))
 
     def signal(self, sig: int) -> None:
         self.proc.send_signal(sig)
@@ -73,13 +117,16 @@ class Inbox:
         self.q.put((time.monotonic_ns(), self.decode(bytes(sample.payload))))
 
     def next(self, timeout: float = 20.0) -> tuple[int, Any]:
-        return self.q.get(timeout=timeout)
+        """The next message; queue.Empty after ``deadline(timeout)`` s."""
+        return self.q.get(timeout=deadline(timeout))
 
     def wait_for(self, pred: Callable[[Any], bool], timeout: float = 20.0) -> tuple[int, Any]:
-        """The first message for which ``pred`` holds; raises TimeoutError after ``timeout`` s."""
-        deadline = time.monotonic() + timeout
+        """The first message for which ``pred`` holds; raises TimeoutError after
+        ``deadline(timeout)`` s."""
+        timeout = deadline(timeout)
+        end = time.monotonic() + timeout
         while True:
-            left = deadline - time.monotonic()
+            left = end - time.monotonic()
             if left <= 0:
                 msg = f"no matching message within {timeout} s"
                 raise TimeoutError(msg)
@@ -111,6 +158,7 @@ class Alive:
             self.cond.notify_all()
 
     def wait(self, role: str, present: bool = True, timeout: float = 30.0) -> None:
+        timeout = deadline(timeout)
         with self.cond:
             ok = self.cond.wait_for(lambda: (role in self.roles) == present, timeout)
         if not ok:

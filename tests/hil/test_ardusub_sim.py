@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from support import within
 
 from bridge.ardusub import Mixer
 from bridge.config import config_from_dict
@@ -244,7 +245,8 @@ def test_sim_process_speaks_ardusub(spawn: Any, monitor: SimMonitor, tmp_path: P
         fs = monitor.wait(lambda e: e["event"] == "failsafe", timeout=10)
         delay = (fs["t_ns"] - t_in) / 1e9
         print(f"pilot-input failsafe {delay:.3f} s after the last input (FS_PILOT_TIMEOUT 3)")
-        assert 3.0 <= delay <= 3.1
+        assert delay >= 3.0, f"failsafe {delay:.3f} s after the last input"
+        within("failsafe after the last input", delay, 3.0, 0.1, "s")
         assert monitor.wait(lambda e: e["event"] == "disarmed")["reason"] == "failsafe"
         last_out = [e for e in monitor.events if e["event"] == "outputs"][-1]
         assert last_out["neutral"] and last_out["t_ns"] <= fs["t_ns"]  # overrides expired too

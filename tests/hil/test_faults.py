@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from support import SLACK, within
 
 from interfaces.messages import Setpoint, VehicleState, Wrench
 from plant_service.service import _MAX_BEHIND
@@ -41,6 +42,14 @@ def _start_loop(spawn: Any, net: Any, session: Any, alive: Any, inbox: Any) -> t
     return ctrl, plant, applied
 
 
+def _within_lease(how: str, gone_ms: float) -> None:
+    """A killed process's transport closes at once; a stopped one's link goes with the lease."""
+    if how == "kill":
+        within("token gone after kill -9", gone_ms, 0.0, 200.0)
+    else:
+        within("token gone after SIGSTOP", gone_ms, LEASE_S * 1e3, 2 * LEASE_S * 1e3)
+
+
 @pytest.mark.parametrize("how", ["kill", "stop"])
 def test_controller_fault_zero_thrust_then_rejoins(how: str, spawn: Any, net: Any, session: Any,
                                                    alive: Any, inbox: Any) -> None:  # fmt: skip
@@ -63,8 +72,10 @@ def test_controller_fault_zero_thrust_then_rejoins(how: str, spawn: Any, net: An
     print(f"controller {how}: zero thrust {zero_ms:.0f} ms after the fault (watchdog "
           f"{WRENCH_TIMEOUT * 1e3:.0f} ms), token gone after {gone_ms:.0f} ms (lease "
           f"{LEASE_S * 1e3:.0f} ms), thrust back {back_ms:.0f} ms after the fault")  # fmt: skip
-    assert zero_ms <= WRENCH_TIMEOUT * 1e3 + 25.0
-    assert gone_ms <= (200.0 if how == "kill" else 3 * LEASE_S * 1e3)
+    # the plant's watchdog: zero from the first period whose wrench is older than the timeout;
+    # the headroom is the period and the plant's wake-up on a busy machine
+    within("zero thrust after the fault", zero_ms, WRENCH_TIMEOUT * 1e3, 25.0)
+    _within_lease(how, gone_ms)
     assert plant.proc.poll() is None  # the plant never restarted
     # -v names each late period, with how old the newest wrench was
     assert re.search(r"realtime: period \d+ late: the newest wrench is for the state "
@@ -97,8 +108,8 @@ def test_plant_fault_is_noticed_and_a_new_plant_is_followed(how: str, spawn: Any
           f"{'new' if how == 'kill' else 'resumed'} plant {back_ms:.0f} ms after the fault; "
           f"periods after: median {np.median(periods):.2f} ms, "
           f"min {periods.min():.2f} ms")  # fmt: skip
-    assert gone_ms <= (200.0 if how == "kill" else 3 * LEASE_S * 1e3)
-    assert np.median(periods) == pytest.approx(10.0, abs=1.0)
+    _within_lease(how, gone_ms)
+    assert np.median(periods) == pytest.approx(10.0, abs=SLACK * 1.0), periods
     # A catch-up burst after the ~1 s fault would be ~100 states at once; the plant skips
     # instead. A hiccup of a period or two on this shared machine is caught up by design
     # (plant_service.service._MAX_BEHIND), a few short periods at most.

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from support import start_sim_and_controller
+from support import deadline, start_sim_and_controller, within
 
 from bridge.service import status_key
 from hil.ardusub_sim import SimMonitor, free_udp_port
@@ -64,13 +64,14 @@ def _log_line_time(service: Any, pattern: str, after: float, timeout: float = 10
     """Wall-clock time (s) of the first line of ``service``'s log matching ``pattern`` and
     stamped after ``after`` (time.time()), waiting for it to be written."""
     rx = re.compile(r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3}) .*" + pattern, re.M)
-    deadline = time.monotonic() + timeout
+    timeout = deadline(timeout)
+    end = time.monotonic() + timeout
     while True:
         for m in rx.finditer(service.log()):
             t = dt.datetime.strptime(m.group(1), "%Y-%m-%d %H:%M:%S,%f").timestamp()
             if t >= after - 0.001:  # asctime has ms resolution
                 return t
-        if time.monotonic() > deadline:
+        if time.monotonic() > end:
             msg = f"no log line matching {pattern!r} after {after} within {timeout} s"
             raise TimeoutError(msg)
         time.sleep(0.02)  # polling the log file for the line (an event, not a fixed wait)
@@ -132,7 +133,9 @@ def _no_burst_no_stale(monitor: SimMonitor, states: Any, records: Any, t_c: int,
                                  if a < 1.0), float("nan")),
            "max_att_err_deg": max(att, default=float("nan"))}
     assert per_200ms <= 0.2 * RATE_HZ + 4  # the stream's rate (+ re-sends next to a wrench)
-    assert state_age < 0.1 and cmd_age < 0.1  # nothing from before the stop
+    # nothing from before the stop (that would be as old as the stop, >= 1 s)
+    within("oldest state published after SIGCONT", state_age, 0.0, 0.1, "s")
+    within("oldest command after SIGCONT", cmd_age, 0.0, 0.1, "s")
     return fig
 
 
@@ -163,9 +166,12 @@ def test_bridge_killed_the_vehicle_fails_safe_and_a_new_bridge_rejoins(
           f"logs the peer left after {1e3 * dp_s:.0f} ms; the vehicle keeps the last command, then "
           f"neutral outputs {neutral_s:.3f} s, failsafe {fs_s:.3f} s, disarmed {disarm_s:.3f} s "
           f"after the kill ({quiet_s:.3f} s after the last input)")  # fmt: skip
-    assert gone_s < 0.2 and dp_s < 0.2  # a closed transport: at once
-    assert FS_PILOT_TIMEOUT_S - 0.02 <= quiet_s <= FS_PILOT_TIMEOUT_S + 0.05
-    assert neutral_s <= fs_s <= disarm_s <= FS_PILOT_TIMEOUT_S + 0.05
+    # a closed transport: at once
+    within("bridge token gone after kill -9", gone_s, 0.0, 0.2, "s")
+    within("dp-service logs the bridge left", dp_s, 0.0, 0.2, "s")
+    _assert_failsafe_timing(quiet_s)
+    assert neutral_s <= fs_s <= disarm_s
+    within("disarmed after the kill", disarm_s, FS_PILOT_TIMEOUT_S, 0.05, "s")
     # neutral from then on (a command in flight at the kill may still land just after it)
     assert not any(_event("outputs", neutral["t_ns"], neutral=False)(e) for e in monitor.events)
     # a new process, same arguments: rejoins, re-arms, and control brings the vehicle back
@@ -227,7 +233,8 @@ def test_bridge_stopped_then_continued_resumes_without_a_burst(
           f"attitude error {short['first_att_err_deg']:.2f} deg at the first state (open loop "
           f"while hung), at most {short['max_att_err_deg']:.2f} deg, under 1 deg again "
           f"{short['under_1deg_s']:.2f} s after SIGCONT")  # fmt: skip
-    assert gone_s <= 1.5 * LEASE_S and dp_s <= 1.5 * LEASE_S
+    within("bridge token gone after SIGSTOP", gone_s, LEASE_S, 0.5 * LEASE_S, "s")
+    within("dp-service logs the stopped bridge left", dp_s, LEASE_S, 0.5 * LEASE_S, "s")
     n_min = 0.8 * 2.0 * RATE_HZ
     assert short["inputs"] >= n_min and short["commands"] >= n_min  # resumed
     assert short["max_att_err_deg"] < 20.0 and short["under_1deg_s"] < 2.0  # and in control
@@ -249,13 +256,20 @@ def test_bridge_stopped_then_continued_resumes_without_a_burst(
     print(f"  SIGSTOP past the failsafe: neutral outputs {(neutral['t_ns'] - t0) / 1e9:.3f} s, "
           f"disarmed {(disarmed['t_ns'] - t0) / 1e9:.3f} s after the stop ({quiet_s:.3f} s after "
           f"the last input); SIGCONT after {(t_c - t0) / 1e9:.2f} s: {_fmt(long)}")
-    assert FS_PILOT_TIMEOUT_S - 0.02 <= quiet_s <= FS_PILOT_TIMEOUT_S + 0.05
+    _assert_failsafe_timing(quiet_s)
     assert "stalled for" in rig.bridge.log()
     # the bridge says what it found: the link up again, the vehicle disarmed (by its failsafe)
     st = statuses.wait_for(lambda s: s.stamp_ns > t_c and s.link == "up" and not s.armed)[1]
     assert st.output in ("active", "neutral") and st.custom_mode == 19
     assert long["inputs"] >= 0.4 * 2.0 * RATE_HZ  # the stream is back (after a fresh heartbeat)
     assert rig.dp.proc.poll() is None and rig.sim.proc.poll() is None
+
+
+def _assert_failsafe_timing(quiet_s: float) -> None:
+    """The vehicle's failsafe comes FS_PILOT_TIMEOUT after its last input: never before it (to
+    20 ms: the two events' stamps), and late only by the sim's scheduling."""
+    assert quiet_s >= FS_PILOT_TIMEOUT_S - 0.02, f"failsafe {quiet_s:.3f} s after the last input"
+    within("failsafe after the last input", quiet_s, FS_PILOT_TIMEOUT_S, 0.05, "s")
 
 
 def _fmt(fig: dict[str, float]) -> str:

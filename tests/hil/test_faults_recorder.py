@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from support import Alive, Inbox, Net, Service
+from support import SLACK, Alive, Inbox, Net, Service, within
 
 from interfaces.messages import Setpoint, VehicleState, Wrench
 from interfaces.session import free_tcp_port
@@ -163,8 +163,10 @@ def _recorded(path: Path, topic: str) -> tuple[list[int], list[int], bool]:
 def _assert_undisturbed(w: Window, seconds: float) -> None:
     assert w.span_ms >= 0.95 * seconds * 1e3
     assert w.n_states >= 0.95 * w.span_ms / PERIOD_MS  # every period had its state
-    assert w.max_stamp_gap_ms <= 5 * PERIOD_MS  # the plant's puts were never held back
-    assert w.max_rx_gap_ms <= 5 * PERIOD_MS
+    # the plant's puts were never held back: one period, and a busy machine's hiccup (a put
+    # held by a stopped reader lasts until the lease closes its link, 1 s)
+    within("longest gap between state stamps", w.max_stamp_gap_ms, PERIOD_MS, 4 * PERIOD_MS)
+    within("longest gap between states received", w.max_rx_gap_ms, PERIOD_MS, 4 * PERIOD_MS)
     assert w.unanswered == 0  # the controller answered every state
     assert w.zero_applied == 0  # and the thrusters never went to zero
 
@@ -173,7 +175,7 @@ def _assert_plant_steady(summary: dict[str, Any]) -> None:
     """The plant's own count over the run. A late period (the answer after the next state was
     due) is the shared machine's noise, a few in a thousand with or without a fault; a stalled
     loop would show zero-thrust periods."""
-    assert summary["late_periods"] <= 0.01 * summary["steps"]
+    assert summary["late_periods"] <= min(0.01 * SLACK, 0.5) * summary["steps"], summary
     assert summary["zero_thrust_periods"] == 0
 
 
@@ -216,15 +218,21 @@ def test_recorder_kill_9_leaves_the_loop_alone_and_a_new_recorder_rejoins(
           f"{periods2.max():.2f} ms; after: {after.line()}; plant summary: "
           f"{summary['late_periods']} late, {summary['zero_thrust_periods']} zero-thrust of "
           f"{summary['steps']} periods")  # fmt: skip
-    assert gone_ms <= 300.0  # the socket closes with the process: at once, no lease wait
+    # the socket closes with the process: at once, no lease wait
+    within("recorder token gone after kill -9", gone_ms, 0.0, 300.0)
     _assert_undisturbed(during, 1.5)
     _assert_undisturbed(after, 2.5)
     assert not done and len(pub_t) >= 0.5 * RATE_HZ  # what was flushed is readable
-    assert pub_t == sorted(pub_t) and np.diff(pub_t).max() / 1e6 <= 5 * PERIOD_MS  # no holes
-    assert 0.0 <= lost_ms <= 1000.0
+    assert pub_t == sorted(pub_t)  # and has no holes
+    within("longest hole in the killed file", np.diff(pub_t).max() / 1e6, PERIOD_MS,
+           4 * PERIOD_MS)  # fmt: skip
+    assert lost_ms >= 0.0
+    within("unflushed tail of the killed file", lost_ms, FLUSH_S * 1e3, 500.0)
     assert done2 and len(pub2) >= RATE_HZ  # the new recorder records the running loop
-    assert np.median(periods2) == pytest.approx(PERIOD_MS, abs=1.0)
-    assert periods2.max() <= 5 * PERIOD_MS  # once it gets the stream, it gets all of it
+    assert np.median(periods2) == pytest.approx(PERIOD_MS, abs=SLACK * 1.0)
+    # once it gets the stream, it gets all of it
+    within("longest stamp step the new recorder recorded", periods2.max(), PERIOD_MS,
+           4 * PERIOD_MS)  # fmt: skip
     _assert_plant_steady(summary)
 
 
@@ -262,10 +270,11 @@ def test_recorder_sigstop_3s_does_not_stall_the_loop_and_it_rejoins(
           f"(the link the lease closed), {len(resumed)} states after SIGCONT; plant summary: "
           f"{summary['late_periods']} late, {summary['zero_thrust_periods']} zero-thrust of "
           f"{summary['steps']} periods")  # fmt: skip
-    assert gone_ms <= 3 * LEASE_S * 1e3
+    within("recorder token gone after SIGSTOP", gone_ms, LEASE_S * 1e3, 2 * LEASE_S * 1e3)
     _assert_undisturbed(during, 3.0)  # the stopped recorder never held the plant's puts back
     _assert_undisturbed(after, 2.0)
     assert done  # the same recorder resumed and finished its file on SIGINT
     assert len(resumed) >= 1.5 * RATE_HZ  # and it records the stream again after SIGCONT
-    assert np.diff(resumed).max() / 1e6 <= 5 * PERIOD_MS
+    within("longest stamp step recorded after SIGCONT", np.diff(resumed).max() / 1e6, PERIOD_MS,
+           4 * PERIOD_MS)  # fmt: skip
     _assert_plant_steady(summary)

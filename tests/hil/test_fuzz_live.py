@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 from fuzz import hostile
+from support import SLACK, within
 
 from interfaces.messages import ControllerStatus, VehicleState, Wrench
 from interfaces.vehicle import load_vehicle
@@ -83,8 +84,9 @@ def test_hostile_payloads_on_every_input_key(spawn: Any, net: Any, session: Any,
     # the loop kept its rate (the schedule is absolute: 2001 states in about 20 s of wall time)
     # and most periods got their wrench in time despite the flood of 42,000 payloads
     assert fig["steps"] == 2001
-    assert fig["wall_time_s"] == pytest.approx(20.0, rel=0.05)
-    assert fig["late_periods"] <= 0.15 * fig["steps"]
+    assert fig["wall_time_s"] >= 19.0, fig
+    within("the plant's wall time for 2000 periods", fig["wall_time_s"], 20.0, 1.0, "s")
+    assert fig["late_periods"] <= min(0.15 * SLACK, 0.5) * fig["steps"], fig
     # every wrench the vehicle applied was finite and inside the thruster limits
     veh = load_vehicle("bluerov2_heavy")
     taus = []

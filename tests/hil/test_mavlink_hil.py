@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from support import start_sim_and_controller
+from support import start_sim_and_controller, within
 
 from bridge.service import status_key
 from hil.ardusub_sim import SimMonitor, free_udp_port
@@ -184,8 +184,10 @@ def test_a_dead_or_hung_controller_means_neutral_at_the_vehicle(
     killed = (monitor.wait(_neutral(t_kill))["t_ns"] - t_kill) / 1e9
     print(f"controller hung (SIGSTOP): neutral at the vehicle after {1e3 * hung:.0f} ms (wrench "
           f"timeout {1e3 * timeout_s:.0f} ms); killed: after {1e3 * killed:.1f} ms")  # fmt: skip
-    assert timeout_s - 0.03 <= hung <= timeout_s + 0.06  # the last wrench came <= 20 ms before
-    assert killed < 0.1
+    # the bridge's wrench timeout: not before it (the last wrench came <= 20 ms before the stop)
+    assert hung >= timeout_s - 0.03, f"neutral {1e3 * hung:.0f} ms after the stop"
+    within("neutral after SIGSTOP of the controller", hung, timeout_s, 0.06, "s")
+    within("neutral after kill -9 of the controller", killed, 0.0, 0.1, "s")  # its token: at once
     # neutral keeps streaming (no pilot-input failsafe): SIGINT, then it disarms
     bridge.signal(signal.SIGINT)
     assert monitor.wait(lambda e: e["event"] in ("disarmed", "failsafe"))["event"] == "disarmed"
@@ -214,8 +216,11 @@ def test_dry_run_sends_nothing_and_a_dead_vehicle_is_reported(
     t_lost, lost = statuses.wait_for(lambda s: s.link == "lost", timeout=10)
     print(f"vehicle gone: the bridge reports the lost link {(t_lost - t_kill) / 1e9:.2f} s after "
           f"the kill, {lost.heartbeat_age:.3f} s after the last heartbeat (timeout 3 s)")
-    assert 3.0 <= lost.heartbeat_age <= 3.1
-    assert 1.9 <= (t_lost - t_kill) / 1e9 <= 3.3  # heartbeats come at 1 Hz
+    # the heartbeat timeout (3 s), by the bridge's clock and by ours (heartbeats come at 1 Hz)
+    assert lost.heartbeat_age >= 3.0, lost
+    within("heartbeat age when the link is reported lost", lost.heartbeat_age, 3.0, 0.1, "s")
+    assert (t_lost - t_kill) / 1e9 >= 1.9, f"lost {(t_lost - t_kill) / 1e9:.3f} s after the kill"
+    within("link lost after the kill", (t_lost - t_kill) / 1e9, 3.0, 0.3, "s")
     assert (lost.output, lost.reason) == ("stopped", "link_lost")
     # a second later (by the bridge's clock), still lost, and nothing recorded as sent since
     later = statuses.wait_for(lambda s: s.heartbeat_age > lost.heartbeat_age + 1.0)[1]

@@ -44,6 +44,7 @@ from netns_support import (
     proxy_argv,
     remove_stale_namespaces,
 )
+from support import within
 
 from interfaces.quaternion import quat_angle
 from interfaces.scenario import load_scenario
@@ -249,16 +250,17 @@ def test_pitch90_across_hosts_survives_a_2s_cable_pull(hosts: Hosts, ps: Procs,
           f"{s['late_periods']}, steps {s['steps']}, stale_wrenches {s['stale_wrenches']}, "
           f"rejected {s['rejected_total']}, latency p50/p99 {s['latency_us_p50']:.0f}/"
           f"{s['latency_us_p99']:.0f} us")  # fmt: skip
-    assert zero_ms <= (WRENCH_TIMEOUT_S + 0.05) * 1e3
-    assert (quiet - t_down) / 1e9 < 0.5
+    within("zero thrust after the last wrench", zero_ms, WRENCH_TIMEOUT_S * 1e3, 50.0)
+    within("last wrench after the link went down", (quiet - t_down) / 1e6, 0.0, 500.0)
     # zero from just after the watchdog fired to just before the cable was back; a starved
     # plant skips periods rather than bursting (so the count is allowed some slack)
     assert not any(any(a.values) for a in while_down)
-    assert (while_down[0].stamp_ns - cut) / 1e6 <= 50.0
-    assert (t_up - while_down[-1].stamp_ns) / 1e6 <= 50.0
+    within("first zero wrench seen after the cut", (while_down[0].stamp_ns - cut) / 1e6, 0.0, 50.0)
+    within("last zero wrench seen before the cable was back",
+           (t_up - while_down[-1].stamp_ns) / 1e6, 0.0, 50.0)  # fmt: skip
     assert len(while_down) >= 0.8 * (t_up - cut) / 1e9 * RATE_HZ
     assert summary["zero_thrust_periods"] >= 0.8 * (OUTAGE_S - WRENCH_TIMEOUT_S) * RATE_HZ
-    assert back_ms < 3000.0
+    within("thrust back after the cable is back", back_ms, 0.0, 3000.0)
     assert worst > 5.0  # the outage really cost control: the vehicle tipped back towards level
     assert gap_ms >= OUTAGE_S * 1e3 - 100  # the controller saw the hole (and clamped its dt)
     assert summary["rejected_total"] == 0

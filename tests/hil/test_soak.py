@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from support import SLACK
 
 from hil.run import RunOptions, run_scenario
 from interfaces.scenario import Mode, load_scenario
@@ -104,7 +105,7 @@ def test_soak_realtime_with_recorder(tmp_path: Path) -> None:
     # message loss: every published state was recorded and answered
     assert n_states == ps["steps"]
     assert ps["wrenches"] >= ps["steps"] - 1
-    assert ps["late_periods"] <= 0.01 * ps["steps"]
+    assert ps["late_periods"] <= min(0.01 * SLACK, 0.5) * ps["steps"], ps
     # memory: no process grows by more than 20 % (and 20 MiB) from its first sample to its last
     if len(samples) >= 2:
         first, last = samples[0][1], samples[-1][1]

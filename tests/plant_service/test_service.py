@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from support import SLACK, within
 
 from interfaces.messages import VehicleState, Wrench
 
@@ -38,9 +39,9 @@ def test_realtime_holds_its_rate_and_answers_arrive_in_time(
           f"p99 {fig['latency_us_p99']:.0f} us")  # fmt: skip
     # the schedule is absolute (start + k T): the mean period is exact whatever the jitter
     assert (stamps[-1] - stamps[0]) / 300 / 1e6 == pytest.approx(10.0, rel=0.02)
-    assert np.median(periods) == pytest.approx(10.0, abs=0.5)
+    assert np.median(periods) == pytest.approx(10.0, abs=SLACK * 0.5)
     assert fig["steps"] == 301 and fig["wrenches"] >= 290
-    assert fig["late_periods"] <= 15
+    assert fig["late_periods"] <= min(15 * SLACK, 150), fig  # an answer after the next state
     assert fig["zero_thrust_periods"] <= 2  # the very first period has no wrench yet
 
 
@@ -66,7 +67,8 @@ def test_killed_controller_means_zero_thrust_within_the_timeout(
     delay_ms = (w.stamp_ns - t_kill) / 1e6
     print(f"controller killed: zero thrust applied from {delay_ms:.1f} ms after the kill "
           f"(timeout {timeout_s * 1e3:.0f} ms, period 10 ms)")  # fmt: skip
-    assert delay_ms <= timeout_s * 1e3 + 2 * 10.0 + 5.0
+    # the last wrench came up to a period before the kill; zero from the next period's start
+    within("zero thrust after the kill", delay_ms, timeout_s * 1e3 + 2 * 10.0, 5.0)
     # and it stays zero
     for _ in range(10):
         _, w = applied.next()

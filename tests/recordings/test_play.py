@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from support import Net
+from support import Net, deadline
 
 from interfaces.messages import VehicleState, Wrench
 from recordings.play import load_plan
@@ -23,7 +23,8 @@ pytestmark = pytest.mark.integration
 def _play(net: Net, *args: str) -> subprocess.CompletedProcess[str]:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     cmd = [sys.executable, "-m", "hil", "play", *args, "--connect", net.endpoint]
-    return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120, check=False)
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=deadline(120),
+                          check=False)  # fmt: skip
 
 
 def test_play_republishes_every_received_key_in_order(
@@ -134,7 +135,7 @@ def test_play_waits_for_a_subscriber_that_comes_after_it_connected(
         first = proc.stdout.readline()
         assert first == f"waiting up to 60 s for a subscriber of {net.keys.state}\n", first
         states = inbox(net.keys.state, VehicleState.from_bytes)
-        out, err = proc.communicate(timeout=120)
+        out, err = proc.communicate(timeout=deadline(120))
     finally:
         proc.kill()
     assert proc.returncode == 0, out + err
@@ -177,6 +178,6 @@ def test_play_gives_a_subscriber_that_is_behind_the_whole_run(
     res = _play(net, str(path), "--rate", "inf", "-n", net.keys.namespace,
                 "--topics", "hil/bluerov2/state")  # fmt: skip
     assert res.returncode == 0, res.stderr
-    assert done.wait(10), f"{len(got)} of 3001 states arrived"
+    assert done.wait(deadline(10)), f"{len(got)} of 3001 states arrived"
     sub.undeclare()
     assert got == [k * 10_000_000 for k in range(3001)]
