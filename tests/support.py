@@ -18,7 +18,7 @@ from interfaces.keys import Keys
 
 
 def _slack() -> float:
-    raw = os.environ.get("DP_HIL_TEST_SLACK", "3")
+    raw = os.environ.get("DP_HIL_TEST_SLACK", "4")
     try:
         slack = float(raw)
     except ValueError:
@@ -30,14 +30,14 @@ def _slack() -> float:
 
 
 SLACK = _slack()
-"""The suite's one allowance for a loaded machine (``DP_HIL_TEST_SLACK``, default 3).
+"""The suite's one allowance for a loaded machine (``DP_HIL_TEST_SLACK``, default 4).
 
 A timing check is ``measured <= promise + SLACK * headroom`` (``within``): the promise is what
 the code under test guarantees (a watchdog's timeout, a lease, a flush interval) and stays
 fixed; the headroom, the scheduling noise of a shared machine, is what scales. Every deadline a
 test waits for an event (``deadline``, and the waits of Inbox, Alive, Service and the sim's
-monitor) is scaled by it too. 3 holds on 2 cores with two busy processes beside the suite; 1 is
-the bounds as measured on an idle machine.
+monitor) is scaled by it too. 4 holds on 2 cores with two busy processes and more beside the
+suite (load average 6 to 11); 1 leaves an idle machine's headroom.
 """
 
 

@@ -47,7 +47,7 @@ def _within_lease(how: str, gone_ms: float) -> None:
     if how == "kill":
         within("token gone after kill -9", gone_ms, 0.0, 200.0)
     else:
-        within("token gone after SIGSTOP", gone_ms, LEASE_S * 1e3, 2 * LEASE_S * 1e3)
+        within("token gone after SIGSTOP", gone_ms, LEASE_S * 1e3, LEASE_S * 1e3)
 
 
 @pytest.mark.parametrize("how", ["kill", "stop"])
@@ -109,7 +109,7 @@ def test_plant_fault_is_noticed_and_a_new_plant_is_followed(how: str, spawn: Any
           f"periods after: median {np.median(periods):.2f} ms, "
           f"min {periods.min():.2f} ms")  # fmt: skip
     _within_lease(how, gone_ms)
-    assert np.median(periods) == pytest.approx(10.0, abs=SLACK * 1.0), periods
+    assert np.median(periods) == pytest.approx(10.0, abs=SLACK * 0.5), periods
     # A catch-up burst after the ~1 s fault would be ~100 states at once; the plant skips
     # instead. A hiccup of a period or two on this shared machine is caught up by design
     # (plant_service.service._MAX_BEHIND), a few short periods at most.

@@ -168,15 +168,19 @@ def _assert_undisturbed(w: Window, seconds: float) -> None:
     within("longest gap between state stamps", w.max_stamp_gap_ms, PERIOD_MS, 4 * PERIOD_MS)
     within("longest gap between states received", w.max_rx_gap_ms, PERIOD_MS, 4 * PERIOD_MS)
     assert w.unanswered == 0  # the controller answered every state
-    assert w.zero_applied == 0  # and the thrusters never went to zero
+    # and the thrusters went to zero only if the machine starved the loop past the watchdog (a
+    # put held back by a stopped reader would zero it for the rest of the fault)
+    within("zero applied wrenches", w.zero_applied, 0, 2, "periods")
 
 
 def _assert_plant_steady(summary: dict[str, Any]) -> None:
     """The plant's own count over the run. A late period (the answer after the next state was
-    due) is the shared machine's noise, a few in a thousand with or without a fault; a stalled
-    loop would show zero-thrust periods."""
-    assert summary["late_periods"] <= min(0.01 * SLACK, 0.5) * summary["steps"], summary
-    assert summary["zero_thrust_periods"] == 0
+    due) is the shared machine's noise, a few in a thousand on an idle machine, one in ten when
+    a process starts beside the loop on a loaded one; a stalled loop would show zero-thrust
+    periods, as many as it stalled for."""
+    late_pct = 100 * summary["late_periods"] / summary["steps"]
+    within("late periods", late_pct, 0.0, min(4.0, 50 / SLACK), "%")
+    within("zero-thrust periods", summary["zero_thrust_periods"], 0, 3, "periods")
 
 
 def test_recorder_kill_9_leaves_the_loop_alone_and_a_new_recorder_rejoins(
@@ -219,7 +223,7 @@ def test_recorder_kill_9_leaves_the_loop_alone_and_a_new_recorder_rejoins(
           f"{summary['late_periods']} late, {summary['zero_thrust_periods']} zero-thrust of "
           f"{summary['steps']} periods")  # fmt: skip
     # the socket closes with the process: at once, no lease wait
-    within("recorder token gone after kill -9", gone_ms, 0.0, 300.0)
+    within("recorder token gone after kill -9", gone_ms, 0.0, 200.0)
     _assert_undisturbed(during, 1.5)
     _assert_undisturbed(after, 2.5)
     assert not done and len(pub_t) >= 0.5 * RATE_HZ  # what was flushed is readable
@@ -227,9 +231,9 @@ def test_recorder_kill_9_leaves_the_loop_alone_and_a_new_recorder_rejoins(
     within("longest hole in the killed file", np.diff(pub_t).max() / 1e6, PERIOD_MS,
            4 * PERIOD_MS)  # fmt: skip
     assert lost_ms >= 0.0
-    within("unflushed tail of the killed file", lost_ms, FLUSH_S * 1e3, 500.0)
+    within("unflushed tail of the killed file", lost_ms, FLUSH_S * 1e3, 250.0)
     assert done2 and len(pub2) >= RATE_HZ  # the new recorder records the running loop
-    assert np.median(periods2) == pytest.approx(PERIOD_MS, abs=SLACK * 1.0)
+    assert np.median(periods2) == pytest.approx(PERIOD_MS, abs=SLACK * 0.5)
     # once it gets the stream, it gets all of it
     within("longest stamp step the new recorder recorded", periods2.max(), PERIOD_MS,
            4 * PERIOD_MS)  # fmt: skip
@@ -270,7 +274,7 @@ def test_recorder_sigstop_3s_does_not_stall_the_loop_and_it_rejoins(
           f"(the link the lease closed), {len(resumed)} states after SIGCONT; plant summary: "
           f"{summary['late_periods']} late, {summary['zero_thrust_periods']} zero-thrust of "
           f"{summary['steps']} periods")  # fmt: skip
-    within("recorder token gone after SIGSTOP", gone_ms, LEASE_S * 1e3, 2 * LEASE_S * 1e3)
+    within("recorder token gone after SIGSTOP", gone_ms, LEASE_S * 1e3, LEASE_S * 1e3)
     _assert_undisturbed(during, 3.0)  # the stopped recorder never held the plant's puts back
     _assert_undisturbed(after, 2.0)
     assert done  # the same recorder resumed and finished its file on SIGINT

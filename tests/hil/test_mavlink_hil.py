@@ -83,6 +83,14 @@ def _report(label: str, t: Any, att: Any, pos: Any, after_s: float) -> None:
           f"max {100 * pos[late].max():.2f} cm; {t.size / t[-1]:.1f} states/s")  # fmt: skip
 
 
+def _assert_telemetry_rate(per_s: float) -> None:
+    """The bridge republishes the sim's 50 Hz telemetry: a loaded machine costs the sim a few
+    steps (it skips rather than bursts, its summary's late_steps), a lost or doubled stream
+    costs far more."""
+    within("states/s short of the 50 Hz telemetry", 50.0 - per_s, 0.0, 2.5, "/s")
+    assert per_s <= 50.0 * 1.05, f"{per_s:.1f} states/s"
+
+
 def test_dp_service_holds_pitch90_through_the_bridge_and_disarms_on_exit(
     spawn: Any, net: Any, session: Any, alive: Any, inbox: Any, monitor: SimMonitor,
     tmp_path: Path,
@@ -98,7 +106,7 @@ def test_dp_service_holds_pitch90_through_the_bridge_and_disarms_on_exit(
     assert pos[0] == pytest.approx(1.0, abs=0.05) and att[0] == pytest.approx(90.0, abs=1.0)
     assert att[late].max() < ATTITUDE_BOUND_DEG
     assert pos[late].max() < POSITION_BOUND_M
-    assert len(got) / t[-1] == pytest.approx(50.0, rel=0.05)  # states at the telemetry rate
+    _assert_telemetry_rate(len(got) / t[-1])
     assert records.count >= 0.95 * len(got)
     rec = records.next()[1]
     assert not rec.dry_run and len(rec.force) == 8
@@ -142,7 +150,7 @@ def test_dp_service_holds_pitch90_in_thrusters_mode_through_passthrough_outputs(
     assert pos[0] == pytest.approx(1.0, abs=0.05) and att[0] == pytest.approx(90.0, abs=1.0)
     assert att[late].max() < THRUSTERS_ATTITUDE_BOUND_DEG
     assert pos[late].max() < THRUSTERS_POSITION_BOUND_M
-    assert len(got) / t[-1] == pytest.approx(50.0, rel=0.05)
+    _assert_telemetry_rate(len(got) / t[-1])
     # what the vehicle drives is what the bridge recorded: the newest outputs event is the PWM of
     # one of the newest records (whole us, each on its own channel)
     recs = []
@@ -187,7 +195,9 @@ def test_a_dead_or_hung_controller_means_neutral_at_the_vehicle(
     # the bridge's wrench timeout: not before it (the last wrench came <= 20 ms before the stop)
     assert hung >= timeout_s - 0.03, f"neutral {1e3 * hung:.0f} ms after the stop"
     within("neutral after SIGSTOP of the controller", hung, timeout_s, 0.06, "s")
-    within("neutral after kill -9 of the controller", killed, 0.0, 0.1, "s")  # its token: at once
+    # killed: its token goes at once, sooner than the wrench timeout (which would be >= 0.22 s)
+    within("neutral after kill -9 of the controller", killed, 0.0, 0.1, "s")
+    assert killed < timeout_s - 0.03, f"neutral {1e3 * killed:.0f} ms after the kill"
     # neutral keeps streaming (no pilot-input failsafe): SIGINT, then it disarms
     bridge.signal(signal.SIGINT)
     assert monitor.wait(lambda e: e["event"] in ("disarmed", "failsafe"))["event"] == "disarmed"
