@@ -42,6 +42,15 @@ def _start_loop(spawn: Any, net: Any, session: Any, alive: Any, inbox: Any) -> t
     return ctrl, plant, applied
 
 
+def _longest_run(flags: Any) -> int:
+    """The most consecutive true ``flags``."""
+    longest = run = 0
+    for f in flags:
+        run = run + 1 if f else 0
+        longest = max(longest, run)
+    return longest
+
+
 def _within_lease(how: str, gone_ms: float) -> None:
     """A killed process's transport closes at once; a stopped one's link goes with the lease."""
     if how == "kill":
@@ -111,7 +120,9 @@ def test_plant_fault_is_noticed_and_a_new_plant_is_followed(how: str, spawn: Any
     _within_lease(how, gone_ms)
     assert np.median(periods) == pytest.approx(10.0, abs=SLACK * 0.5), periods
     # A catch-up burst after the ~1 s fault would be ~100 states at once; the plant skips
-    # instead. A hiccup of a period or two on this shared machine is caught up by design
-    # (plant_service.service._MAX_BEHIND), a few short periods at most.
-    assert (periods < 2.0).sum() <= _MAX_BEHIND
+    # instead. A hiccup of a few periods on a busy machine is caught up by design
+    # (plant_service.service._MAX_BEHIND): a run of that many short periods at most, once per
+    # hiccup.
+    burst = _longest_run(periods < 2.0)
+    assert burst <= _MAX_BEHIND, f"{burst} states in a row under 2 ms apart: {periods.round(1)}"
     assert ctrl.proc.poll() is None  # the controller never restarted

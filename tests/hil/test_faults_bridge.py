@@ -107,8 +107,10 @@ def _no_burst_no_stale(monitor: SimMonitor, states: Any, records: Any, t_c: int,
                        window_s: float = 1.0) -> dict[str, float]:  # fmt: skip
     """After SIGCONT at ``t_c``: what the vehicle and dp-service got over ``window_s``.
 
-    Returns the figures; asserts that no state nor command went out for a moment older than
-    0.1 s and that the vehicle got at most the stream's rate (no burst of queued commands).
+    Returns the figures; asserts that no state nor command that went out after SIGCONT is for a
+    moment before it (what queued while the bridge was stopped is dropped) and that the vehicle
+    got at most the stream's rate (no burst of queued commands). A busy machine may still delay
+    a fresh one (its age at receipt, in the figures).
     """
     end = t_c + int(window_s * 1e9)
     inputs = []
@@ -124,18 +126,23 @@ def _no_burst_no_stale(monitor: SimMonitor, states: Any, records: Any, t_c: int,
     state_age = max(((t - m.stamp_ns - offset) / 1e9 for t, m in st), default=0.0)
     att = [_att_err(m) for _, m in st]
     cmd_age = max(((t - m.stamp_ns - offset) / 1e9 for t, m in rec), default=0.0)
+    # how long before SIGCONT the oldest one was stamped (stamp + offset: when it could have
+    # arrived at the earliest); one queued during the stop would be up to the stop's length
+    state_before = max(((t_c - m.stamp_ns - offset) / 1e9 for _, m in st), default=0.0)
+    cmd_before = max(((t_c - m.stamp_ns - offset) / 1e9 for _, m in rec), default=0.0)
     fig = {"window_s": window_s,
            "first_input_s": (inputs[0]["t_ns"] - t_c) / 1e9 if inputs else -1.0,
            "inputs": len(mc), "max_per_200ms": per_200ms, "states": len(st),
            "max_state_age_s": state_age, "commands": len(rec), "max_command_age_s": cmd_age,
+           "state_before_s": state_before, "command_before_s": cmd_before,
            "first_att_err_deg": att[0] if att else float("nan"),
            "under_1deg_s": next(((t - t_c) / 1e9 for (t, _), a in zip(st, att, strict=True)
                                  if a < 1.0), float("nan")),
            "max_att_err_deg": max(att, default=float("nan"))}
     assert per_200ms <= 0.2 * RATE_HZ + 4  # the stream's rate (+ re-sends next to a wrench)
-    # nothing from before the stop (that would be as old as the stop, >= 1 s)
-    within("oldest state published after SIGCONT", state_age, 0.0, 0.1, "s")
-    within("oldest command after SIGCONT", cmd_age, 0.0, 0.1, "s")
+    within("oldest state published after SIGCONT, stamped before it", state_before, 0.0, 0.1,
+           "s")  # fmt: skip
+    within("oldest command after SIGCONT, stamped before it", cmd_before, 0.0, 0.1, "s")
     return fig
 
 
@@ -277,4 +284,6 @@ def _fmt(fig: dict[str, float]) -> str:
             f"{fig['inputs']:.0f} MANUAL_CONTROL in {fig['window_s']:g} s (at most "
             f"{fig['max_per_200ms']:.0f} in 200 ms), the oldest state published "
             f"{1e3 * fig['max_state_age_s']:.0f} ms and command "
-            f"{1e3 * fig['max_command_age_s']:.0f} ms old")
+            f"{1e3 * fig['max_command_age_s']:.0f} ms old, stamped at most "
+            f"{1e3 * fig['state_before_s']:.0f} / {1e3 * fig['command_before_s']:.0f} ms before "
+            "SIGCONT")

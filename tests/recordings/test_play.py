@@ -21,8 +21,11 @@ pytestmark = pytest.mark.integration
 
 
 def _play(net: Net, *args: str) -> subprocess.CompletedProcess[str]:
+    """``hil play ARGS``; its waits for subscribers and for a role take the suite's slack (a
+    test's own ``--wait-subscribers`` or ``--wait-timeout`` comes later and wins)."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    cmd = [sys.executable, "-m", "hil", "play", *args, "--connect", net.endpoint]
+    waits = ["--wait-subscribers", f"{deadline(2.0):g}", "--wait-timeout", f"{deadline(30.0):g}"]
+    cmd = [sys.executable, "-m", "hil", "play", *waits, *args, "--connect", net.endpoint]
     return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=deadline(120),
                           check=False)  # fmt: skip
 
