@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from support import deadline
 
 from bridge.allocation import allocate
 from bridge.ardusub import (
@@ -723,10 +724,11 @@ def zenoh_pair() -> Iterator[tuple[Any, Any, Keys]]:
 
 
 def _until(q: queue.SimpleQueue[Any], pred: Any, timeout: float = 10.0) -> Any:
-    """The first item of ``q`` satisfying ``pred``; queue.Empty after ``timeout`` s in all."""
-    deadline = time.monotonic() + timeout
+    """The first item of ``q`` satisfying ``pred``; queue.Empty after ``deadline(timeout)`` s in
+    all."""
+    end = time.monotonic() + deadline(timeout)
     while True:
-        item = q.get(timeout=max(deadline - time.monotonic(), 0.001))
+        item = q.get(timeout=max(end - time.monotonic(), 0.001))
         if pred(item):
             return item
 

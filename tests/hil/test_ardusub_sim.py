@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from support import within
+from support import deadline, within
 
 from bridge.ardusub import Mixer
 from bridge.config import config_from_dict
@@ -146,8 +146,8 @@ class Gcs:
                     self._q.put(m)
 
     def wait(self, pred: Callable[[Any], bool], timeout: float = 15.0) -> Any:
-        deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
+        end = time.monotonic() + deadline(timeout)
+        while (left := end - time.monotonic()) > 0:
             try:
                 m = self._q.get(timeout=left)
             except queue.Empty:

@@ -139,7 +139,9 @@ def _no_burst_no_stale(monitor: SimMonitor, states: Any, records: Any, t_c: int,
            "under_1deg_s": next(((t - t_c) / 1e9 for (t, _), a in zip(st, att, strict=True)
                                  if a < 1.0), float("nan")),
            "max_att_err_deg": max(att, default=float("nan"))}
-    assert per_200ms <= 0.2 * RATE_HZ + 4  # the stream's rate (+ re-sends next to a wrench)
+    # the stream's rate, and re-sends next to a wrench or a busy machine's delay bunching a few
+    # (the queue of a 1 s stop would be 50 at once)
+    within("most MANUAL_CONTROL in 200 ms after SIGCONT", per_200ms, 0.2 * RATE_HZ, 4, "msgs")
     within("oldest state published after SIGCONT, stamped before it", state_before, 0.0, 0.1,
            "s")  # fmt: skip
     within("oldest command after SIGCONT, stamped before it", cmd_before, 0.0, 0.1, "s")

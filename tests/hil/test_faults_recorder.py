@@ -61,12 +61,14 @@ class Window:
     max_stamp_gap_ms: float
     unanswered: int
     zero_applied: int
+    unanswered_at_ms: tuple[float, ...] = ()
 
     def line(self) -> str:
         return (f"{self.n_states} states over {self.span_ms:.0f} ms, longest gap "
                 f"{self.max_rx_gap_ms:.1f} ms received / {self.max_stamp_gap_ms:.1f} ms stamped, "
-                f"{self.unanswered} without a wrench, {self.zero_applied} zero applied "
-                "wrenches")  # fmt: skip
+                f"{self.unanswered} without a wrench "
+                f"{[round(t) for t in self.unanswered_at_ms]} ms in, "
+                f"{self.zero_applied} zero applied wrenches")  # fmt: skip
 
 
 def _recorder(spawn: Callable[..., Service], net: Net, out: Path, listen: str) -> Service:
@@ -115,9 +117,9 @@ def _window(loop: Loop, t_from: int, t_to: int) -> Window:
                if w.stamp_ns >= t_from and not np.any(w.tau))  # fmt: skip
     rx = np.array([t for t, _ in states])
     stamps = np.array([s for _, s in states])
-    unanswered = int(sum(1 for s in stamps if s not in answered))
+    missing = tuple(float(s - stamps[0]) / 1e6 for s in stamps if s not in answered)
     return Window(len(stamps), float(stamps[-1] - stamps[0]) / 1e6, float(np.diff(rx).max()) / 1e6,
-                  float(np.diff(stamps).max()) / 1e6, unanswered, zero)  # fmt: skip
+                  float(np.diff(stamps).max()) / 1e6, len(missing), zero, missing)  # fmt: skip
 
 
 def _drain(box: Inbox) -> None:
@@ -167,7 +169,7 @@ def _assert_undisturbed(w: Window, seconds: float) -> None:
     # held by a stopped reader lasts until the lease closes its link, 1 s)
     within("longest gap between state stamps", w.max_stamp_gap_ms, PERIOD_MS, 4 * PERIOD_MS)
     within("longest gap between states received", w.max_rx_gap_ms, PERIOD_MS, 4 * PERIOD_MS)
-    assert w.unanswered == 0  # the controller answered every state
+    assert w.unanswered == 0, w.line()  # the controller answered every state
     # and the thrusters went to zero only if the machine starved the loop past the watchdog (a
     # put held back by a stopped reader would zero it for the rest of the fault)
     within("zero applied wrenches", w.zero_applied, 0, 2, "periods")
