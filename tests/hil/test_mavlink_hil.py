@@ -121,7 +121,10 @@ def test_dp_service_holds_pitch90_through_the_bridge_and_disarms_on_exit(
     fig, b = _stop(bridge, sim, tmp_path)
     assert fig["failsafes"] == 0 and fig["armed"] is False
     assert fig["ignored_inputs"] == 0 and fig["mavlink1_frames"] == 0  # all MAVLink 2
-    assert fig["gcs_heartbeats"] == pytest.approx(b["wall_time_s"], abs=2.0)  # ours, at 1 Hz
+    # ours, at 1 Hz (a bridge starved on a busy machine sends a few fewer)
+    assert fig["gcs_heartbeats"] <= b["wall_time_s"] + 2.0, (fig["gcs_heartbeats"], b)
+    within("GCS heartbeats short of 1 Hz", b["wall_time_s"] - fig["gcs_heartbeats"], 0.0, 2.0,
+           "heartbeats")  # fmt: skip
     assert fig["received"]["MANUAL_CONTROL"] == fig["received"]["RC_CHANNELS_OVERRIDE"]
     assert b["rejected_total"] == 0 and b["link_losses"] == 0
 
