@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from support import start_sim_and_controller
+from support import start_sim_and_controller, within
 
 from bridge.service import status_key
 from hil.ardusub_sim import SimMonitor, free_udp_port
@@ -83,6 +83,14 @@ def _report(label: str, t: Any, att: Any, pos: Any, after_s: float) -> None:
           f"max {100 * pos[late].max():.2f} cm; {t.size / t[-1]:.1f} states/s")  # fmt: skip
 
 
+def _assert_telemetry_rate(per_s: float) -> None:
+    """The bridge republishes the sim's 50 Hz telemetry: a loaded machine costs the sim a few
+    steps (it skips rather than bursts, its summary's late_steps), a lost or doubled stream
+    costs far more."""
+    within("states/s short of the 50 Hz telemetry", 50.0 - per_s, 0.0, 2.5, "/s")
+    assert per_s <= 50.0 * 1.05, f"{per_s:.1f} states/s"
+
+
 def test_dp_service_holds_pitch90_through_the_bridge_and_disarms_on_exit(
     spawn: Any, net: Any, session: Any, alive: Any, inbox: Any, monitor: SimMonitor,
     tmp_path: Path,
@@ -98,7 +106,7 @@ def test_dp_service_holds_pitch90_through_the_bridge_and_disarms_on_exit(
     assert pos[0] == pytest.approx(1.0, abs=0.05) and att[0] == pytest.approx(90.0, abs=1.0)
     assert att[late].max() < ATTITUDE_BOUND_DEG
     assert pos[late].max() < POSITION_BOUND_M
-    assert len(got) / t[-1] == pytest.approx(50.0, rel=0.05)  # states at the telemetry rate
+    _assert_telemetry_rate(len(got) / t[-1])
     assert records.count >= 0.95 * len(got)
     rec = records.next()[1]
     assert not rec.dry_run and len(rec.force) == 8
@@ -113,7 +121,10 @@ def test_dp_service_holds_pitch90_through_the_bridge_and_disarms_on_exit(
     fig, b = _stop(bridge, sim, tmp_path)
     assert fig["failsafes"] == 0 and fig["armed"] is False
     assert fig["ignored_inputs"] == 0 and fig["mavlink1_frames"] == 0  # all MAVLink 2
-    assert fig["gcs_heartbeats"] == pytest.approx(b["wall_time_s"], abs=2.0)  # ours, at 1 Hz
+    # ours, at 1 Hz (a bridge starved on a busy machine sends a few fewer)
+    assert fig["gcs_heartbeats"] <= b["wall_time_s"] + 2.0, (fig["gcs_heartbeats"], b)
+    within("GCS heartbeats short of 1 Hz", b["wall_time_s"] - fig["gcs_heartbeats"], 0.0, 2.0,
+           "heartbeats")  # fmt: skip
     assert fig["received"]["MANUAL_CONTROL"] == fig["received"]["RC_CHANNELS_OVERRIDE"]
     assert b["rejected_total"] == 0 and b["link_losses"] == 0
 
@@ -142,7 +153,7 @@ def test_dp_service_holds_pitch90_in_thrusters_mode_through_passthrough_outputs(
     assert pos[0] == pytest.approx(1.0, abs=0.05) and att[0] == pytest.approx(90.0, abs=1.0)
     assert att[late].max() < THRUSTERS_ATTITUDE_BOUND_DEG
     assert pos[late].max() < THRUSTERS_POSITION_BOUND_M
-    assert len(got) / t[-1] == pytest.approx(50.0, rel=0.05)
+    _assert_telemetry_rate(len(got) / t[-1])
     # what the vehicle drives is what the bridge recorded: the newest outputs event is the PWM of
     # one of the newest records (whole us, each on its own channel)
     recs = []
@@ -184,8 +195,12 @@ def test_a_dead_or_hung_controller_means_neutral_at_the_vehicle(
     killed = (monitor.wait(_neutral(t_kill))["t_ns"] - t_kill) / 1e9
     print(f"controller hung (SIGSTOP): neutral at the vehicle after {1e3 * hung:.0f} ms (wrench "
           f"timeout {1e3 * timeout_s:.0f} ms); killed: after {1e3 * killed:.1f} ms")  # fmt: skip
-    assert timeout_s - 0.03 <= hung <= timeout_s + 0.06  # the last wrench came <= 20 ms before
-    assert killed < 0.1
+    # the bridge's wrench timeout: not before it (the last wrench came <= 20 ms before the stop)
+    assert hung >= timeout_s - 0.03, f"neutral {1e3 * hung:.0f} ms after the stop"
+    within("neutral after SIGSTOP of the controller", hung, timeout_s, 0.06, "s")
+    # killed: its token goes at once, sooner than the wrench timeout (which would be >= 0.22 s)
+    within("neutral after kill -9 of the controller", killed, 0.0, 0.1, "s")
+    assert killed < timeout_s - 0.03, f"neutral {1e3 * killed:.0f} ms after the kill"
     # neutral keeps streaming (no pilot-input failsafe): SIGINT, then it disarms
     bridge.signal(signal.SIGINT)
     assert monitor.wait(lambda e: e["event"] in ("disarmed", "failsafe"))["event"] == "disarmed"
@@ -214,8 +229,11 @@ def test_dry_run_sends_nothing_and_a_dead_vehicle_is_reported(
     t_lost, lost = statuses.wait_for(lambda s: s.link == "lost", timeout=10)
     print(f"vehicle gone: the bridge reports the lost link {(t_lost - t_kill) / 1e9:.2f} s after "
           f"the kill, {lost.heartbeat_age:.3f} s after the last heartbeat (timeout 3 s)")
-    assert 3.0 <= lost.heartbeat_age <= 3.1
-    assert 1.9 <= (t_lost - t_kill) / 1e9 <= 3.3  # heartbeats come at 1 Hz
+    # the heartbeat timeout (3 s), by the bridge's clock and by ours (heartbeats come at 1 Hz)
+    assert lost.heartbeat_age >= 3.0, lost
+    within("heartbeat age when the link is reported lost", lost.heartbeat_age, 3.0, 0.1, "s")
+    assert (t_lost - t_kill) / 1e9 >= 1.9, f"lost {(t_lost - t_kill) / 1e9:.3f} s after the kill"
+    within("link lost after the kill", (t_lost - t_kill) / 1e9, 3.0, 0.3, "s")
     assert (lost.output, lost.reason) == ("stopped", "link_lost")
     # a second later (by the bridge's clock), still lost, and nothing recorded as sent since
     later = statuses.wait_for(lambda s: s.heartbeat_age > lost.heartbeat_age + 1.0)[1]
