@@ -46,6 +46,8 @@ def main() -> int:
         info = source_info(pub)
         own.append(str(s.zid()))
         sent = [0]
+        lock = threading.Lock()
+        stopped = [False]  # after "sent N" is printed, nothing more is sent
 
         def on_state(sample: object) -> None:
             if sample_source(sample) in own:
@@ -54,8 +56,12 @@ def main() -> int:
             newest["stamp"] = max(newest["stamp"], st.stamp_ns)
             got.set()
             if args.what == "wrenches":
-                pub.put(Wrench(stamp_ns=st.stamp_ns, tau=args.tau).to_bytes(), source_info=info)
-                sent[0] += 1
+                with lock:
+                    if stopped[0]:
+                        return
+                    pub.put(Wrench(stamp_ns=st.stamp_ns, tau=args.tau).to_bytes(),
+                            source_info=info)  # fmt: skip
+                    sent[0] += 1
 
         _sub = s.declare_subscriber(keys.state, on_state)
         _t1 = s.liveliness().declare_token(keys.alive_source(role, s.zid()))
@@ -75,7 +81,9 @@ def main() -> int:
                 sent[0] += 1
                 k += 1
             time.sleep(0.005)
-        print(f"sent {sent[0]}", flush=True)
+        with lock:
+            stopped[0] = True
+            print(f"sent {sent[0]}", flush=True)
     return 0
 
 
