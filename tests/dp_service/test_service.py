@@ -196,8 +196,12 @@ def test_setpoints_between_two_states_the_newest_one_applies_bad_ones_are_counte
     # samples of other keys may come before or after the next state: step until the last
     # setpoint has been applied; each state applies what came since the one before
     records: list[ControllerInput] = []
+
+    def resets_applied() -> int:
+        return sum(1 + r.superseded for r in records if r.kind == ControllerInput.RESET)
+
     k = 1
-    while not any(r.payload == flood[-1] for r in records):
+    while not any(r.payload == flood[-1] for r in records) or resets_applied() < 3:
         assert k < 500, records
         states.put(_state(k))
         _, st = status.wait_for(lambda m, n=k + 1: m.steps == n)
@@ -216,8 +220,7 @@ def test_setpoints_between_two_states_the_newest_one_applies_bad_ones_are_counte
     sp_records = [r for r in records if r.kind == ControllerInput.SETPOINT]
     assert sum(1 + r.superseded for r in sp_records) == len(flood)  # the bad one is not among them
     assert all(r.steps == r.stamp_ns // PERIOD_NS + 1 for r in records)
-    resets_seen = [r for r in records if r.kind == ControllerInput.RESET]
-    assert sum(1 + r.superseded for r in resets_seen) == 3
+    assert resets_applied() == 3
 
 
 def test_forged_jumps_just_under_the_limit_never_move_the_schedule(
