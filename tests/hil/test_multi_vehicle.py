@@ -10,6 +10,7 @@ are each plant's clock, so the three streams' stamps never coincide and a stray 
 from __future__ import annotations
 
 import json
+import math
 import threading
 import uuid
 from collections import defaultdict
@@ -108,9 +109,10 @@ def test_three_vehicles_do_not_see_each_others_wrenches(ps: Procs, tmp_path: Pat
         assert s["steps"] == STEPS + 1
         assert s["stale_wrenches"] == 0
         assert s["rejected_total"] == 0
-        # every state but (perhaps) the last one or two, whose answers may land after the
-        # plant stopped (under load an answer can take longer than the 10 ms period)
-        assert s["steps"] - 2 <= s["wrenches"] <= s["steps"]
+        # every state but the last few, whose answers were still on their way when the plant
+        # stopped: under load answers lag by up to their worst latency, in 10 ms periods
+        in_flight = 2 + math.ceil(s["latency_us_max"] / 10_000)
+        assert s["steps"] - in_flight <= s["wrenches"] <= s["steps"], (s["wrenches"], in_flight)
         assert len(seen.states[rov]) == s["steps"]
         assert len(seen.wrenches[rov]) == s["steps"]  # one per state: no one else's
         assert set(seen.wrenches[rov]) == own  # each answers one of this vehicle's states...
