@@ -1,4 +1,4 @@
-"""What a flood of operator inputs costs the realtime loop (issue 11: at most +1 ms on the p99).
+"""What a flood of operator inputs costs the realtime loop (target: at most +1 ms on the p99).
 
 In alternating rounds, the same realtime run (plant-service and dp-service as separate processes,
 100 Hz, pitch90) with nothing beside it, then with a flooder: a third process that puts
