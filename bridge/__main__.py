@@ -106,10 +106,12 @@ def main(argv: Sequence[str] | None = None) -> int:
              out.rate_hz, cfg.keys.namespace, status_key(cfg.keys),
              ", ARM" if cfg.arm else "", ", DRY RUN" if cfg.dry_run else "")  # fmt: skip
     try:
-        session = open_session(conf)
+        session = open_session(conf, until=stop)
     except ConfigError as e:
         print(f"mavlink-bridge: {e}", file=sys.stderr)
         return 2
+    if session is None:  # stopped while waiting for a router
+        return 0
     with session:
         svc = BridgeService(cfg, session)
         code = svc.run(stop)

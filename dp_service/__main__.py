@@ -67,10 +67,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     stop = stop_on_signals()
     try:
-        session = open_session(conf)
+        session = open_session(conf, until=stop)
     except ConfigError as e:
         print(f"dp-service: {e}", file=sys.stderr)
         return 2
+    if session is None:  # stopped while waiting for a router
+        return 0
     with session:
         svc = DpService(cfg, session)
         log.info("controller up on %s (%d scheduled setpoints)", cfg.keys.namespace,

@@ -27,7 +27,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Final
+from typing import TYPE_CHECKING, Any, Final, overload
 
 from interfaces.errors import ConfigError
 from interfaces.security import (
@@ -190,17 +190,51 @@ def zenoh_reason(e: Exception) -> str:
 _RUST_LOCATION: Final = re.compile(r" at /\S+\.rs:\d+\.?")
 
 
-def open_session(conf: zenoh.Config) -> zenoh.Session:
+@overload
+def open_session(conf: zenoh.Config) -> zenoh.Session: ...
+@overload
+def open_session(conf: zenoh.Config, *, until: threading.Event) -> zenoh.Session | None: ...
+def open_session(conf: zenoh.Config, *, until: threading.Event | None = None
+                 ) -> zenoh.Session | None:  # fmt: skip
     """``zenoh.open(conf)``; ConfigError saying why if Zenoh cannot open it (an endpoint it cannot
-    listen on, such as a port in use, or a config it refuses)."""
+    listen on, such as a port in use, or a config it refuses).
+
+    Given ``until``, a client whose router does not answer yet (not started, or the link cut at
+    that moment) keeps trying every ``ROUTER_RETRY_S`` and says so in the log, as a peer does on
+    its own; ``None`` if ``until`` is set first. Without it, that is a ConfigError at once.
+    """
     import zenoh
 
-    try:
-        return zenoh.open(conf)
-    except zenoh.ZError as e:
-        endpoints = json.loads(conf.get_json("listen/endpoints"))
-        msg = f"cannot open the Zenoh session (listening on {endpoints}): {zenoh_reason(e)}"
-        raise ConfigError(msg) from None
+    started = time.monotonic()
+    tries = 0
+    while True:
+        try:
+            session = zenoh.open(conf)
+        except zenoh.ZError as e:
+            reason = zenoh_reason(e)
+            unreachable = reason.startswith("Unable to connect")
+            if until is None or not unreachable:
+                if unreachable:
+                    connect = json.loads(conf.get_json("connect/endpoints"))
+                    msg = f"no router answers at {connect}: {reason}"
+                    raise ConfigError(msg) from None
+                endpoints = json.loads(conf.get_json("listen/endpoints"))
+                msg = f"cannot open the Zenoh session (listening on {endpoints}): {reason}"
+                raise ConfigError(msg) from None
+            if tries % ROUTER_RETRY_LOG_EVERY == 0:
+                log.warning("no router answers yet (%s); retrying every %g s until one does",
+                            reason, ROUTER_RETRY_S)  # fmt: skip
+            tries += 1
+            if until.wait(ROUTER_RETRY_S):
+                return None
+            continue
+        if tries:
+            log.info("router answered after %.1f s", time.monotonic() - started)
+        return session
+
+
+ROUTER_RETRY_S: Final = 0.2
+ROUTER_RETRY_LOG_EVERY: Final = 50  # one line each 10 s while it waits
 
 
 def _apply_secure(conf: zenoh.Config, secure: SecureSettings) -> None:

@@ -105,10 +105,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     stop = stop_on_signals()
     try:
-        session = open_session(conf)
+        session = open_session(conf, until=stop)
     except ConfigError as e:
         print(f"plant-service: {e}", file=sys.stderr)
         return 2
+    if session is None:  # stopped while waiting for a router
+        return 0
     log.info("%s, %s at %g Hz, plant step %g ms, namespace %s", cfg.vehicle.name, cfg.mode.value,
              cfg.rate_hz, cfg.plant_step * 1e3, cfg.keys.namespace)  # fmt: skip
     with session:

@@ -261,10 +261,12 @@ def run_args(args: argparse.Namespace) -> int:
     stop = stop_on_signals()
     ns = args.namespace or contents.metadata.get(meta.RUN, {}).get("namespace")
     try:
-        session = open_session(conf)
+        session = open_session(conf, until=stop)
     except ConfigError as e:
         print(f"hil play: {e}", file=sys.stderr)
         return EXIT_UNUSABLE
+    if session is None:  # stopped while waiting for a router
+        return 0
     with session:
         if args.wait_for:
             if not ns:

@@ -45,7 +45,7 @@ from pathlib import Path
 from typing import IO, Any, Final
 
 from interfaces import cli
-from interfaces.errors import EncodingError
+from interfaces.errors import ConfigError, EncodingError
 from interfaces.keys import DEFAULT_NAMESPACE, Keys, Role
 from interfaces.messages import Setpoint, VehicleState
 from interfaces.scenario import SetpointStep
@@ -766,18 +766,18 @@ def run(config: RecorderConfig, conf: Any, stop: threading.Event) -> int:
     Raises:
         RecordingSetupError: the output cannot be created or written at start.
     """
-    import zenoh
-
-    from interfaces.session import zenoh_reason
+    from interfaces.session import open_session
 
     rec = Recorder(config)
     rec.start()
     try:
-        session = zenoh.open(conf)
-    except Exception as e:  # zenoh.ZError and config errors: nothing recorded
+        session = open_session(conf, until=stop)
+    except ConfigError as e:  # nothing recorded
         rec.close()
-        msg = f"cannot open the Zenoh session: {zenoh_reason(e)}"
-        raise RecordingSetupError(msg) from None
+        raise RecordingSetupError(str(e)) from None
+    if session is None:  # stopped while waiting for a router
+        rec.close()
+        return 0
     with session:
         rec.attach(session)
         log.info("recording %s into %s", config.keys.all, config.output)
@@ -799,7 +799,6 @@ def run(config: RecorderConfig, conf: Any, stop: threading.Event) -> int:
 def run_args(args: argparse.Namespace) -> int:
     """Record as the parsed flags say (logging already set up); set-up errors exit 2."""
     from interfaces.cli import stop_on_signals
-    from interfaces.errors import ConfigError
     from interfaces.session import settings_from_args, zenoh_config
 
     os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)  # read when Zenoh starts its runtimes

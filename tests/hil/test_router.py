@@ -101,3 +101,29 @@ def test_router_with_a_missing_config_file_exits_2(ps: Procs, tmp_path: Path) ->
                                                extra=["--zenoh-config", str(missing)]))  # fmt: skip
     assert router.proc.wait(20) == 2
     router.wait_line(f"router: --zenoh-config {missing}: not found")
+
+
+@pytest.mark.integration
+def test_a_client_started_before_its_router_waits_for_it_and_joins(ps: Procs) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ctrl = ps.module("dp-service", "dp_service", "--namespace", "hil/early", "--zenoh-mode",
+                     "client", "--connect", endpoint)  # fmt: skip
+    ctrl.wait_line("no router answers yet .*; retrying every 0.2 s until one does")
+    assert ctrl.proc.poll() is None
+    router = ps.start("router", router_command([endpoint]))
+    router.wait_line(READY_MESSAGE)
+    ctrl.wait_line("router answered after [0-9.]+ s")
+    ctrl.wait_line("controller up on hil/early")
+    router.wait_line("session joined: client")
+    ctrl.signal(signal.SIGINT)
+    assert ctrl.proc.wait(10) == 0
+
+
+@pytest.mark.integration
+def test_a_client_waiting_for_its_router_stops_cleanly_on_a_signal(ps: Procs) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    plant = ps.module("plant-service", "plant_service", "--zenoh-mode", "client", "--connect",
+                      endpoint)  # fmt: skip
+    plant.wait_line("no router answers yet")
+    plant.signal(signal.SIGTERM)
+    assert plant.proc.wait(10) == 0
