@@ -24,7 +24,6 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Final
 
@@ -56,17 +55,21 @@ class DpServiceConfig:
     status_every: int = 1
 
 
-_MAX_PENDING_BRIDGE: Final = 64
-"""Bridge statuses kept between two states (it sends about one a second); older ones are dropped."""
+INPUT_QUEUE: Final = 8
+"""Samples of each input key (setpoint, reset put, bridge status) that Zenoh keeps for the
+service between two collections, the newest ones. Inputs are queued in Zenoh, without a Python
+callback, so that a flood costs the loop no interpreter time: at 50k setpoints/s, callbacks
+holding the interpreter lock added 2-4 ms to the state-to-wrench p99 (bench/bench_flood.py).
+Older samples of a flood are dropped by Zenoh before the service sees them, uncounted."""
 
 
 @dataclass
 class _Pending:
-    """Inputs received since the last state, applied together before the next one is answered.
+    """Inputs collected since the last state, applied together before the next one is answered.
 
-    Setpoints: each is checked as it arrives (a bad one is rejected and counted), and the newest
-    wins. Resets: merged into one. Bridge statuses: each in order (its driving rule looks at
-    every change), at most ``_MAX_PENDING_BRIDGE``.
+    Setpoints: the newest valid one wins; invalid ones newer than it are rejected and counted,
+    older ones are superseded. Resets: merged into one. Bridge statuses: each in order (its
+    driving rule looks at every change).
     """
 
     setpoint: bytes | None = None
@@ -74,7 +77,7 @@ class _Pending:
     reset: bytes | None = None
     reset_origin: str = ""
     resets_merged: int = 0
-    bridge: deque[bytes] = field(default_factory=lambda: deque(maxlen=_MAX_PENDING_BRIDGE))
+    bridge: list[bytes] = field(default_factory=list)
 
     def __bool__(self) -> bool:
         return self.setpoint is not None or self.reset is not None or bool(self.bridge)
@@ -83,9 +86,10 @@ class _Pending:
 class DpService:
     """Zenoh callbacks in, wrench and status out. All work happens on Zenoh's callback thread.
 
-    Setpoints, resets and bridge statuses are checked as they arrive and applied just before the
-    next state is answered (a flood costs one application per period, the newest setpoint
-    winning), each published on ``{ns}/controller/input`` with the step it applied at, so a
+    Setpoints, reset puts and bridge statuses wait in Zenoh's queues (``INPUT_QUEUE``), are
+    collected and checked after each answer and again just before the next one, and applied just
+    before it (a flood costs one application per period, the newest setpoint winning). Each
+    applied input is published on ``{ns}/controller/input`` with the step it applied at, so a
     recording tells ``hil replay`` exactly where each one took effect.
     """
 
@@ -111,11 +115,15 @@ class DpService:
         self._status_pub = session.declare_publisher(keys.controller_status, **reliable)
         self._input_pub = session.declare_publisher(keys.controller_input, express=True,
                                                     **reliable)  # fmt: skip
+        queue = zenoh.handlers.RingChannel
+        self._setpoints = session.declare_subscriber(keys.setpoint, queue(INPUT_QUEUE))
+        self._reset_puts = session.declare_subscriber(keys.reset, queue(INPUT_QUEUE))
+        self._bridge_statuses = session.declare_subscriber(keys.bridge_status, queue(INPUT_QUEUE))
         self._subs = [
             session.declare_subscriber(keys.state, self._on_state),
-            session.declare_subscriber(keys.setpoint, self._on_setpoint),
-            session.declare_subscriber(keys.reset, self._on_reset_put),
-            session.declare_subscriber(keys.bridge_status, self._on_bridge_status),
+            self._setpoints,
+            self._reset_puts,
+            self._bridge_statuses,
             session.liveliness().declare_subscriber(keys.alive_any, self._on_peer, history=True),
             session.liveliness().declare_subscriber(keys.alive_sources, self._on_peer,
                                                     history=True),
@@ -135,45 +143,55 @@ class DpService:
     def rejects(self) -> Any:
         return self.loop.rejects
 
-    def _on_reset_put(self, sample: Any) -> None:
-        payload = bytes(sample.payload)
-        if payload not in RESET_PAYLOADS:
-            with self._lock:
-                self.loop.rejects.add("bad_reset")
-                self._reject_log.warning("rejected reset: payload must be empty or b'reset', "
-                                         "got %d bytes", len(payload))  # fmt: skip
-            return
-        self._queue_reset(payload, f"put on {sample.key_expr}")
-
     def _on_reset_query(self, query: Any) -> None:
-        self._queue_reset(b"", f"query on {query.key_expr}")
+        origin = f"query on {query.key_expr}"
+        with self._lock:
+            self._queue_reset(b"", origin)
+            self._request_log.info("reset requested (%s): the estimates are zeroed at the next "
+                                   "state", origin)  # fmt: skip
         query.reply(self.cfg.keys.reset, b"reset")
 
     def _queue_reset(self, payload: bytes, origin: str) -> None:
-        with self._lock:
-            p = self._pending
-            if p.reset is not None:
-                p.resets_merged += 1
-            p.reset, p.reset_origin = payload, origin
-            self._request_log.info("reset requested (%s): the estimates are zeroed at the next "
-                                   "state", origin)  # fmt: skip
+        """Merge one reset request into the pending one; caller holds the lock."""
+        p = self._pending
+        if p.reset is not None:
+            p.resets_merged += 1
+        p.reset, p.reset_origin = payload, origin
 
-    def _on_bridge_status(self, sample: Any) -> None:
-        data = sample.payload.to_bytes()
-        try:
-            BridgeStatus.from_bytes(data)
-        except EncodingError as e:
-            with self._lock:
-                self.loop.rejects.add(e.reason)
+    def _collect_inputs(self) -> None:
+        """Check what Zenoh queued since the last collection and add it to the pending inputs;
+        caller holds the lock."""
+        rejects = self.loop.rejects
+        samples = _drain(self._setpoints)
+        for i in range(len(samples) - 1, -1, -1):
+            data = samples[i].payload.to_bytes()
+            try:
+                Setpoint.from_bytes(data)
+            except EncodingError as e:
+                rejects.add(e.reason)
+                self._reject_log.warning("rejected setpoint: %s", e)
+                continue
+            p = self._pending
+            p.setpoints_superseded += i + (p.setpoint is not None)
+            p.setpoint = data
+            break
+        for sample in _drain(self._reset_puts):
+            payload = sample.payload.to_bytes()
+            if payload in RESET_PAYLOADS:
+                self._queue_reset(payload, f"put on {sample.key_expr}")
+            else:
+                rejects.add("bad_reset")
+                self._reject_log.warning("rejected reset: payload must be empty or b'reset', "
+                                         "got %d bytes", len(payload))  # fmt: skip
+        for sample in _drain(self._bridge_statuses):
+            data = sample.payload.to_bytes()
+            try:
+                BridgeStatus.from_bytes(data)
+            except EncodingError as e:
+                rejects.add(e.reason)
                 self._reject_log.warning("rejected bridge status: %s", e)
-            return
-        with self._lock:
-            bridge = self._pending.bridge
-            if len(bridge) == bridge.maxlen:
-                self.loop.rejects.add("bridge_status_overflow")
-                self._reject_log.warning("dropped a bridge status: %d already wait for the next "
-                                         "state", len(bridge))  # fmt: skip
-            bridge.append(data)
+                continue
+            self._pending.bridge.append(data)
 
     def _on_peer(self, sample: Any) -> None:
         import zenoh
@@ -203,21 +221,6 @@ class DpService:
             source or "without source id", self.sources.followed or "no source id",
             "live" if self.sources.followed_live else "no liveliness token",
             self.sources.refused)  # fmt: skip
-
-    def _on_setpoint(self, sample: Any) -> None:
-        data = sample.payload.to_bytes()
-        try:
-            Setpoint.from_bytes(data)
-        except EncodingError as e:
-            with self._lock:
-                self.loop.rejects.add(e.reason)
-                self._reject_log.warning("rejected setpoint: %s", e)
-            return
-        with self._lock:
-            p = self._pending
-            if p.setpoint is not None:
-                p.setpoints_superseded += 1
-            p.setpoint = data
 
     def _apply_pending(self) -> None:
         """Apply what arrived since the last state (the lock is held), publishing each input.
@@ -279,6 +282,7 @@ class DpService:
                 log.info("following the states of %s (%s)", source or "a source without id",
                          "live" if self.sources.followed_live else "no liveliness token")
             self._loop_live()
+            self._collect_inputs()
             if self._pending:
                 self._apply_pending()
             payload = loop.answer_payload(data)
@@ -288,3 +292,11 @@ class DpService:
             self._wrench_pub.put(payload, source_info=self._wrench_source)
             if loop.fresh and loop.steps % self.cfg.status_every == 0:
                 self._status_pub.put(loop.status_payload(time.perf_counter_ns() - t_start))
+
+
+def _drain(subscriber: Any) -> list[Any]:
+    """The samples a ring-channel subscriber holds now, oldest first."""
+    samples = []
+    while (sample := subscriber.try_recv()) is not None:
+        samples.append(sample)
+    return samples

@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from dp_service.service import INPUT_QUEUE
 from interfaces.messages import (
     BridgeStatus,
     ControllerInput,
@@ -218,7 +219,11 @@ def test_setpoints_between_two_states_the_newest_one_applies_bad_ones_are_counte
         _, st = status.wait_for(lambda m, n=k + 1: m.steps == n)
     assert dict(zip(st.reject_reasons, st.reject_counts, strict=True)) == {"truncated": 1}
     sp_records = [r for r in records if r.kind == ControllerInput.SETPOINT]
-    assert sum(1 + r.superseded for r in sp_records) == len(flood)  # the bad one is not among them
+    # Zenoh keeps the newest INPUT_QUEUE samples of a key between two states: the older ones of
+    # a burst are dropped before the service sees them, so at most the burst is accounted for
+    assert len(flood) >= sum(1 + r.superseded for r in sp_records) >= 1
+    assert all(r.superseded < INPUT_QUEUE for r in sp_records)
+    assert sp_records[-1].payload == flood[-1] and not sp_records[-1].refused
     assert all(r.steps == r.stamp_ns // PERIOD_NS + 1 for r in records)
     assert resets_applied() == 3
 
