@@ -67,8 +67,8 @@ Older samples of a flood are dropped by Zenoh before the service sees them, unco
 class _Pending:
     """Inputs collected since the last state, applied together before the next one is answered.
 
-    Setpoints: the newest valid one wins; invalid ones newer than it are rejected and counted,
-    older ones are superseded. Resets: merged into one. Bridge statuses: each in order (its
+    Setpoints: each is checked (a bad one is rejected and counted), and the newest valid one
+    wins. Resets: merged into one. Bridge statuses: each in order (its
     driving rule looks at every change).
     """
 
@@ -162,19 +162,18 @@ class DpService:
         """Check what Zenoh queued since the last collection and add it to the pending inputs;
         caller holds the lock."""
         rejects = self.loop.rejects
-        samples = _drain(self._setpoints)
-        for i in range(len(samples) - 1, -1, -1):
-            data = samples[i].payload.to_bytes()
+        p = self._pending
+        for sample in _drain(self._setpoints):
+            data = sample.payload.to_bytes()
             try:
                 Setpoint.from_bytes(data)
             except EncodingError as e:
                 rejects.add(e.reason)
                 self._reject_log.warning("rejected setpoint: %s", e)
                 continue
-            p = self._pending
-            p.setpoints_superseded += i + (p.setpoint is not None)
+            if p.setpoint is not None:
+                p.setpoints_superseded += 1
             p.setpoint = data
-            break
         for sample in _drain(self._reset_puts):
             payload = sample.payload.to_bytes()
             if payload in RESET_PAYLOADS:
@@ -191,7 +190,7 @@ class DpService:
                 rejects.add(e.reason)
                 self._reject_log.warning("rejected bridge status: %s", e)
                 continue
-            self._pending.bridge.append(data)
+            p.bridge.append(data)
 
     def _on_peer(self, sample: Any) -> None:
         import zenoh

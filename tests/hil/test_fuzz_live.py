@@ -2,11 +2,14 @@
 
 10,000 payloads each on state, setpoint and reset (dp-service's inputs) and on wrench
 (plant-service's input), plus wrenches that answer real states with absurd forces. Nothing
-crashes or hangs, every rejection is counted by reason, the loop keeps its rate, and the vehicle
-never gets a non-finite or out-of-limit wrench. This test's session is a second source of states
-and wrenches beside the live plant and controller: each of its states and wrenches is refused as
-such before it is decoded (``foreign_state_source``, ``foreign_wrench_source``); decoding them is
-the codec fuzz tests' part (tests/interfaces/test_fuzz_codecs.py).
+crashes or hangs, every rejection dp-service sees is counted by reason, the loop keeps its rate,
+and the vehicle never gets a non-finite or out-of-limit wrench. dp-service sees at most the
+newest ``INPUT_QUEUE`` setpoints and reset puts per period (Zenoh drops the rest of a flood), so
+after the flood one payload of each rejection reason is put alone and must be counted. This
+test's session is a second source of states and wrenches beside the live plant and controller:
+each of its states and wrenches is refused as such before it is decoded
+(``foreign_state_source``, ``foreign_wrench_source``); decoding them is the codec fuzz tests'
+part (tests/interfaces/test_fuzz_codecs.py).
 """
 
 from __future__ import annotations
@@ -22,7 +25,9 @@ import pytest
 from fuzz import hostile
 from support import SLACK, within
 
-from interfaces.messages import ControllerStatus, VehicleState, Wrench
+from dp_service.service import RESET_PAYLOADS
+from interfaces.errors import EncodingError
+from interfaces.messages import ControllerStatus, Setpoint, VehicleState, Wrench
 from interfaces.vehicle import load_vehicle
 
 pytestmark = pytest.mark.integration
@@ -57,10 +62,26 @@ def test_hostile_payloads_on_every_input_key(spawn: Any, net: Any, session: Any,
     pubs = {k: session.declare_publisher(getattr(net.keys, k), **block)
             for k in ("state", "setpoint", "reset", "wrench")}  # fmt: skip
     must_reject = {k: 0 for k in pubs}
+    one_of_each: dict[str, tuple[str, bytes]] = {}  # rejection reason -> (key, payload)
     for kind, pub in pubs.items():
         for payload, label in hostile(kind, N, seed=hash(kind) % 1000):
             pub.put(payload)
             must_reject[kind] += label == "reject"
+            if kind in ("setpoint", "reset"):
+                reason = _reason(kind, payload)
+                if reason is not None:
+                    one_of_each.setdefault(reason, (kind, payload))
+    assert {"truncated", "too_long", "wrong_type", "non_finite", "bad_quaternion", "bad_header",
+            "bad_reset"} <= set(one_of_each)  # fmt: skip
+    # each alone, after the controller has answered two more states: it sees each
+    for reason, (kind, payload) in sorted(one_of_each.items()):
+        _, newest = status.next()
+        while not status.q.empty():
+            newest = status.q.get()[1]
+        _, base = status.wait_for(lambda m, n=newest.steps + 2: m.steps >= n, timeout=30)
+        pubs[kind].put(payload)
+        before = _count(base, reason)
+        status.wait_for(lambda m, r=reason, c=before: _count(m, r) > c, timeout=30)
     # wrenches that answer a real state, with absurd but finite forces: the plant must clip them
     for i in range(2000):
         tau = [1e30 if i % 2 else -1e30, 5e3, -5e3, 1e6, -1e6, 1e9]
@@ -74,15 +95,15 @@ def test_hostile_payloads_on_every_input_key(spawn: Any, net: Any, session: Any,
     ctrl.signal(signal.SIGINT)
     assert ctrl.wait(30) == 0
     reasons = dict(zip(last.reject_reasons, last.reject_counts, strict=True))
-    print(f"dp-service rejected {last.rejected_total} (must: "
-          f"{must_reject['state'] + must_reject['setpoint'] + must_reject['reset']}): {reasons}")
+    inputs = must_reject["setpoint"] + must_reject["reset"]
+    print(f"dp-service rejected {last.rejected_total} ({N} foreign states, at most {inputs} "
+          f"setpoints and resets): {reasons}")
     print(f"plant-service rejected {fig['rejected_total']} (must: {must_reject['wrench']}): "
           f"{fig['rejected']}; stale wrenches {fig['stale_wrenches']}; late periods "
           f"{fig['late_periods']} of {fig['steps']}")  # fmt: skip
-    assert (last.rejected_total
-            >= must_reject["state"] + must_reject["setpoint"] + must_reject["reset"])
-    assert {"truncated", "too_long", "wrong_type", "non_finite", "bad_quaternion", "bad_header",
-            "bad_reset"} <= set(reasons)  # fmt: skip
+    input_rejects = last.rejected_total - reasons["foreign_state_source"]
+    assert len(one_of_each) <= input_rejects <= inputs + len(one_of_each)
+    assert set(one_of_each) <= set(reasons)
     assert fig["rejected_total"] >= must_reject["wrench"]
     # this session is not the source the services follow: every state and wrench of it refused
     assert reasons["foreign_state_source"] == N
@@ -99,7 +120,22 @@ def test_hostile_payloads_on_every_input_key(spawn: Any, net: Any, session: Any,
     while not applied.q.empty():
         taus.append(applied.q.get()[1].tau)
     taus_a = np.array(taus)
-    assert len(taus_a) >= 2000
+    assert len(taus_a) >= 2000, (len(taus_a), fig)
     assert np.isfinite(taus_a).all()
     assert (taus_a >= veh.tau_min - 1e-9).all() and (taus_a <= veh.tau_max + 1e-9).all()
     assert "Traceback" not in ctrl.log() and "Traceback" not in plant.log()
+
+
+def _reason(kind: str, payload: bytes) -> str | None:
+    """Why dp-service rejects this setpoint or reset put, or None if it takes it."""
+    if kind == "reset":
+        return None if payload in RESET_PAYLOADS else "bad_reset"
+    try:
+        Setpoint.from_bytes(payload)
+    except EncodingError as e:
+        return str(e.reason)
+    return None
+
+
+def _count(status: ControllerStatus, reason: str) -> int:
+    return dict(zip(status.reject_reasons, status.reject_counts, strict=True)).get(reason, 0)
