@@ -1,4 +1,4 @@
-"""Zenoh overhead of the HIL loop, measured in one run (issue 3).
+"""Zenoh overhead of the HIL loop, measured in one run.
 
 (a) raw Zenoh ping-pong between two Python processes with the services' session settings (peer,
     loopback TCP, multicast off, express, reliable, congestion control BLOCK): a payload of the

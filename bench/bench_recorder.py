@@ -1,4 +1,4 @@
-"""Does recording slow the loop? The lockstep HIL loop with and without the recorder (issue 4).
+"""Does recording slow the loop? The lockstep HIL loop with and without the recorder.
 
 Runs the same lockstep scenario through ``hil.run.run_scenario`` (plant-service and dp-service
 as separate processes over loopback Zenoh) alternately without and with the recorder attached,

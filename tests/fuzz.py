@@ -1,4 +1,4 @@
-"""Hostile payloads for the services' inputs (the fuzz suite of issue 6).
+"""Hostile payloads for the services' inputs.
 
 Each generator yields (payload, label): label "reject" for a payload the decoder must refuse,
 "valid" for one that decodes (hostile in content only: huge values, odd stamps, duplicates).

@@ -1,4 +1,4 @@
-"""Faults of the recorder in realtime mode: kill -9 and SIGSTOP (issue 6), the loop undisturbed.
+"""Faults of the recorder in realtime mode: kill -9 and SIGSTOP, the loop undisturbed.
 
 plant-service (100 Hz realtime), dp-service and the recorder run as separate processes on
 loopback, connected as ``hil run`` connects them (the services dial the rendezvous, the test's

@@ -163,7 +163,7 @@ def test_play_names_the_keys_nobody_subscribes_to_and_plays_anyway(
 def test_play_gives_a_subscriber_that_is_behind_the_whole_run(
     net: Net, session: Any, reference_files: list[Path]
 ) -> None:
-    # The CI failure of session 3: at --rate inf the subscriber is still reading when the last
+    # At --rate inf the subscriber is still reading when the last
     # put returns, and closing the session then lost the tail. Stall the reader mid-run for
     # 0.6 s (under its 1 s lease) so it is well behind when play finishes.
     path = next(p for p in reference_files if p.stem == "pitch90")
