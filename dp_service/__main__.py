@@ -11,7 +11,7 @@ from dp_service.config import ControllerConfig
 from dp_service.configs import controller_config_path
 from dp_service.loop import LoopSettings, SetpointLimits
 from dp_service.service import DpService, DpServiceConfig
-from interfaces import cli
+from interfaces import cli, realtime
 from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
 from interfaces.keys import Keys
@@ -41,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="key-expression namespace (default hil/bluerov2)")
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_arguments(p, identity="controller")
+    realtime.add_realtime_arguments(p)
     return p
 
 
@@ -62,6 +63,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cfg = config_from_args(args)
         conf = zenoh_config(settings_from_args(args))
+        rt = realtime.settings_from_args(args)
     except (ConfigError, ValueError, FileNotFoundError) as e:
         print(f"dp-service: {e}", file=sys.stderr)
         return 2
@@ -73,6 +75,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if session is None:  # stopped while waiting for a router
         return 0
+    realtime.apply(rt)
     with session:
         svc = DpService(cfg, session)
         log.info("controller up on %s (%d scheduled setpoints)", cfg.keys.namespace,

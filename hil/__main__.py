@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from interfaces import cli
+from interfaces import cli, realtime
 from interfaces.errors import ConfigError, EncodingError
 from interfaces.scenario import MAX_ANGLE_DEG, MAX_POSITION_M, Scenario
 from interfaces.session import add_zenoh_arguments
@@ -57,6 +57,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from hil.run import EXIT_NOT_SETTLED, EXIT_PROCESS_DIED, RunFailed, RunOptions, run_scenario
     from interfaces.scenario import Mode, check_steps, load_scenario
 
+    rt = realtime.settings_from_args(args).args()  # both services, not this launcher
     sc = load_scenario(args.scenario)
     if args.duration is not None:
         sc = _with_duration(sc, args.duration)
@@ -78,7 +79,7 @@ def cmd_run(args: argparse.Namespace) -> int:
           f"{sc.rate_hz:g} Hz, {sc.mode.value}, as separate processes over Zenoh")  # fmt: skip
     opts = RunOptions(port=args.port, namespace=args.namespace, log_dir=log_dir,
                       secure=args.secure,
-                      progress=sys.stderr,
+                      progress=sys.stderr, extra_args={"controller": rt, "plant": rt},
                       recording=None if args.no_record else Path(args.record))  # fmt: skip
     try:
         res = run_scenario(sc, opts)
@@ -309,6 +310,7 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--secure", type=cli.nonempty, metavar="DIR",
                    help="mutual TLS and access control for every process, with the certificates in "
                    "DIR (make them with scripts/make-test-certs.sh DIR)")  # fmt: skip
+    realtime.add_realtime_arguments(p)
 
 
 _DURATION = cli.seconds(hi=cli.MAX_DURATION_S)

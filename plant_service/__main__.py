@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from interfaces import cli
+from interfaces import cli, realtime
 from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
 from interfaces.keys import Keys
@@ -67,6 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the run's figures (steps, latency, late periods) here at exit")
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_arguments(p, identity="plant")
+    realtime.add_realtime_arguments(p)
     return p
 
 
@@ -100,6 +101,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cfg = config_from_args(args)
         conf = zenoh_config(settings_from_args(args))
+        rt = realtime.settings_from_args(args)
     except (ConfigError, ValueError) as e:
         print(f"plant-service: {e}", file=sys.stderr)
         return 2
@@ -111,6 +113,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if session is None:  # stopped while waiting for a router
         return 0
+    realtime.apply(rt)
     log.info("%s, %s at %g Hz, plant step %g ms, namespace %s", cfg.vehicle.name, cfg.mode.value,
              cfg.rate_hz, cfg.plant_step * 1e3, cfg.keys.namespace)  # fmt: skip
     with session:
