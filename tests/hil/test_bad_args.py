@@ -87,6 +87,7 @@ CASES: list[tuple[str, list[str], str]] = [
      "seconds > 0 and <= 86400, got '86401'"),
     (HIL, [*RUN, "--duration", ""], "argument --duration: expected a number, got ''"),
     (HIL, [*RUN, "--rate", "0"], "argument --rate: expected a finite rate in Hz > 0"),
+    (HIL, [*RUN, "--rt-priority", "-1"], "--rt-priority -1: expected 1..99"),
     (HIL, [*RUN, "--rate", "-5"], "argument --rate"),
     (HIL, [*RUN, "--rate", "nan"], "argument --rate"),
     (HIL, [*RUN, "--rate", "2001"], "argument --rate"),
@@ -221,6 +222,8 @@ CASES: list[tuple[str, list[str], str]] = [
     (PLANT, ["--zenoh-config", "{d}/not_toml.toml"], "--zenoh-config {d}/not_toml.toml: not a "
      "valid Zenoh config"),
     (PLANT, ["--secure", "{d}/dir"], "--secure {d}/dir"),
+    (PLANT, ["--rt-priority", "100"], "--rt-priority 100: expected 1..99"),
+    (PLANT, ["--cpus", "0-"], "argument --cpus: expected a CPU list"),
     # dp-service
     (DP, ["--rate", "0"], "argument --rate"),
     (DP, ["--rate", "1e9"], "argument --rate"),
@@ -233,6 +236,8 @@ CASES: list[tuple[str, list[str], str]] = [
     (DP, ["--scenario", "{d}/huge_angle.toml"], "{d}/huge_angle.toml: setpoints[0].rpy_deg"),
     (DP, ["-n", "x/**"], "argument -n/--namespace"),
     (DP, ["--connect", "tcp/host"], "argument -e/--connect"),
+    (DP, ["--rt-priority", "0"], "--rt-priority 0: expected 1..99"),
+    (DP, ["--cpus", "4096"], "--cpus 4096: this process may use CPUs"),
     # mavlink-bridge: its config file validates the overrides, naming flag and field
     (BRIDGE, ["--rate", "nan"], "--rate (overriding"),
     (BRIDGE, ["--wrench-timeout", "-1"], "--wrench-timeout (overriding"),
