@@ -388,6 +388,14 @@ def build_parser() -> argparse.ArgumentParser:
     recover.add_arguments(rcv)
     rcv.set_defaults(func=cmd_recover)
 
+    from hil import campaign_cli
+
+    cp = sub.add_parser("campaign", help="many randomised runs of a scenario, on every core or a "
+                        "Dask cluster: a table, a figure and the failed runs",
+                        description=campaign_cli.DESCRIPTION)  # fmt: skip
+    campaign_cli.add_arguments(cp)
+    cp.set_defaults(func=campaign_cli.run_args)
+
     s = sub.add_parser("sim", help="run a scenario in one process (no network)")
     s.add_argument("scenario", type=cli.nonempty,
                    help="built-in scenario name (e.g. pitch90) or path to a .toml")

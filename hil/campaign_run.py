@@ -161,7 +161,9 @@ def _run_separate(sc: Scenario, run: int, folder: Path, recording: Path | None) 
     from hil.run import RunOptions, run_scenario
 
     ns = f"campaign/p{os.getpid()}/r{run}"
-    return run_scenario(sc, RunOptions(port=0, namespace=ns, log_dir=folder, recording=recording))
+    # two services start per run, several runs at once: on a loaded machine that takes a while
+    return run_scenario(sc, RunOptions(port=0, namespace=ns, log_dir=folder, recording=recording,
+                                       startup_timeout=120.0))
 
 
 def run_task(task: RunTask) -> dict[str, Any]:
@@ -425,13 +427,14 @@ def _run_dask(address: str, tasks: list[RunTask], on_row: Callable[[dict[str, An
               progress: Progress, stop: dict[str, bool]) -> None:  # fmt: skip
     """Each run a Dask task; a worker that dies has its tasks rescheduled by the scheduler."""
     try:
-        from distributed import Client, as_completed
+        import distributed
     except ImportError:
         msg = ("--scheduler: dask and distributed are not installed "
                "(pip install 'dp-hil[cluster]')")  # fmt: skip
         raise ConfigError(msg) from None
+    dist: Any = distributed  # untyped
     try:
-        client = Client(address, timeout=30, set_as_default=False)
+        client = dist.Client(address, timeout=30, set_as_default=False)
     except (OSError, TimeoutError) as e:
         msg = f"--scheduler {address}: cannot connect: {e}"
         raise ConfigError(msg) from None
@@ -441,7 +444,7 @@ def _run_dask(address: str, tasks: list[RunTask], on_row: Callable[[dict[str, An
                    for t in tasks]  # fmt: skip
         by_key = {f.key: t for f, t in zip(futures, tasks, strict=True)}
         try:
-            for fut in as_completed(futures):
+            for fut in dist.as_completed(futures):
                 try:
                     row = fut.result()
                 except Exception as e:  # KilledWorker after repeated deaths, and the like

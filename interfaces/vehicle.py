@@ -237,6 +237,19 @@ def _actuation(thrusters: tuple[Thruster, ...], where: str) -> tuple[Any, Vec6, 
     if not thrusters:
         B = np.zeros((6, 0))
         return B, np.full(6, -np.inf), np.full(6, np.inf)
+    key = tuple((t.position.tobytes(), t.direction.tobytes(), t.f_min, t.f_max) for t in thrusters)
+    cached = _ACTUATION_CACHE.get(key)
+    if cached is None:
+        cached = _ACTUATION_CACHE[key] = _solve_actuation(thrusters, where)
+    return cached
+
+
+_ACTUATION_CACHE: dict[tuple[tuple[bytes, bytes, float, float], ...], tuple[Any, Vec6, Vec6]] = {}
+"""The limits by thruster geometry: six linear programmes take about 0.1 s, and a campaign that
+scales a vehicle's mass or damping per run keeps its thrusters (the arrays are read-only)."""
+
+
+def _solve_actuation(thrusters: tuple[Thruster, ...], where: str) -> tuple[Any, Vec6, Vec6]:
     B = configuration_matrix(thrusters)
     rank = int(np.linalg.matrix_rank(B, tol=1e-6))
     if rank < 6:
