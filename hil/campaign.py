@@ -362,8 +362,12 @@ def campaign_from_dict(data: dict[str, Any], *, path: str, config: str | None = 
         msg = f"{where}: scenario: missing (expected the base scenario's name or path)"
         raise ConfigError(msg)
     sc_path = scenario_path(ref(data["scenario"], "scenario"))
-    base_scenario = Scenario.from_toml(sc_path)  # validates the base; errors name its file
-    base = load_toml(sc_path, "scenario file")
+    try:
+        base_scenario = Scenario.from_toml(sc_path)
+        base = load_toml(sc_path, "scenario file")
+    except ConfigError as e:
+        msg = f"{where}: scenario: {e}"
+        raise ConfigError(msg) from None
     base["vehicle"] = str(Path(base_scenario.vehicle).resolve()) if base_scenario.vehicle.endswith(
         ".toml") else base_scenario.vehicle  # fmt: skip
     base["controller"] = (str(Path(base_scenario.controller).resolve())
@@ -442,7 +446,11 @@ def _check_corners(camp: Campaign) -> None:
     from dp_service.configs import load_controller_config
     from hil.campaign_run import plant_of
 
-    load_controller_config(camp.base["controller"])
+    try:
+        load_controller_config(camp.base["controller"])
+    except ConfigError as e:
+        msg = f"{camp.path}: config: {e}"
+        raise ConfigError(msg) from None
     probes: list[dict[str, Any]] = []
     for d in camp.vary:
         base_value = _get(camp.base, d.path) if d.kind == "scale" else None

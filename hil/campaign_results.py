@@ -154,12 +154,10 @@ def _short(v: Any) -> str:
 def write_figure(camp: Campaign, rows: list[dict[str, Any]], path: Path) -> None:
     """Settling-time histograms, and pass/fail against the drawn goal distance, goal pitch and
     current speed."""
-    import matplotlib
+    from matplotlib.figure import Figure  # no pyplot: no GUI backend, no global figure state
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    fig = Figure(figsize=(11, 8))
+    axes = fig.subplots(2, 2)
     ax = axes[0][0]
     for key, label in (("position_settling_s", "position"), ("attitude_settling_s", "attitude")):
         vals = [float(r[key]) for r in rows if not math.isnan(float(r[key]))]
@@ -187,7 +185,6 @@ def write_figure(camp: Campaign, rows: list[dict[str, Any]], path: Path) -> None
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def write_failures(camp: Campaign, rows: list[dict[str, Any]], folder: Path) -> list[Path]:

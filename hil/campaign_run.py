@@ -308,7 +308,9 @@ class LocalPool:
             for w in self.workers:
                 if w.task is None and queue and not stopping():
                     w.task = queue.pop()
-                    w.conn.send(w.task)
+                    # a worker that died idle fails here or shows below as dying with this run
+                    with contextlib.suppress(OSError):
+                        w.conn.send(w.task)
             busy = [w for w in self.workers if w.task is not None]
             if not busy:
                 return deaths
