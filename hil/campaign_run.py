@@ -446,7 +446,9 @@ def _run_dask(address: str, tasks: list[RunTask], on_row: Callable[[dict[str, An
                    for t in tasks]  # fmt: skip
         by_key = {f.key: t for f, t in zip(futures, tasks, strict=True)}
         try:
-            for fut in dist.as_completed(futures):
+            with client.as_current():
+                done = dist.as_completed(futures)
+            for fut in done:
                 try:
                     row = fut.result()
                 except Exception as e:  # KilledWorker after repeated deaths, and the like
