@@ -19,14 +19,15 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 
-ORDER = ["controller", "plant", "closed_loop", "codecs", "allocation", "replay", "recorder",
-         "bridge", "hil_loop", "flood"]  # fmt: skip
+ORDER = ["controller", "plant", "closed_loop", "codecs", "allocation", "replay", "campaign",
+         "recorder", "bridge", "hil_loop", "flood"]  # fmt: skip
 """Benchmark names (bench_<name>.py) in the order they run."""
 
 QUICK = {
     "hil_loop": ["--steps", "5000", "--rounds", "1", "--realtime-seconds", "5"],
     "plant": ["--repeats", "1"],
     "flood": ["--seconds", "5", "--rounds", "1"],
+    "campaign": ["--runs", "4", "--duration", "5", "--short-runs", "40"],
 }
 """Arguments that make the slow ones short, for --quick (figures then only indicative)."""
 

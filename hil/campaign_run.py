@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import functools
 import math
 import multiprocessing as mp
 import os
@@ -27,6 +28,8 @@ from typing import Any, Final, TextIO
 
 import numpy as np
 
+from dp_service.configs import load_controller_config
+from dp_service.controller import ControllerConfig
 from hil.campaign import Campaign, Draw, dump_toml
 from interfaces.errors import ConfigError, load_toml
 from interfaces.quaternion import euler_from_quat
@@ -67,34 +70,49 @@ class RunTask:
 
 def plant_of(vehicle: str, scale: dict[str, list[float]],
              where: str) -> tuple[VehicleParams, dict[str, Any]]:  # fmt: skip
-    """The plant's vehicle with ``[plant_scale]`` factors applied, and its TOML table."""
-    p = vehicle_path(vehicle)
-    data = load_toml(p, "vehicle file")
-    if scale:
-        data = copy.deepcopy(data)
-        rb = data.setdefault("rigid_body", {})
-        hd = data.setdefault("hydrodynamics", {})
-        for k, f in scale.items():
-            if k == "mass":
-                rb["m"] = float(rb["m"]) * f[0]
-                if "W" in rb:
-                    rb["W"] = float(rb["W"]) * f[0]
-            elif k == "inertia":
-                inertia = rb.get("inertia")
-                fs = f * 3 if len(f) == 1 else f
-                if isinstance(inertia, list) and inertia and isinstance(inertia[0], list):
-                    rb["inertia"] = [[float(inertia[i][j]) * math.sqrt(fs[i] * fs[j])
-                                      for j in range(3)] for i in range(3)]  # fmt: skip
-                elif isinstance(inertia, list):
-                    rb["inertia"] = [float(x) * fs[i] for i, x in enumerate(inertia)]
-            else:
-                fs = f * 6 if len(f) == 1 else f
-                hd[k] = [float(x) * fs[i] for i, x in enumerate(hd.get(k, []))]
+    """The plant's vehicle with ``[plant_scale]`` factors applied, and its TOML table (shared
+    between calls: not to be modified)."""
+    p = str(vehicle_path(vehicle))
+    if not scale:
+        return _vehicle(p)
+    data = copy.deepcopy(_vehicle(p)[1])
+    rb = data.setdefault("rigid_body", {})
+    hd = data.setdefault("hydrodynamics", {})
+    for k, f in scale.items():
+        if k == "mass":
+            rb["m"] = float(rb["m"]) * f[0]
+            if "W" in rb:
+                rb["W"] = float(rb["W"]) * f[0]
+        elif k == "inertia":
+            inertia = rb.get("inertia")
+            fs = f * 3 if len(f) == 1 else f
+            if isinstance(inertia, list) and inertia and isinstance(inertia[0], list):
+                rb["inertia"] = [[float(inertia[i][j]) * math.sqrt(fs[i] * fs[j])
+                                  for j in range(3)] for i in range(3)]  # fmt: skip
+            elif isinstance(inertia, list):
+                rb["inertia"] = [float(x) * fs[i] for i, x in enumerate(inertia)]
+        else:
+            fs = f * 6 if len(f) == 1 else f
+            hd[k] = [float(x) * fs[i] for i, x in enumerate(hd.get(k, []))]
     try:
-        return VehicleParams.from_dict(data, path=str(p)), data
+        return VehicleParams.from_dict(data, path=p), data
     except ConfigError as e:
         msg = f"{where}: plant_scale {scale}: the scaled vehicle is invalid: {e}"
         raise ConfigError(msg) from None
+
+
+@functools.lru_cache(maxsize=16)
+def _vehicle(path: str) -> tuple[VehicleParams, dict[str, Any]]:
+    """A vehicle file, read once per process: a run of a few periods would otherwise spend most
+    of its time parsing TOML (VehicleParams is frozen; callers copy the table)."""
+    data = load_toml(path, "vehicle file")
+    return VehicleParams.from_dict(data, path=path), data
+
+
+@functools.lru_cache(maxsize=16)
+def _controller(name_or_path: str) -> ControllerConfig:
+    """A controller config, read once per process (frozen), as ``_vehicle``."""
+    return load_controller_config(name_or_path)
 
 
 def _materialise(camp: Campaign, draw: Draw, folder: Path | None) -> tuple[Scenario, VehicleParams]:
@@ -190,7 +208,7 @@ def run_task(task: RunTask) -> dict[str, Any]:
             else:
                 from hil.sim import simulate
 
-                sim = simulate(sc, plant=plant)
+                sim = simulate(sc, plant=plant, controller=_controller(sc.controller))
                 row.update(_score(camp, sim.metrics(), float(sim.saturated.sum()) / sc.rate_hz))
                 if task.record_failure and not row["pass"]:
                     res = _run_separate(sc, run, folder, mcap)
