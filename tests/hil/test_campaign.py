@@ -6,10 +6,11 @@ much as starting its workers.
 
 from __future__ import annotations
 
+import io
 import math
 import os
+import re
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -178,22 +179,27 @@ def test_rerun_reproduces_a_row_and_sees_a_changed_one(
     assert "expected a run index of the table (0..7, 8 rows)" in capsys.readouterr().err
 
 
+class _CtrlCAfterFirstRun(io.StringIO):
+    """stderr that sends this process SIGINT when the first progress line comes: a real Ctrl-C
+    at a real moment of the campaign (the workers ignore SIGINT; the launcher handles it)."""
+
+    def write(self, s: str) -> int:
+        if "[1/400]" in s:
+            os.kill(os.getpid(), signal.SIGINT)
+        return super().write(s)
+
+
 def test_cli_writes_table_figure_failures_and_stops_cleanly_on_ctrl_c(
-        folder: Path, tmp_path: Path) -> None:  # fmt: skip
+        folder: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
     out = tmp_path / "out"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "hil", "campaign", str(folder / "tiny_campaign.toml"),
-         "--runs", "400", "--workers", "2", "-o", str(out)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)  # fmt: skip
-    assert proc.stderr is not None
-    for line in proc.stderr:  # the first progress line comes with the first finished run
-        if line.startswith("  [1/400]") or line.startswith("  [2/400]"):
-            break
-    proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=deadline(60.0))
-    assert proc.returncode == 130, stderr
-    assert "Traceback" not in stderr
-    assert "Ctrl-C: no new runs; waiting for the" in stderr
+    err = _CtrlCAfterFirstRun()
+    monkeypatch.setattr(sys, "stderr", err)
+    code = main(["campaign", str(folder / "tiny_campaign.toml"), "--runs", "400", "--workers",
+                 "2", "-o", str(out)])  # fmt: skip
+    stderr, stdout = err.getvalue(), capsys.readouterr().out
+    assert code == 130, stderr
+    assert re.search(r"Ctrl-C: no new runs; waiting for the [12] in flight", stderr), stderr
     rows = pq.read_table(out / "results.parquet").to_pylist()
     assert 1 <= len(rows) < 400
     assert f"interrupted: {len(rows)} of 400 runs finished and are kept" in stderr
@@ -206,7 +212,8 @@ def test_cli_writes_table_figure_failures_and_stops_cleanly_on_ctrl_c(
 
         sc = load_scenario(out / "failures" / written[0])
         assert sc.duration == 1.5 and sc.position_tol_m == 0.2
-    assert "passed" in stdout and "results:" in stdout
+    assert f"{len(rows) - len(failed)} of {len(rows)} runs passed" in stdout
+    assert f"results: {out / 'results.parquet'}" in stdout
 
 
 BAD = [
