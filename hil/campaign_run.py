@@ -115,17 +115,18 @@ def _controller(name_or_path: str) -> ControllerConfig:
     return load_controller_config(name_or_path)
 
 
-def _materialise(camp: Campaign, draw: Draw, folder: Path | None) -> tuple[Scenario, VehicleParams]:
-    """The drawn scenario and plant; with ``folder``, a scaled vehicle is written there and the
-    scenario refers to it (for runs as separate processes)."""
-    sc = camp.scenario_of(draw)
+def _materialise(camp: Campaign, draw: Draw,
+                 folder: Path | None) -> tuple[Scenario, Scenario, VehicleParams]:  # fmt: skip
+    """The drawn scenario, the one to run and the plant; with ``folder``, a scaled vehicle is
+    written there and the scenario to run refers to it (for runs as separate processes)."""
+    drawn = sc = camp.scenario_of(draw)
     plant, vdata = plant_of(sc.vehicle, draw.plant_scale, camp.path)
     if draw.plant_scale and folder is not None:
         vfile = folder / f"run-{draw.run:06d}-vehicle.toml"
         vfile.write_text(dump_toml(vdata))
         data = dict(draw.scenario, vehicle=str(vfile))
         sc = Scenario.from_dict(data, path=camp.base_path)
-    return sc, plant
+    return drawn, sc, plant
 
 
 def _derived(sc: Scenario) -> dict[str, Any]:
@@ -196,9 +197,9 @@ def run_task(task: RunTask) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="dp-hil-campaign-") as tmp:
         folder = Path(tmp)
         try:
-            sc, plant = _materialise(camp, draw, folder if (
+            drawn, sc, plant = _materialise(camp, draw, folder if (
                 task.separate_processes or task.record_failure) else None)  # fmt: skip
-            row.update(_derived(sc))
+            row.update(_derived(drawn))
             mcap = folder / f"run-{run:06d}.mcap"
             if task.separate_processes:
                 res = _run_separate(sc, run, folder, mcap if task.record_failure else None)

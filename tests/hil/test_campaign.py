@@ -23,7 +23,7 @@ from support import deadline
 
 from hil.__main__ import main
 from hil.campaign import builtin_campaigns, load_campaign
-from hil.campaign_results import RunSettings, load_results, write_table
+from hil.campaign_results import RunSettings, load_results, write_failures, write_table
 from hil.campaign_run import LocalPool, run_campaign
 from interfaces.errors import ConfigError
 
@@ -279,3 +279,36 @@ def test_builtin_campaigns_load_and_draw_what_they_say(name: str) -> None:
         assert all(0.8 <= f <= 1.2 for s in scales for v in s.values() for f in v)
         assert {camp.draw(r).values["vehicle"] for r in range(20)} == {
             "bluerov2_heavy", "bluerov2_heavy_wu2018"}
+
+
+@pytest.mark.integration
+def test_separate_processes_give_the_in_process_row_and_record_failures(
+        folder: Path, tmp_path: Path, reference: list[dict[str, Any]],
+        capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    camp = load_campaign(folder / "tiny_campaign.toml")
+    run = next(r["run"] for r in reference if not r["pass"])
+    out = run_campaign(camp, workers=1, separate_processes=True, record_failures=True,
+                       runs=[run])  # fmt: skip
+    (row,) = out.rows
+    assert row["error"] == ""
+    # lockstep over Zenoh is the in-process loop, state for state; its times come from integer
+    # ns stamps rather than k dt (the last bit of a settling time may differ), and the
+    # saturation time is the in-process loop's own figure
+    times = ("position_settling_s", "attitude_settling_s")
+    want, got = _comparable([reference[run]])[0], _comparable([row])[0]
+    for k in times:
+        g, w = got.pop(k), want.pop(k)
+        assert g == w if "nan" in (g, w) else g == pytest.approx(w, rel=1e-12, abs=1e-12)
+    for d in (want, got):
+        d.pop("saturation_s")
+        d.pop("_mcap", None)
+    assert got == want
+    assert got["pass"] is False
+    written = write_failures(camp, [row], tmp_path / "failures")
+    mcap = tmp_path / "failures" / f"run-{run:06d}.mcap"
+    assert mcap in written
+    capsys.readouterr()
+    assert main(["replay", str(mcap)]) == 0
+    assert "OK: every wrench within 1e-09 relative" in capsys.readouterr().out
+    assert main(["report", str(mcap), "--no-png"]) == 0
+    assert f"report of {mcap}" in capsys.readouterr().out
