@@ -243,7 +243,9 @@ def _leaves(tree: dict[str, Any], prefix: str = "") -> list[tuple[str, dict[str,
     out: list[tuple[str, dict[str, Any]]] = []
     for k, v in tree.items():
         path = f"{prefix}{k}"
-        if isinstance(v, dict) and any(kind in v for kind in _KINDS):
+        # a kind's value is a number or a list: a scenario table with a field of that name
+        # (a "speed" in some table) is a table to descend into, its value a distribution
+        if isinstance(v, dict) and any(k2 in v and not isinstance(v[k2], dict) for k2 in _KINDS):
             out.append((path, v))
         elif isinstance(v, dict) and v:
             out.extend(_leaves(v, f"{path}."))

@@ -416,7 +416,7 @@ def run_campaign(camp: Campaign, *, workers: int = 1, scheduler: str | None = No
             for t in tasks:
                 on_row(run_task(t))
         else:
-            pool = LocalPool(workers)
+            pool = LocalPool(min(workers, len(tasks)))
             try:
                 if on_pool is not None:
                     on_pool(pool)

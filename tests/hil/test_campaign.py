@@ -109,6 +109,17 @@ def test_draws_depend_only_on_seed_run_and_field(folder: Path) -> None:
     more.write_text(CAMPAIGN.replace("[vary]", '[vary]\n"initial.rpy_deg" = { uniform = '
                                      '[[-5.0, 5.0], [-5.0, 5.0], [-5.0, 5.0]] }'))
     other = load_campaign(more)
+    # a field the base scenario leaves at its default, and a table field named like a kind
+    extra = folder / "extra.toml"
+    extra.write_text(CAMPAIGN.replace("[vary]", '[vary]\nwrench_timeout = { uniform = [0.05, '
+                                      '0.2] }\ninitial.speed = { uniform = [0.0, 1.0] }'))
+    with pytest.raises(ConfigError, match=r"initial.speed: unknown key"):
+        load_campaign(extra)
+    extra.write_text(CAMPAIGN.replace("[vary]", '[vary]\nwrench_timeout = { uniform = [0.05, '
+                                      '0.2] }'))
+    drawn = load_campaign(extra)
+    timeouts = {drawn.scenario_of(drawn.draw(r)).wrench_timeout for r in range(4)}
+    assert len(timeouts) == 4 and all(0.05 <= t <= 0.2 for t in timeouts)
     for run in (0, 5):
         a, b = camp.draw(run).values, other.draw(run).values
         assert set(b) - set(a) == {"initial.rpy_deg"}
