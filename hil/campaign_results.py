@@ -153,7 +153,7 @@ def _short(v: Any) -> str:
 
 def write_figure(camp: Campaign, rows: list[dict[str, Any]], path: Path) -> None:
     """Settling-time histograms, and pass/fail against the drawn goal distance, goal pitch and
-    current speed."""
+    current speed (its direction when every run has the same speed)."""
     from matplotlib.figure import Figure  # no pyplot: no GUI backend, no global figure state
 
     fig = Figure(figsize=(11, 8))
@@ -168,9 +168,13 @@ def write_figure(camp: Campaign, rows: list[dict[str, Any]], path: Path) -> None
     ax.set_xlabel("settling time after the last setpoint, s")
     ax.set_ylabel("runs")
     ax.legend()
+    speeds = {round(float(r.get("current_speed_m_s", 0.0)), 9) for r in rows}
+    current = (("current_speed_m_s", "current speed, m/s") if len(speeds) > 1 else
+               ("current_direction_deg", f"current direction (towards, from north), deg; "
+                f"{speeds.pop() if speeds else 0:g} m/s"))  # fmt: skip
     for ax, key, label in ((axes[0][1], "goal_distance_m", "goal distance, m"),
                            (axes[1][0], "goal_pitch_deg", "goal pitch, deg"),
-                           (axes[1][1], "current_speed_m_s", "current speed, m/s")):  # fmt: skip
+                           (axes[1][1], *current)):  # fmt: skip
         for ok, colour, name in ((True, "tab:green", "pass"), (False, "tab:red", "fail")):
             sel = [r for r in rows if bool(r["pass"]) == ok and key in r]
             x = [float(r[key]) for r in sel]

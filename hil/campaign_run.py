@@ -137,6 +137,7 @@ def _derived(sc: Scenario) -> dict[str, Any]:
         "goal_distance_m": float(np.linalg.norm(goal[:3] - sc.eta0[:3])),
         "goal_roll_deg": roll, "goal_pitch_deg": pitch, "goal_yaw_deg": yaw,
         "current_speed_m_s": float(np.linalg.norm(sc.current)),
+        "current_direction_deg": math.degrees(math.atan2(sc.current[1], sc.current[0])),
         "vehicle": Path(sc.vehicle).stem,
     }  # fmt: skip
 
