@@ -220,8 +220,9 @@ def run_task(task: RunTask) -> dict[str, Any]:
                 row["_mcap"] = mcap.read_bytes()
         except Exception as e:  # a run that cannot be done is a row saying why, not a lost run
             row["error"] = f"{type(e).__name__}: {e}".splitlines()[0][:500]
-            if not isinstance(e, ConfigError):
-                row["error"] += " | " + traceback.format_exc(limit=-1).strip().splitlines()[-1]
+            frames = traceback.extract_tb(e.__traceback__)
+            if frames and not isinstance(e, ConfigError):
+                row["error"] += f" (at {Path(frames[-1].filename).name}:{frames[-1].lineno})"
     row["wall_s"] = time.perf_counter() - t0
     return row
 
