@@ -109,6 +109,17 @@ CASES: list[tuple[str, list[str], str]] = [
     (HIL, [*RUN, "--secure", "{d}/dir"], "--secure {d}/dir: CA certificate"),
     (HIL, ["demo", "--port", "65536", "--no-record"], "argument --port"),
     (HIL, ["sim", "current", "--duration", "0"], "argument --duration"),
+    (HIL, ["campaign", "random_goals", "--workers", "0"], "argument --workers: expected a number "
+     "of workers in [1, 1024], got '0'"),
+    (HIL, ["campaign", "random_goals", "--runs", "-1"], "argument --runs"),
+    (HIL, ["campaign", "random_goals", "--scheduler", "127.0.0.1:8786"], "--scheduler: expected "
+     "tcp://HOST:PORT, got '127.0.0.1:8786'"),
+    (HIL, ["campaign"], "give a campaign file, or --rerun RESULTS ROW (not both)"),
+    (HIL, ["campaign", "{d}/nope.toml"], "{d}/nope.toml: campaign file not found (built-in "
+     "campaigns: mismatch, random_goals)"),
+    (HIL, ["campaign", "--rerun", "{d}/ok.toml", "0"], "{d}/ok.toml: not a Parquet file"),
+    (HIL, ["campaign", "random_goals", "--out", "/proc/nope"], "--out /proc/nope: cannot create "
+     "the directory"),
     (HIL, ["sim", "{d}/huge_duration.toml"], "{d}/huge_duration.toml: duration: expected at most "
      "86400 s (24 h), got 1000000000.0"),
     # hil run: scenario files
@@ -390,5 +401,5 @@ def test_dp_service_rejects_and_counts_a_setpoint_in_the_body_frame(
 def test_the_table_covers_every_command_of_the_issue() -> None:
     hil_commands = {argv[0] for m, argv, _ in CASES if m == HIL and argv}
     assert {"run", "demo", "sim", "setpoint", "router", "record", "replay", "report", "play",
-            "scenarios"} <= hil_commands  # fmt: skip
+            "scenarios", "campaign"} <= hil_commands  # fmt: skip
     assert {m for m, _, _ in CASES} == {HIL, PLANT, DP, BRIDGE}
