@@ -42,7 +42,7 @@ soak: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/mypy interfaces dp_service plant_service bridge recordings hil
+	$(BIN)/mypy interfaces dp_service plant_service ardusub_sim bridge recordings hil
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -171,7 +171,7 @@ def start_sim_and_controller(spawn: Any, net: Any, alive: Any, monitor: Any, tmp
     """The sim (pitch90, summary in ``tmp_path/sim.json``, MAVLink out to ``port``) and
     dp-service at the sim's 50 Hz, returned once the controller is live: a bridge started after
     this has its first state answered (the controller's schedule starts at its first state)."""
-    sim = spawn("hil.ardusub_sim", "--connection", f"udpout:127.0.0.1:{port}", "--scenario",
+    sim = spawn("ardusub_sim", "--connection", f"udpout:127.0.0.1:{port}", "--scenario",
                 "pitch90", "--initial-mode", "0", "--monitor", monitor.address, "--summary",
                 str(tmp_path / "sim.json"), *sim_args)  # fmt: skip
     dp = spawn("dp_service", *net.service_args(), "--scenario", "pitch90", "--rate", "50")

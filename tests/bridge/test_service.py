@@ -611,7 +611,7 @@ def test_a_wrench_for_an_old_state_is_dropped(cfg: BridgeConfig, pilot: PilotMap
 
 def test_the_link_drops_what_queued_while_the_process_stalled(cfg: BridgeConfig) -> None:
     from bridge.service import STALL_S, MavlinkLink
-    from hil.ardusub_sim import free_udp_port
+    from ardusub_sim.vehicle import free_udp_port
     from interfaces.clock import ManualClock
 
     port = free_udp_port()

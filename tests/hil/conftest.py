@@ -8,7 +8,7 @@ from typing import Any
 import pytest
 from support import deadline
 
-from hil.ardusub_sim import SimMonitor
+from ardusub_sim.vehicle import SimMonitor
 
 
 class Monitor(SimMonitor):

@@ -1,5 +1,5 @@
 """Faults of mavlink-bridge in realtime: kill -9 and SIGSTOP while dp-service and the simulated
-ArduSub run (dp-service <-Zenoh-> mavlink-bridge <-MAVLink UDP-> hil/ardusub_sim.py, pitch90).
+ArduSub run (dp-service <-Zenoh-> mavlink-bridge <-MAVLink UDP-> ardusub_sim/, pitch90).
 
 The others notice: dp-service through the bridge's liveliness token (lease 1 s), the vehicle
 through its pilot-input failsafe (3 s without MANUAL_CONTROL / RC override: neutral controls,
@@ -24,7 +24,7 @@ import pytest
 from support import deadline, start_sim_and_controller, within
 
 from bridge.service import status_key
-from hil.ardusub_sim import SimMonitor, free_udp_port
+from ardusub_sim.vehicle import SimMonitor, free_udp_port
 from interfaces.messages import BridgeStatus, ThrusterCommand, VehicleState
 from interfaces.quaternion import quat_angle, quat_from_euler
 

@@ -15,7 +15,7 @@ import pytest
 from support import start_sim_and_controller, within
 
 from bridge.service import status_key
-from hil.ardusub_sim import SimMonitor, free_udp_port
+from ardusub_sim.vehicle import SimMonitor, free_udp_port
 from interfaces.messages import BridgeStatus, ThrusterCommand, VehicleState
 from interfaces.quaternion import quat_angle, quat_from_euler
 

@@ -1,5 +1,6 @@
-"""The simulated ArduSub vehicle: ArduSub's arithmetic, agreement with the bridge's model, and the
-MAVLink behaviour of the real process (heartbeat, mode, arming, sysid filter, outputs, failsafe)."""
+"""The simulated ArduSub vehicle's process and MAVLink behaviour (heartbeat, mode, arming, sysid
+filter, parameters, AUTOPILOT_VERSION, outputs, failsafe), and its agreement with the bridge's
+own model where both should agree."""
 
 from __future__ import annotations
 
@@ -17,43 +18,62 @@ import numpy as np
 import pytest
 from support import deadline, within
 
-from bridge.ardusub import Mixer
-from bridge.config import config_from_dict
-from bridge.service import ManualControlOut, PilotMapper, RcOverrideOut, make_mapper, mavutil_v2
-from hil.ardusub_sim import (
+from ardusub_sim import firmware as fw
+from ardusub_sim.vehicle import (
+    ArduSubSim,
+    SimConfig,
     SimMonitor,
     free_udp_port,
-    manual_mode_pwm,
-    motor_wrench,
-    rc_from_manual_control,
+    motor_sense,
+    thruster_wrench,
 )
+from bridge.config import config_from_dict
+from bridge.service import ManualControlOut, PilotMapper, RcOverrideOut, make_mapper, mavutil_v2
 from interfaces.t200 import t200_curve
 from interfaces.vehicle import load_vehicle
 
+NEW = fw.FEATURES[fw.Generation.V4_6]
 
-def test_joystick_arithmetic_is_ardusubs() -> None:
-    assert rc_from_manual_control(0, 0, 500, 0, gain=1.0) == (1500,) * 6
-    assert rc_from_manual_control(1000, -1000, 1000, 1000, gain=1.0) == (
-        1500, 1500, 1900, 1900, 1900, 1100)
-    assert rc_from_manual_control(1000, 0, 0, 0, gain=0.5) == (1500, 1500, 1300, 1500, 1700, 1500)
-    assert rc_from_manual_control(-3, 3, 501, 2, gain=1.0) == (1500, 1500, 1500, 1500, 1498, 1501)
-    assert rc_from_manual_control(5000, 0, 500, 0, gain=1.0)[4] == 1900  # x clamped to 1000
+
+def _pwm(channels: list[int], gen: fw.Generation = fw.Generation.V4_6,
+         directions: tuple[float, ...] = (1.0,) * 8) -> list[int]:  # fmt: skip
+    f = fw.FEATURES[gen]
+    inputs = fw.manual_mode_inputs(channels, fw.default_params(gen), f)
+    return [fw.motor_pwm(o, 1100, 1900, f) for o in fw.vectored_6dof(inputs, directions)]
+
+
+def test_thruster_sense_is_opposite_to_the_vehicle_files_direction_on_all_eight() -> None:
+    assert motor_sense(load_vehicle("bluerov2_heavy").B_config) == (-1.0,) * 8
 
 
 def test_each_pilot_input_pushes_its_own_axis() -> None:
     v = load_vehicle("bluerov2_heavy")
-    mixer = Mixer.vectored_6dof(v.B_config)
+    sense = motor_sense(v.B_config)
     curve = t200_curve(16.0)
     # channel (1-based) raised to 1700 -> the wrench axis it must drive, and the sign
     for channel, axis, sign in [(1, 4, 1), (2, 3, 1), (3, 2, -1), (4, 5, 1), (5, 0, 1), (6, 1, 1)]:
         ch = [1500] * 6
         ch[channel - 1] = 1700
-        tau = motor_wrench(manual_mode_pwm(ch, mixer), curve, mixer.sense, v.B_config)
+        tau = thruster_wrench(_pwm(ch), curve, sense, (1.0,) * 8, v.B_config)
         assert np.sign(tau[axis]) == sign, (channel, tau)
         scale = np.array([1.0, 1.0, 1.0, 10.0, 10.0, 10.0])  # N m weigh like 0.1 m lever
         assert np.argmax(np.abs(tau) * scale) == axis, (channel, tau)
-    assert motor_wrench(manual_mode_pwm([1500] * 6, mixer), curve, mixer.sense,
-                        v.B_config).tolist() == [0.0] * 6  # fmt: skip
+    assert thruster_wrench(_pwm([1500] * 6), curve, sense, (1.0,) * 8,
+                           v.B_config).tolist() == [0.0] * 6  # fmt: skip
+
+
+def test_a_reversed_motor_with_a_reversed_propeller_pushes_the_same_way_on_the_other_curve_side(
+) -> None:  # fmt: skip
+    v = load_vehicle("bluerov2_heavy")
+    sense, curve = motor_sense(v.B_config), t200_curve(16.0)
+    ch = [1500, 1500, 1500, 1500, 1900, 1500]  # full forward
+    dirs = (1.0, -1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    pwm_std, pwm_rev = _pwm(ch), _pwm(ch, directions=dirs)
+    assert (pwm_std[1], pwm_rev[1]) == (1100, 1900)
+    f_std = sense[1] * curve.pwm_to_force(float(pwm_std[1]))
+    f_rev = sense[1] * -1.0 * curve.pwm_to_force(float(pwm_rev[1]))
+    # the same direction along e_2, from the reverse (4.069 kgf) and forward (5.245 kgf) sides
+    assert f_std == pytest.approx(4.069 * 9.80665) and f_rev == pytest.approx(5.245 * 9.80665)
 
 
 @pytest.mark.parametrize("tau", [[10.0, -5.0, 8.0, 0.3, 1.32, -0.4], [0.0, 0.0, -20.0, 0, 0, 0]])
@@ -66,12 +86,13 @@ def test_the_sim_makes_of_a_bridge_command_the_wrench_the_bridge_recorded(
     cmd = mapper.command(np.array(tau))
     mc, rc = cmd.messages
     assert isinstance(mc, ManualControlOut) and isinstance(rc, RcOverrideOut)
-    ch = list(rc_from_manual_control(mc.x, mc.y, mc.z, mc.r, gain=1.0))
+    ch = list(fw.manual_control_channels(mc.x, mc.y, mc.z, mc.r, gain=1.0, thr_gain=1.0,
+                                         features=NEW))  # fmt: skip
     ch[0:2] = rc.channels[0:2]  # the override arrives right after and replaces the trims
-    mixer = Mixer.vectored_6dof(cfg.vehicle.B_config)
-    pwm = manual_mode_pwm(ch, mixer)
-    assert pwm.tolist() == cmd.pwm.tolist()
-    tau_sim = motor_wrench(pwm, t200_curve(16.0), mixer.sense, cfg.vehicle.B_config)
+    pwm = _pwm(ch)
+    assert pwm == cmd.pwm.tolist()
+    B = cfg.vehicle.B_config
+    tau_sim = thruster_wrench(pwm, t200_curve(16.0), motor_sense(B), (1.0,) * 8, B)
     np.testing.assert_allclose(tau_sim, cmd.tau_achieved, atol=1e-12)
     np.testing.assert_allclose(tau_sim, tau, atol=0.3)
 
@@ -82,36 +103,39 @@ def _from(mav: Any, msg: Any, sysid: int) -> Any:
     return mav.MAVLink(None).parse_char(msg.pack(encoder))
 
 
-def test_passthrough_outputs_give_the_wrench_the_bridge_recorded() -> None:
-    import dataclasses
-
-    from bridge.config import OutputMode
-    from hil.ardusub_sim import ArduSubSim, Outputs, SimConfig
-
-    cfg = config_from_dict({"output": {"mode": "thrusters", "thrusters": {
-        "channels": [11, 12, 13, 14, 15, 16, 17, 18]}}})  # fmt: skip
-    assert cfg.output.mode is OutputMode.THRUSTERS
-    cmd = make_mapper(cfg.vehicle, cfg.output).command(np.array([20.0, -5, 10, 0.5, -1.0, 0.8]))
-    (rc,) = cmd.messages
-    assert isinstance(rc, RcOverrideOut)
+def test_passthrough_outputs_follow_their_rc_channel_armed_or_not() -> None:
+    # SRV_Channel::output_ch: k_rcin1..16 write the channel's radio_in, with no arming gate
+    # outputs 1..8 pass RC channels 7..14 through
+    params = {f"SERVO{i}_FUNCTION": float(fw.SERVO_RCIN1 + 6 + i - 1) for i in range(1, 9)}
     sim = ArduSubSim(SimConfig(connection=f"udpout:127.0.0.1:{free_udp_port()}",
-                               vehicle=cfg.vehicle, outputs=Outputs.PASSTHROUGH,
-                               passthrough_channels=(11, 12, 13, 14, 15, 16, 17, 18)))  # fmt: skip
+                               vehicle=load_vehicle("bluerov2_heavy"), params=params))
     mav = mavutil_v2().mavlink
     try:
-        override = mav.MAVLink_rc_channels_override_message(1, 1, *rc.channels)
-        sim.handle(_from(mav, override, 255), 0)
-        assert sim._pwm.tolist() == [1500.0] * 8  # disarmed: neutral whatever the input
-        sim.handle(_from(mav, mav.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0),
-                         255), 1)  # fmt: skip
-        assert sim.armed
-        assert sim._pwm.tolist() == cmd.pwm.tolist()
-        np.testing.assert_allclose(sim._tau, cmd.tau_achieved, atol=1e-12)
-        other = dataclasses.replace(rc, channels=(65535,) * 10 + (1900,) * 8)
-        sim.handle(_from(mav, mav.MAVLink_rc_channels_override_message(1, 1, *other.channels), 42),
-                   2)  # fmt: skip
-        assert sim._pwm.tolist() == cmd.pwm.tolist()  # not SYSID_MYGCS: ignored
+        channels = (65535,) * 6 + tuple(range(1600, 1680, 10)) + (65535,) * 4
+        sim.handle(_from(mav, mav.MAVLink_rc_channels_override_message(1, 1, *channels), 255), 0)
+        sim.step(1)
+        assert not sim.armed
+        assert sim._pwm == list(range(1600, 1680, 10))  # disarmed, and running
+        other = (65535,) * 6 + (1900,) * 8 + (65535,) * 4
+        sim.handle(_from(mav, mav.MAVLink_rc_channels_override_message(1, 1, *other), 42), 2)
+        sim.step(3)
+        assert sim._pwm == list(range(1600, 1680, 10))  # not the GCS system id: ignored
         assert sim.counts.ignored_inputs == 1
+    finally:
+        sim.close()
+
+
+def test_without_a_receiver_an_expired_override_keeps_its_value() -> None:
+    params = {"SERVO1_FUNCTION": float(fw.SERVO_RCIN1 + 7), "FS_PILOT_INPUT": 0.0}
+    sim = ArduSubSim(SimConfig(connection=f"udpout:127.0.0.1:{free_udp_port()}",
+                               vehicle=load_vehicle("bluerov2_heavy"), params=params))
+    mav = mavutil_v2().mavlink
+    try:
+        channels = (65535,) * 7 + (1800,) + (65535,) * 10
+        sim.handle(_from(mav, mav.MAVLink_rc_channels_override_message(1, 1, *channels), 255), 0)
+        sim.step(10)
+        sim.step(60 * 10**9)  # a minute later, RC_OVERRIDE_TIME 3 s long gone
+        assert sim._pwm[0] == 1800
     finally:
         sim.close()
 
@@ -195,13 +219,23 @@ def test_sim_process_speaks_ardusub(spawn: Any, monitor: SimMonitor, tmp_path: P
     port = free_udp_port()
     gcs = Gcs(port)
     summary = tmp_path / "sim.json"
-    sim = spawn("hil.ardusub_sim", "--connection", f"udpout:127.0.0.1:{port}", "--initial-mode",
+    sim = spawn("ardusub_sim", "--connection", f"udpout:127.0.0.1:{port}", "--initial-mode",
                 "0", "--monitor", monitor.address, "--summary", str(summary))  # fmt: skip
     try:
         hb = gcs.heartbeat()
         assert (hb.get_srcSystem(), hb.get_srcComponent(), hb.type, hb.autopilot) == (1, 1, 12, 3)
         assert (hb.custom_mode, hb.base_mode & 128, hb.base_mode & 1) == (0, 0, 1)
         gcs.send(lambda: gcs.mav.heartbeat_send(6, 8, 0, 0, 4))
+        # parameters, version and gain, as a GCS reads them before arming
+        gcs.send(lambda: gcs.mav.param_request_read_send(1, 1, b"RC3_TRIM", -1))
+        pv = gcs.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "RC3_TRIM")
+        assert pv.param_value == 1500
+        gcs.command(512, 148)
+        assert gcs.ack(512) == 0
+        av = gcs.wait(lambda m: m.get_type() == "AUTOPILOT_VERSION")
+        assert av.flight_sw_version == fw.flight_sw_version(fw.Generation.V4_6)
+        gain = gcs.wait(lambda m: m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "PilotGain")
+        assert gain.value == 1.0
         # flight mode: COMMAND_LONG and the SET_MODE message; an unknown mode is refused
         gcs.command(176, 1, 42)
         assert gcs.ack(176) == 2  # DENIED
@@ -223,7 +257,7 @@ def test_sim_process_speaks_ardusub(spawn: Any, monitor: SimMonitor, tmp_path: P
         is_att: Callable[[Any], bool] = lambda m: m.get_type() == "ATTITUDE_QUATERNION"  # noqa: E731
         while gcs.wait(is_att).time_boot_ms < t0 + 500:
             n += 1
-        assert 45 <= n <= 52  # 100 Hz over 0.5 s of the sim's clock
+        assert 35 <= n <= 52  # 100 Hz over 0.5 s of the sim's clock (50 Hz: 25; late steps skip)
         lp = gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED")
         assert (lp.x, lp.y) == (0.0, 0.0)
         # arm; pilot input from another system id is ignored; from SYSID_MYGCS it drives the motors
@@ -237,8 +271,7 @@ def test_sim_process_speaks_ardusub(spawn: Any, monitor: SimMonitor, tmp_path: P
         gcs.override({5: 1700})
         t_in = time.monotonic_ns()
         out = monitor.wait(lambda e: e["event"] == "outputs" and not e["neutral"])
-        mixer = Mixer.vectored_6dof(load_vehicle("bluerov2_heavy").B_config)
-        assert out["pwm"] == manual_mode_pwm([1500, 1500, 1500, 1500, 1700, 1500], mixer).tolist()
+        assert out["pwm"] == _pwm([1500, 1500, 1500, 1500, 1700, 1500])
         servo = gcs.wait(lambda m: m.get_type() == "SERVO_OUTPUT_RAW" and m.servo1_raw != 1500)
         assert [getattr(servo, f"servo{i}_raw") for i in range(1, 9)] == out["pwm"]
         # no more input: the pilot-input failsafe disarms after 3 s
@@ -248,8 +281,8 @@ def test_sim_process_speaks_ardusub(spawn: Any, monitor: SimMonitor, tmp_path: P
         assert delay >= 3.0, f"failsafe {delay:.3f} s after the last input"
         within("failsafe after the last input", delay, 3.0, 0.1, "s")
         assert monitor.wait(lambda e: e["event"] == "disarmed")["reason"] == "failsafe"
-        last_out = [e for e in monitor.events if e["event"] == "outputs"][-1]
-        assert last_out["neutral"] and last_out["t_ns"] <= fs["t_ns"]  # overrides expired too
+        neutral = monitor.wait(lambda e: e["event"] == "outputs")
+        assert neutral["neutral"] and neutral["t_ns"] == fs["t_ns"]  # in the failsafe's step
         text = gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and "manual" in m.text)
         assert text.text == "Lost manual control" and text.severity == 2
     finally:
@@ -260,4 +293,4 @@ def test_sim_process_speaks_ardusub(spawn: Any, monitor: SimMonitor, tmp_path: P
     assert fig["gcs_heartbeats"] == 1 and fig["gcs_types"] == [6]
     assert fig["ignored_inputs"] == 1 and fig["actuator_messages"] == 2
     assert fig["failsafes"] == 1 and fig["armed"] is False and fig["mode"] == 19
-    assert fig["commands"] == {"176": 3, "511": 2, "400": 1}
+    assert fig["commands"] == {"176": 3, "511": 2, "400": 1, "512": 1}

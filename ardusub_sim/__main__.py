@@ -1,0 +1,5 @@
+import sys
+
+from ardusub_sim.vehicle import main
+
+sys.exit(main())
