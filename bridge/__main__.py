@@ -63,7 +63,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="arm at start and disarm at exit (default: leave it)")  # fmt: skip
     p.add_argument("--dry-run", action="store_true",
                    help="compute and publish everything but send no actuator message, set no "
-                   "mode, arm nothing")  # fmt: skip
+                   "mode, arm nothing (the preflight report is logged)")  # fmt: skip
+    p.add_argument("--check", action="store_true",
+                   help="read the vehicle back (AUTOPILOT_VERSION and the parameters the mapping "
+                   "depends on), print the preflight report and exit: 0 the vehicle can be "
+                   "driven, 1 it is refused; sends no actuator message, arms nothing")  # fmt: skip
     p.add_argument("-n", "--namespace", type=cli.namespace, default="hil/bluerov2",
                    help="key-expression namespace (default hil/bluerov2)")  # fmt: skip
     p.add_argument("--summary", type=cli.nonempty, metavar="FILE.json",
@@ -82,8 +86,11 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
     except ValueError as e:
         msg = f"--namespace: {e}"
         raise ConfigError(msg) from None
-    return load_bridge_config(args.config, overrides=overrides, keys=keys, dry_run=args.dry_run,
-                              arm=args.arm)  # fmt: skip
+    if args.check and args.arm:
+        msg = "--check: reads the vehicle back and exits; it cannot --arm"
+        raise ConfigError(msg)
+    return load_bridge_config(args.config, overrides=overrides, keys=keys,
+                              dry_run=args.dry_run or args.check, arm=args.arm)  # fmt: skip
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -112,6 +119,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     with session:
         svc = BridgeService(cfg, session)
+        svc.check_only = args.check
         code = svc.run(stop)
         if args.summary:
             svc.write_summary(args.summary)

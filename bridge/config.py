@@ -110,6 +110,9 @@ class MavlinkSettings:
         flight_mode: ArduSub custom_mode to set and verify (19 MANUAL).
         set_mode: set ``flight_mode`` at start and go neutral whenever the vehicle leaves it
             (the pilot inputs mean thrust only in MANUAL); false: leave the mode alone.
+        preflight: read AUTOPILOT_VERSION and the parameters the mapping depends on before
+            anything else, build the mapping from them and refuse a vehicle the model cannot
+            represent (``bridge.vehicle_setup``); false: assume the README's set-up.
     """
 
     connection: str = "udpin:0.0.0.0:14551"
@@ -125,6 +128,7 @@ class MavlinkSettings:
     command_retries: int = 3
     flight_mode: int = ARDUSUB_MANUAL
     set_mode: bool = True
+    preflight: bool = True
 
 
 @dataclass(frozen=True, slots=True)
@@ -327,6 +331,7 @@ def config_from_dict(
         command_retries=m.integer("command_retries", 3, lo=1, hi=20),
         flight_mode=m.integer("flight_mode", ARDUSUB_MANUAL, lo=0, hi=2**32 - 1),
         set_mode=m.boolean("set_mode", True),
+        preflight=m.boolean("preflight", True),
     )  # fmt: skip
 
     o = r.table("output")

@@ -37,6 +37,7 @@ it declares ``{ns}/alive/bridge/<zid>`` next to ``{ns}/alive/bridge``.
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import math
@@ -60,9 +61,11 @@ from bridge.ardusub import (
     RC_CHANNEL_AXES,
     ROLL,
     THROTTLE,
+    VECTORED_6DOF_FACTORS,
     YAW,
     Mixer,
     PilotInverse,
+    ardusub_sense,
     mix,
     motor_pwm,
 )
@@ -74,6 +77,14 @@ from bridge.config import (
     PilotTransport,
     PositionSource,
     TelemetrySettings,
+)
+from bridge.vehicle_setup import (
+    Preflight,
+    VehicleSetup,
+    assess,
+    generation_of,
+    parameters_to_read,
+    version_text,
 )
 from interfaces.arrays import Vec, Vec6, as_vector
 from interfaces.clock import Clock, MonotonicClock
@@ -132,6 +143,9 @@ MAV_MODE_FLAG_SAFETY_ARMED: Final = 128
 MAV_CMD_DO_SET_MODE: Final = 176
 MAV_CMD_COMPONENT_ARM_DISARM: Final = 400
 MAV_CMD_SET_MESSAGE_INTERVAL: Final = 511
+MAV_CMD_REQUEST_MESSAGE: Final = 512
+MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: Final = 520
+MSG_ID_AUTOPILOT_VERSION: Final = 148
 MAV_RESULT_ACCEPTED: Final = 0
 MAV_RESULT_IN_PROGRESS: Final = 5
 MAV_RESULT_NAMES: Final = {
@@ -148,8 +162,11 @@ RC_IGNORE: Final = 65535
 """RC_CHANNELS_OVERRIDE value that leaves a channel alone (UINT16_MAX, every channel)."""
 RC_CHANNELS: Final = 18
 MANUAL_CONTROL_LIMITS: Final = {"x": (-1000, 1000), "y": (-1000, 1000), "z": (0, 1000),
-                                "r": (-1000, 1000)}  # fmt: skip
-"""MANUAL_CONTROL axes as ArduSub reads them (z: 500 is neutral throttle)."""
+                                "r": (-1000, 1000), "s": (-1000, 1000), "t": (-1000, 1000),
+                                "extensions": (0, 3)}  # fmt: skip
+"""MANUAL_CONTROL fields as ArduSub reads them (z: 500 is neutral throttle; s, t pitch and roll
+in us from 4.6 on, flagged by enabled_extensions bits 0 and 1)."""
+MC_EXTENSIONS_ST: Final = 3
 
 
 def status_key(keys: Keys) -> str:
@@ -162,12 +179,16 @@ def status_key(keys: Keys) -> str:
 
 @dataclass(frozen=True, slots=True)
 class ManualControlOut:
-    """MANUAL_CONTROL x (forward), y (lateral), z (throttle, 500 neutral), r (yaw)."""
+    """MANUAL_CONTROL x (forward), y (lateral), z (throttle, 500 neutral), r (yaw); s (pitch)
+    and t (roll) with ``extensions`` = 3."""
 
     x: int
     y: int
     z: int
     r: int
+    s: int = 0
+    t: int = 0
+    extensions: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -321,21 +342,47 @@ class PilotMapper(_Mapper):
     would dominate (about 0.1 ms a wrench when the thrusts are reachable).
     """
 
-    def __init__(self, vehicle: VehicleParams, output: OutputSettings) -> None:
+    def __init__(self, vehicle: VehicleParams, output: OutputSettings,
+                 setup: VehicleSetup | None = None) -> None:  # fmt: skip
         self._B = vehicle.B_config
         self._curve: T200Curve = t200_curve(output.voltage)
-        self._mixer = Mixer.vectored_6dof(self._B)
+        if setup is not None and any(d < 0 for d in setup.directions):
+            # MOT_n_DIRECTION multiplies motor n's mixed output before the clamp: the same as
+            # mixing with row n of the factors negated (each group's largest magnitude is kept)
+            factors = np.array(setup.directions)[:, None] * VECTORED_6DOF_FACTORS
+            self._mixer = Mixer(factors=factors, sense=ardusub_sense(factors, self._B))
+        else:
+            self._mixer = Mixer.vectored_6dof(self._B)
         f_min, f_max = self._mixer.force_limits(self._curve)
         self._alloc = Allocator.from_vehicle(vehicle, f_min=f_min, f_max=f_max)
         self._inverse = PilotInverse(self._curve, self._B, mixer=self._mixer)
         self._transport = output.pilot.transport
-        self._gain = output.pilot.joystick_gain
+        self.setup = setup
+        self._gain = setup.gain if setup is not None else output.pilot.joystick_gain
+        self._thr_gain = setup.throttle_gain if setup is not None else 1.0
+        self._yaw_scale = setup.yaw_scale if setup is not None else 1.0
+        self._st = setup is not None and setup.manual_control_st
         self._encode: Callable[[list[float]], tuple[tuple[ActuatorMessage, ...], list[float]]] = {
             PilotTransport.MANUAL_CONTROL: self._manual_control,
             PilotTransport.RC_OVERRIDE: self._rc_override,
         }[self._transport]
         n = self._B.shape[1]
         self._neutral = self._build(np.zeros(6), np.zeros(6), (False,) * n, neutral=True)
+
+    @property
+    def gain(self) -> float:
+        """The joystick gain MANUAL_CONTROL is scaled for."""
+        return self._gain
+
+    def with_gain(self, gain: float) -> PilotMapper:
+        """The same mapper for a vehicle whose joystick gain is now ``gain`` (PilotGain)."""
+        other = copy.copy(self)
+        other._gain = min(max(float(gain), 0.1), 1.0)
+        other._encode = {PilotTransport.MANUAL_CONTROL: other._manual_control,
+                         PilotTransport.RC_OVERRIDE: other._rc_override}[self._transport]
+        n = self._B.shape[1]
+        other._neutral = other._build(np.zeros(6), np.zeros(6), (False,) * n, neutral=True)
+        return other
 
     @property
     def inverse(self) -> PilotInverse:
@@ -360,37 +407,50 @@ class PilotMapper(_Mapper):
     # channel = int(1500 + 0.4 g v) for v = x, y, r and int(0.8 g z + int(1500 - 400 g)) for the
     # throttle, truncated to whole us; the smallest v that truncates onto the target is sent, and
     # "sent" is what ArduSub then feeds its mixer: (channel - 1500) / 400.
+    def _offsets(self, u: list[float]) -> list[float]:
+        """Channel - 1500 (us) per input; yaw divided by MANUAL's ACRO_YAW_P / 4.5."""
+        k = self._yaw_scale
+        return [min(max(float(round(PWM_RANGE * (v / k if a == YAW else v))), -PWM_RANGE),
+                    PWM_RANGE) for a, v in enumerate(u)]  # fmt: skip
+
+    def _sent(self, ch: list[float]) -> list[float]:
+        """The inputs MANUAL mode makes of channels ``ch`` (input order, us)."""
+        sent = [(c - PWM_NEUTRAL) / PWM_RANGE for c in ch]
+        sent[YAW] *= self._yaw_scale
+        return sent
+
     def _manual_control(self, u: list[float]) -> tuple[tuple[ActuatorMessage, ...], list[float]]:
         g = self._gain
-        d = [min(max(float(round(PWM_RANGE * v)), -PWM_RANGE), PWM_RANGE) for v in u]
+        d = self._offsets(u)
         s = 0.4 * g
         x, y, r = (_reach(d[a] + PWM_NEUTRAL, s, PWM_NEUTRAL, -1000.0, 1000.0) for a in _MC_AXES)
-        base = float(int(PWM_NEUTRAL - 400.0 * g))  # throttleBase, an int16 in ArduSub
-        z = _reach(d[THROTTLE] + PWM_NEUTRAL, 0.8 * g, base, 0.0, 1000.0)
+        ts = 0.8 * g * self._thr_gain  # throttleScale
+        base = float(int(PWM_NEUTRAL - 500.0 * ts))  # throttleBase, an int16 in ArduSub
+        z = _reach(d[THROTTLE] + PWM_NEUTRAL, ts, base, 0.0, 1000.0)
         ch = [0.0] * 6
         ch[FORWARD] = _joystick_channel(x, s, PWM_NEUTRAL)
         ch[LATERAL] = _joystick_channel(y, s, PWM_NEUTRAL)
         ch[YAW] = _joystick_channel(r, s, PWM_NEUTRAL)
-        ch[THROTTLE] = _joystick_channel(z, 0.8 * g, base)
+        ch[THROTTLE] = _joystick_channel(z, ts, base)
         ch[PITCH] = d[PITCH] + PWM_NEUTRAL
         ch[ROLL] = d[ROLL] + PWM_NEUTRAL
-        sent = [(c - PWM_NEUTRAL) / PWM_RANGE for c in ch]
-        # MANUAL_CONTROL first: ArduSub writes its pitch/roll trims to channels 1, 2, which the
-        # override right after it then replaces.
-        msgs: tuple[ActuatorMessage, ...] = (
-            ManualControlOut(x=int(x), y=int(y), z=int(z), r=int(r)),
-            _rc({1: int(ch[PITCH]), 2: int(ch[ROLL])}),
-        )
-        return msgs, sent
+        msgs: tuple[ActuatorMessage, ...]
+        if self._st:
+            # s and t are added to 1500 in us, without the gain
+            msgs = (ManualControlOut(x=int(x), y=int(y), z=int(z), r=int(r), s=int(d[PITCH]),
+                                     t=int(d[ROLL]), extensions=MC_EXTENSIONS_ST),)  # fmt: skip
+        else:
+            # MANUAL_CONTROL first: ArduSub writes its pitch/roll trims to channels 1, 2, which
+            # the override right after it then replaces.
+            msgs = (ManualControlOut(x=int(x), y=int(y), z=int(z), r=int(r)),
+                    _rc({1: int(ch[PITCH]), 2: int(ch[ROLL])}))  # fmt: skip
+        return msgs, self._sent(ch)
 
     def _rc_override(self, u: list[float]) -> tuple[tuple[ActuatorMessage, ...], list[float]]:
-        sent = [0.0] * 6
-        channels = {}
-        for c, a in enumerate(_RC_AXES, start=1):
-            d = min(max(float(round(PWM_RANGE * u[a])), -PWM_RANGE), PWM_RANGE)  # channel - 1500
-            sent[a] = d / PWM_RANGE
-            channels[c] = int(PWM_NEUTRAL + d)
-        return (_rc(channels),), sent
+        d = self._offsets(u)
+        ch = [PWM_NEUTRAL + v for v in d]
+        channels = {c: int(ch[a]) for c, a in enumerate(_RC_AXES, start=1)}
+        return (_rc(channels),), self._sent(ch)
 
     def _build(self, u: Vec6, tau: Vec6, saturated: tuple[bool, ...], *,
                neutral: bool = False) -> ActuatorCommand:  # fmt: skip
@@ -459,9 +519,13 @@ MAPPERS: Final[Mapping[OutputMode, Callable[[VehicleParams, OutputSettings], Map
 }
 
 
-def make_mapper(vehicle: VehicleParams, output: OutputSettings) -> Mapper:
-    """The mapper of ``output.mode`` for ``vehicle``."""
-    return MAPPERS[output.mode](vehicle, output)
+def make_mapper(vehicle: VehicleParams, output: OutputSettings,
+                setup: VehicleSetup | None = None) -> Mapper:  # fmt: skip
+    """The mapper of ``output.mode`` for ``vehicle``, as the vehicle read back (``setup``) is
+    set up; without ``setup``: every direction +1, gain from the config, 4.1 transport."""
+    if output.mode is OutputMode.PILOT:
+        return PilotMapper(vehicle, output, setup)
+    return ThrusterMapper(vehicle, output)
 
 
 # === 2. telemetry -> state (pure) ==============================================================
@@ -653,6 +717,8 @@ class Reason(StrEnum):
     NO_WRENCH = "no_wrench"
     WRENCH_TIMEOUT = "wrench_timeout"
     WRONG_MODE = "wrong_mode"
+    NO_POSITION = "no_position"
+    """The vehicle sends no position (LOCAL_POSITION_NED or ODOMETRY): no state to publish."""
     NO_LINK = "no_link"
     LINK_LOST = "link_lost"
     SHUTDOWN = "shutdown"
@@ -700,7 +766,8 @@ class BridgeCore:
 
     Output, highest rule first: shutting down -> stopped; no vehicle heartbeat yet or none for
     ``heartbeat_timeout`` -> stopped (nothing is sent); set-up not done -> neutral; the vehicle
-    left the flight mode the bridge set (``require_mode``) -> neutral; controller's token
+    left the flight mode the bridge set (``require_mode``) -> neutral; no position fix for 1 s
+    (``require_position``: no state to publish, so none to answer) -> neutral; controller's token
     absent -> neutral (and the cached wrench is dropped); no wrench yet, or none for
     ``wrench_timeout`` -> neutral; else active. Entering neutral sends neutral at once; the
     current command is re-sent whenever ``1 / rate_hz`` passed without a send (1.5 / rate_hz
@@ -710,8 +777,10 @@ class BridgeCore:
     """
 
     def __init__(self, *, mapper: Mapper, output: OutputSettings, heartbeat_timeout: float,
-                 flight_mode: int, dry_run: bool, require_mode: bool = False) -> None:  # fmt: skip
+                 flight_mode: int, dry_run: bool, require_mode: bool = False,
+                 require_position: bool = False) -> None:  # fmt: skip
         self._neutral = mapper.neutral()
+        self.require_position = require_position
         self._period_ns = round(1e9 / output.rate_hz)
         self._timeout_ns = round(output.wrench_timeout * 1e9)
         self._hb_timeout_ns = round(heartbeat_timeout * 1e9)
@@ -734,6 +803,8 @@ class BridgeCore:
         self._state_stamp_ns = 0
         self._state_pub_ns: int | None = None
         self.output, self.reason = OutputState.STOPPED, Reason.NO_LINK
+        self._pos_ns: int | None = None
+        self._pos_timeout_ns = 1_000_000_000
         self.commands_sent = 0
         self.wrenches = 0
         self.states_published = 0
@@ -807,6 +878,19 @@ class BridgeCore:
             self._cmd, self._rx_ns = None, None
         return self._evaluate(now, False)
 
+    def on_position(self, now: int) -> Step:
+        """A position fix (LOCAL_POSITION_NED or ODOMETRY) arrived."""
+        had = self._has_position(now)
+        self._pos_ns = now
+        return self._evaluate(now, not had)
+
+    def set_mapper(self, mapper: Mapper) -> None:
+        """Map with ``mapper`` from now on (the vehicle read back, or its gain changed)."""
+        self._neutral = mapper.neutral()
+
+    def _has_position(self, now: int) -> bool:
+        return self._pos_ns is not None and now - self._pos_ns <= self._pos_timeout_ns
+
     def set_ready(self, now: int) -> Step:
         """Set-up done (mode set, armed if asked): wrenches may now be realised."""
         self.ready = True
@@ -846,6 +930,8 @@ class BridgeCore:
             t = min(t, self._rx_ns + self._timeout_ns + 1)
         if self.link is LinkState.UP and self._hb_ns is not None:
             t = min(t, self._hb_ns + self._hb_timeout_ns + 1)
+        if self._pos_ns is not None and self._has_position(now):
+            t = min(t, self._pos_ns + self._pos_timeout_ns + 1)
         return max(t, now)
 
     def status(self, now: int) -> BridgeStatus:
@@ -876,6 +962,8 @@ class BridgeCore:
         if self.require_mode and self.vehicle is not None and (
                 self.vehicle.custom_mode != self.flight_mode):  # fmt: skip
             return OutputState.NEUTRAL, Reason.WRONG_MODE  # the inputs would mean something else
+        if self.require_position and not self._has_position(now):
+            return OutputState.NEUTRAL, Reason.NO_POSITION  # no state: nothing to answer
         if not self.controller_alive:
             return OutputState.NEUTRAL, (Reason.CONTROLLER_GONE if self._controller_seen
                                          else Reason.NO_CONTROLLER)  # fmt: skip
@@ -963,6 +1051,10 @@ class Link(Protocol):
 
     def send_command(self, target: tuple[int, int], command: int, params: Sequence[float],
                      confirmation: int) -> None: ...  # fmt: skip
+
+    def send_param_request(self, target: tuple[int, int], name: str) -> None:
+        """PARAM_REQUEST_READ of ``name``."""
+        ...
 
     def close(self) -> None: ...
 
@@ -1058,7 +1150,8 @@ class MavlinkLink:
         with self._lock:
             for m in messages:
                 if isinstance(m, ManualControlOut):
-                    self._mav.manual_control_send(system, m.x, m.y, m.z, m.r, 0)
+                    self._mav.manual_control_send(system, m.x, m.y, m.z, m.r, 0, 0,
+                                                  m.extensions, m.s, m.t)
                 else:
                     self._mav.rc_channels_override_send(system, component, *m.channels)
 
@@ -1067,6 +1160,10 @@ class MavlinkLink:
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         with self._lock:
             self._mav.command_long_send(target[0], target[1], command, confirmation, *p[:7])
+
+    def send_param_request(self, target: tuple[int, int], name: str) -> None:
+        with self._lock:
+            self._mav.param_request_read_send(target[0], target[1], name.encode(), -1)
 
     def close(self) -> None:
         with self._lock:
@@ -1139,7 +1236,8 @@ class BridgeService:
         self.core = BridgeCore(mapper=self.mapper, output=config.output,
                                heartbeat_timeout=mv.heartbeat_timeout, flight_mode=mv.flight_mode,
                                dry_run=config.dry_run,
-                               require_mode=mv.set_mode and not config.dry_run)  # fmt: skip
+                               require_mode=mv.set_mode and not config.dry_run,
+                               require_position=True)  # fmt: skip
         self.fusion = TelemetryFusion(config.telemetry)
         self.stats = _Stats(started_ns=self.clock.now_ns())
         self._lock = threading.Condition()
@@ -1148,6 +1246,11 @@ class BridgeService:
         self._target: tuple[int, int] = (config.mavlink.target_system,
                                          config.mavlink.target_component)  # fmt: skip
         self._armed_by_us = False
+        self.preflight: Preflight | None = None
+        self.check_only = False
+        self._version: int | None = None
+        self._params: dict[str, float] = {}
+        self._position_said = False
         self._threads: list[threading.Thread] = []
         self._halt = threading.Event()  # stops the output and housekeeping threads
         self._rx_halt = threading.Event()
@@ -1240,6 +1343,8 @@ class BridgeService:
             "HEARTBEAT": self._on_heartbeat, "ATTITUDE_QUATERNION": self._on_attitude,
             "LOCAL_POSITION_NED": self._on_local_position, "ODOMETRY": self._on_odometry,
             "COMMAND_ACK": self._on_ack, "STATUSTEXT": self._on_statustext,
+            "AUTOPILOT_VERSION": self._on_version, "PARAM_VALUE": self._on_param,
+            "NAMED_VALUE_FLOAT": self._on_named_value,
         }  # fmt: skip
         while not self._rx_halt.is_set():
             try:
@@ -1293,6 +1398,8 @@ class BridgeService:
                 self.fusion.on_local_position(local_position_of(m), now)
             except TelemetryError as e:
                 self._telemetry_rejected(e, now)
+                return
+            self._position(now)
 
     def _on_odometry(self, m: Any, now: int) -> None:
         if self._from_vehicle(m):
@@ -1300,6 +1407,44 @@ class BridgeService:
                 self.fusion.on_odometry(odometry_of(m), now)
             except TelemetryError as e:
                 self._telemetry_rejected(e, now)
+                return
+            self._position(now)
+
+    def _position(self, now: int) -> None:
+        with self._lock:
+            self._apply(self.core.on_position(now))
+
+    def _on_version(self, m: Any, now: int) -> None:
+        if self._from_vehicle(m):
+            with self._lock:
+                self._version = int(m.flight_sw_version)
+                self._lock.notify_all()
+
+    def _on_param(self, m: Any, now: int) -> None:
+        if not self._from_vehicle(m):
+            return
+        name = m.param_id if isinstance(m.param_id, str) else bytes(m.param_id).decode()
+        value = float(m.param_value)
+        if math.isfinite(value):
+            with self._lock:
+                self._params[name.rstrip("\x00")] = value
+                self._lock.notify_all()
+
+    def _on_named_value(self, m: Any, now: int) -> None:
+        if not self._from_vehicle(m):
+            return
+        name = m.name if isinstance(m.name, str) else bytes(m.name).decode()
+        if name.rstrip("\x00") != "PilotGain" or not math.isfinite(m.value):
+            return
+        mapper = self.mapper
+        if isinstance(mapper, PilotMapper) and mapper.setup is not None and (
+                abs(float(m.value) - mapper.gain) > 1e-6):  # fmt: skip
+            new = mapper.with_gain(float(m.value))
+            with self._lock:
+                self.mapper = new
+                self.core.set_mapper(new)
+            log.info("vehicle joystick gain %.2f -> %.2f: MANUAL_CONTROL follows it",
+                     mapper.gain, new.gain)  # fmt: skip
 
     def _telemetry_rejected(self, e: TelemetryError, now: int) -> None:
         with self._lock:
@@ -1489,6 +1634,9 @@ class BridgeService:
                 return 0
             log.error("no vehicle heartbeat on %s within %.0f s", mv.connection, mv.connect_timeout)
             return 1
+        code = self._run_preflight(stop)
+        if code is not None:
+            return code
         self._request_rates(stop)
         if self.cfg.dry_run:
             log.info("dry run: flight mode and arming left as they are; nothing will be sent")
@@ -1501,6 +1649,12 @@ class BridgeService:
                 self._armed_by_us = True
         with self._lock:
             self._apply(self.core.set_ready(self.clock.now_ns()))
+            if self.core.reason is Reason.NO_POSITION and not self._position_said:
+                self._position_said = True
+                log.warning("no position from the vehicle (LOCAL_POSITION_NED or ODOMETRY): "
+                            "ArduSub sends it only when its EKF has a position (a DVL or other "
+                            "positioning, and an origin set). No state is published and the "
+                            "outputs stay neutral until it comes")  # fmt: skip
         keys = self.cfg.keys
         self._source_token = self._session.liveliness().declare_token(
             keys.alive_source(Role.BRIDGE, self._session.zid()))
@@ -1509,6 +1663,66 @@ class BridgeService:
                  self.cfg.output.rate_hz, self.cfg.output.wrench_timeout,
                  " (dry run)" if self.cfg.dry_run else "")  # fmt: skip
         return 0
+
+    def _read_vehicle(self, stop: threading.Event) -> tuple[int | None, dict[str, float]]:
+        """AUTOPILOT_VERSION and the parameters the mapping depends on (PARAM_REQUEST_READ, the
+        missing ones asked again up to ``command_retries`` times)."""
+        mv = self.cfg.mavlink
+        for command, params in ((MAV_CMD_REQUEST_MESSAGE, [MSG_ID_AUTOPILOT_VERSION]),
+                                (MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, [1.0])):  # fmt: skip
+            result = self._command(command, params, "request AUTOPILOT_VERSION", stop)
+            with self._lock:
+                if result == MAV_RESULT_ACCEPTED and self._wait(
+                        lambda: self._version is not None, mv.command_timeout, stop):  # fmt: skip
+                    break
+        with self._lock:
+            version = self._version
+        gen = generation_of(version_text(version)) if version is not None else "4.6"
+        names = parameters_to_read(gen, self.mapper.n_thrusters)
+        assert self._link is not None
+        for _ in range(mv.command_retries):
+            with self._lock:
+                missing = [k for k in names if k not in self._params]
+                target = self._target
+            if not missing:
+                break
+            for k in missing:
+                self._link.send_param_request(target, k)
+            with self._lock:
+                self._wait(lambda: all(k in self._params for k in names), mv.command_timeout,
+                           stop)  # fmt: skip
+        with self._lock:
+            return version, dict(self._params)
+
+    def _run_preflight(self, stop: threading.Event) -> int | None:
+        """Read the vehicle back and build the mapping from it; an exit code to stop with, or
+        None to go on."""
+        if not self.cfg.mavlink.preflight:
+            log.warning("preflight off (mavlink.preflight = false): the mapping assumes the "
+                        "vehicle is set up as the README says")  # fmt: skip
+            return 0 if self.check_only else None
+        version, params = self._read_vehicle(stop)
+        if stop.is_set():
+            return 0
+        pre = assess(version, params, self.cfg)
+        self.preflight = pre
+        for line in pre.report().splitlines():
+            (log.info if pre.ok or "REFUSED" not in line else log.error)("%s", line)
+        if self.check_only:
+            print(pre.report(), flush=True)
+            return 0 if pre.ok else 1
+        if not pre.ok:
+            if self.cfg.dry_run:
+                log.error("dry run goes on with the assumed mapping; the vehicle would be refused")
+                return None
+            log.error("refusing to drive this vehicle: the model cannot represent it (above)")
+            return 1
+        assert pre.setup is not None
+        mapper = make_mapper(self.cfg.vehicle, self.cfg.output, pre.setup)
+        with self._lock:
+            self.mapper = mapper
+            self.core.set_mapper(mapper)
+        return None
 
     def _shutdown(self) -> int:
         """Neutral, then disarm if we armed; returns the exit code."""
@@ -1554,7 +1768,7 @@ class BridgeService:
         self._start(self._output_loop, "output")
         try:
             code = self._setup(stop)
-            if code == 0 and not stop.is_set():
+            if code == 0 and not stop.is_set() and not self.check_only:
                 stop.wait()
             code = max(code, self._shutdown())
         finally:

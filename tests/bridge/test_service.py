@@ -18,6 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from support import deadline
 
+from ardusub_sim import firmware as fw
 from bridge.allocation import allocate
 from bridge.ardusub import (
     Mixer,
@@ -675,6 +676,7 @@ class FakeLink:
         self.sent = threading.Event()
         self.custom_mode = 19
         self.base_mode = 1
+        self.params = fw.default_params(fw.Generation.V4_6) | {"JS_GAIN_DEFAULT": 1.0}
 
     def vehicle_message(self, msg: Any) -> Any:
         """``msg`` as it arrives from system 1, component 1 (packed and parsed)."""
@@ -685,6 +687,8 @@ class FakeLink:
     def heartbeat(self) -> None:
         self.inbox.put(self.vehicle_message(self.mav.MAVLink_heartbeat_message(
             12, 3, self.base_mode, self.custom_mode, 4, 3)))
+        self.inbox.put(self.vehicle_message(self.mav.MAVLink_local_position_ned_message(
+            0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)))
 
     def receive(self, timeout: float) -> list[Any]:
         try:
@@ -707,6 +711,15 @@ class FakeLink:
         self.commands.append(command)
         self.inbox.put(self.vehicle_message(self.mav.MAVLink_command_ack_message(
             command, 0, 0, 0, 255, 190)))
+        if command == 512:  # REQUEST_MESSAGE AUTOPILOT_VERSION
+            self.inbox.put(self.vehicle_message(self.mav.MAVLink_autopilot_version_message(
+                0, fw.flight_sw_version(fw.Generation.V4_6), 0, 0, 0, b"\0" * 8, b"\0" * 8,
+                b"\0" * 8, 0, 0, 0)))
+
+    def send_param_request(self, target: tuple[int, int], name: str) -> None:
+        if name in self.params:
+            self.inbox.put(self.vehicle_message(self.mav.MAVLink_param_value_message(
+                name.encode(), self.params[name], 9, len(self.params), 0)))
 
     def close(self) -> None:
         pass
@@ -754,7 +767,7 @@ def test_service_rejects_bad_wrenches_counts_them_and_keeps_serving(
     runner.start()
     try:
         _until(statuses, lambda st_: st_.reason == "no_wrench")  # ready, controller seen
-        assert link.commands == [511, 511, 511]  # message intervals; already MANUAL, no --arm
+        assert link.commands == [512, 511, 511, 511]  # version, message intervals; no --arm
         good = Wrench(stamp_ns=5, tau=[12.0, 0, 0, 0, 0, 0]).to_bytes()
         bad_string = good.replace(b"base_link_frd", b"base_link_fr\xff")
         for n, bad in enumerate((b"\x00\x01\x00\x00", good[:-3], bad_string), start=1):
@@ -763,8 +776,10 @@ def test_service_rejects_bad_wrenches_counts_them_and_keeps_serving(
         ses_test.put(keys.wrench, good)
         rec = _until(records, lambda r: r.stamp_ns == 5)
         assert rec.tau_requested.tolist() == [12.0, 0, 0, 0, 0, 0] and not rec.dry_run
-        expected = make_mapper(cfg.vehicle, cfg.output).command(np.array([12.0, 0, 0, 0, 0, 0]))
+        expected = svc.mapper.command(np.array([12.0, 0, 0, 0, 0, 0]))
         assert expected.messages in link.actuators
+        (mc,) = expected.messages  # 4.6: pitch and roll in MANUAL_CONTROL s, t
+        assert isinstance(mc, ManualControlOut) and mc.extensions == 3
         st_ = _until(statuses, lambda st_: st_.output == "active")
         assert dict(zip(st_.reject_reasons, st_.reject_counts, strict=True)) == {
             "bad_string": 1, "truncated": 2}
@@ -776,4 +791,5 @@ def test_service_rejects_bad_wrenches_counts_them_and_keeps_serving(
         for s in subs:
             s.undeclare()
     assert result == [0]
-    assert link.actuators[-1] == make_mapper(cfg.vehicle, cfg.output).neutral().messages
+    assert link.actuators[-1] == svc.mapper.neutral().messages
+    assert svc.preflight is not None and svc.preflight.ok
