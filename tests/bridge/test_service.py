@@ -611,8 +611,8 @@ def test_a_wrench_for_an_old_state_is_dropped(cfg: BridgeConfig, pilot: PilotMap
 
 
 def test_the_link_drops_what_queued_while_the_process_stalled(cfg: BridgeConfig) -> None:
-    from bridge.service import STALL_S, MavlinkLink
     from ardusub_sim.vehicle import free_udp_port
+    from bridge.service import STALL_S, MavlinkLink
     from interfaces.clock import ManualClock
 
     port = free_udp_port()

@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 from support import deadline, start_sim_and_controller, within
 
-from bridge.service import status_key
 from ardusub_sim.vehicle import SimMonitor, free_udp_port
+from bridge.service import status_key
 from interfaces.messages import BridgeStatus, ThrusterCommand, VehicleState
 from interfaces.quaternion import quat_angle, quat_from_euler
 
