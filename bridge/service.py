@@ -765,7 +765,8 @@ class BridgeCore:
     """The bridge's decisions, as a function of events and the time they happen (ns).
 
     Output, highest rule first: shutting down -> stopped; no vehicle heartbeat yet or none for
-    ``heartbeat_timeout`` -> stopped (nothing is sent); set-up not done -> neutral; the vehicle
+    ``heartbeat_timeout`` -> stopped (nothing is sent); the vehicle not read back yet
+    (``await_setup``) -> stopped; set-up not done -> neutral; the vehicle
     left the flight mode the bridge set (``require_mode``) -> neutral; no position fix for 1 s
     (``require_position``: no state to publish, so none to answer) -> neutral; controller's token
     absent -> neutral (and the cached wrench is dropped); no wrench yet, or none for
@@ -778,9 +779,10 @@ class BridgeCore:
 
     def __init__(self, *, mapper: Mapper, output: OutputSettings, heartbeat_timeout: float,
                  flight_mode: int, dry_run: bool, require_mode: bool = False,
-                 require_position: bool = False) -> None:  # fmt: skip
+                 require_position: bool = False, await_setup: bool = False) -> None:  # fmt: skip
         self._neutral = mapper.neutral()
         self.require_position = require_position
+        self._set_up = not await_setup
         self._period_ns = round(1e9 / output.rate_hz)
         self._timeout_ns = round(output.wrench_timeout * 1e9)
         self._hb_timeout_ns = round(heartbeat_timeout * 1e9)
@@ -885,8 +887,10 @@ class BridgeCore:
         return self._evaluate(now, not had)
 
     def set_mapper(self, mapper: Mapper) -> None:
-        """Map with ``mapper`` from now on (the vehicle read back, or its gain changed)."""
+        """Map with ``mapper`` from now on (the vehicle read back, or its gain changed); with
+        ``await_setup``, nothing is sent before the first call (or ``set_ready``)."""
         self._neutral = mapper.neutral()
+        self._set_up = True
 
     def _has_position(self, now: int) -> bool:
         return self._pos_ns is not None and now - self._pos_ns <= self._pos_timeout_ns
@@ -894,6 +898,7 @@ class BridgeCore:
     def set_ready(self, now: int) -> Step:
         """Set-up done (mode set, armed if asked): wrenches may now be realised."""
         self.ready = True
+        self._set_up = True
         return self._evaluate(now, True)
 
     def shutdown(self, now: int) -> Step:
@@ -957,6 +962,8 @@ class BridgeCore:
             return OutputState.STOPPED, Reason.NO_LINK
         if self.link is LinkState.LOST:
             return OutputState.STOPPED, Reason.LINK_LOST
+        if not self._set_up:
+            return OutputState.STOPPED, Reason.STARTING  # even neutral depends on the set-up
         if not self.ready:
             return OutputState.NEUTRAL, Reason.STARTING
         if self.require_mode and self.vehicle is not None and (
@@ -1237,7 +1244,8 @@ class BridgeService:
                                heartbeat_timeout=mv.heartbeat_timeout, flight_mode=mv.flight_mode,
                                dry_run=config.dry_run,
                                require_mode=mv.set_mode and not config.dry_run,
-                               require_position=True)  # fmt: skip
+                               require_position=True,
+                               await_setup=mv.preflight)  # fmt: skip
         self.fusion = TelemetryFusion(config.telemetry)
         self.stats = _Stats(started_ns=self.clock.now_ns())
         self._lock = threading.Condition()

@@ -125,52 +125,27 @@ def test_dp_service_holds_pitch90_through_the_bridge_and_disarms_on_exit(
     assert fig["gcs_heartbeats"] <= b["wall_time_s"] + 2.0, (fig["gcs_heartbeats"], b)
     within("GCS heartbeats short of 1 Hz", b["wall_time_s"] - fig["gcs_heartbeats"], 0.0, 2.0,
            "heartbeats")  # fmt: skip
-    assert fig["received"]["MANUAL_CONTROL"] == fig["received"]["RC_CHANNELS_OVERRIDE"]
+    assert "RC_CHANNELS_OVERRIDE" not in fig["received"]  # 4.6: pitch and roll in s, t
     assert b["rejected_total"] == 0 and b["link_losses"] == 0
 
 
-THRUSTERS_HOLD_S = 16.0
-THRUSTERS_ATTITUDE_BOUND_DEG = 1.0
-THRUSTERS_POSITION_BOUND_M = 0.02
-"""thrusters mode: per-thruster PWM on RC channels 1..8, the sim's outputs passing them through
-(SERVOn_FUNCTION = RCIN1..8); pilot mode's bounds, judged over 14-16 s (measured: 0.005 deg and
-0.5 cm there; 1.2 deg and 48 cm at 2 s, 5 cm at 10 s, 0.3 cm at 15 s)."""
-
-
-def test_dp_service_holds_pitch90_in_thrusters_mode_through_passthrough_outputs(
-    spawn: Any, net: Any, session: Any, alive: Any, inbox: Any, monitor: SimMonitor,
-    tmp_path: Path,
+def test_thrusters_mode_on_passthrough_outputs_is_refused_before_anything_is_sent(
+    spawn: Any, net: Any, alive: Any, monitor: SimMonitor, tmp_path: Path,
 ) -> None:
-    states = inbox(net.keys.state, VehicleState.from_bytes)
-    records = inbox(net.keys.thrusters, ThrusterCommand.from_bytes)
+    # RCIN passthrough is not gated by arming and the pilot-input failsafe neutralises RC
+    # channels 1..6 only: a dead bridge would leave thrusters 7 and 8 running
+    params = [a for i in range(1, 9) for a in ("--param", f"SERVO{i}_FUNCTION={50 + i}")]
     sim, _dp, bridge = _start(spawn, net, alive, monitor, tmp_path, "--arm", "--output-mode",
-                              "thrusters", sim_args=("--outputs", "passthrough"))  # fmt: skip
-    assert monitor.wait(lambda e: e["event"] == "armed", timeout=30)["reason"] == "command"
-    t, att, pos, got = _hold(states, THRUSTERS_HOLD_S)
-    late = t >= THRUSTERS_HOLD_S - 2.0
-    _report("pitch90 over MAVLink (thrusters mode, passthrough)", t, att, pos,
-            THRUSTERS_HOLD_S - 2.0)  # fmt: skip
-    assert pos[0] == pytest.approx(1.0, abs=0.05) and att[0] == pytest.approx(90.0, abs=1.0)
-    assert att[late].max() < THRUSTERS_ATTITUDE_BOUND_DEG
-    assert pos[late].max() < THRUSTERS_POSITION_BOUND_M
-    _assert_telemetry_rate(len(got) / t[-1])
-    # what the vehicle drives is what the bridge recorded: the newest outputs event is the PWM of
-    # one of the newest records (whole us, each on its own channel)
-    recs = []
-    while not records.q.empty():
-        recs.append(records.q.get()[1])
-    outputs = [e for e in monitor.drain() if e["event"] == "outputs"]
-    assert len(recs) >= 0.95 * len(got) and outputs
-    assert any(list(r.pwm) == outputs[-1]["pwm"] for r in recs[-10:])
-    assert all(float(p).is_integer() and 1100 <= p <= 1900 for r in recs for p in r.pwm)
-    bridge.signal(signal.SIGINT)
-    assert monitor.wait(lambda e: e["event"] == "disarmed")["reason"] == "command"
-    fig, b = _stop(bridge, sim, tmp_path)
-    assert fig["failsafes"] == 0 and fig["armed"] is False
-    assert fig["received"].get("MANUAL_CONTROL", 0) == 0  # RC overrides only
-    assert fig["received"]["RC_CHANNELS_OVERRIDE"] >= 0.95 * len(got)
-    assert b["rejected_total"] == 0 and b["link_losses"] == 0
-
+                              "thrusters", sim_args=tuple(params))  # fmt: skip
+    assert bridge.wait(30) == 1, bridge.log()
+    log = bridge.log()
+    assert "REFUSED: thruster 7 (RC channel 7)" in log and "thruster 8 (RC channel 8)" in log
+    assert "leaves this thruster running" in log
+    sim.signal(signal.SIGTERM)
+    assert sim.wait(20) == 0
+    fig = json.loads((tmp_path / "sim.json").read_text())
+    assert fig["actuator_messages"] == 0 and fig["armed"] is False
+    assert "400" not in fig["commands"]  # never asked to arm
 
 
 def test_a_dead_or_hung_controller_means_neutral_at_the_vehicle(
@@ -241,7 +216,7 @@ def test_dry_run_sends_nothing_and_a_dead_vehicle_is_reported(
     assert _drain_times(records, t_lost) == []
     fig = json.loads((tmp_path / "sim.json").read_text())
     assert fig["actuator_messages"] == 0 and fig["pilot_inputs"] == 0
-    assert fig["commands"] == {"511": 3}  # message intervals only: no mode, no arming
+    assert fig["commands"] == {"512": 1, "511": 3}  # version, message intervals: no mode, no arm
     assert fig["mode"] == 0 and fig["armed"] is False and fig["gcs_heartbeats"] >= 2
     bridge.signal(signal.SIGINT)
     assert bridge.wait(20) == 0, bridge.log()  # never armed: nothing to disarm
