@@ -79,6 +79,7 @@ from bridge.config import (
     TelemetrySettings,
 )
 from bridge.vehicle_setup import (
+    OPTIONAL_PARAMETERS,
     Preflight,
     VehicleSetup,
     assess,
@@ -1687,17 +1688,20 @@ class BridgeService:
             version = self._version
         gen = generation_of(version_text(version)) if version is not None else "4.6"
         names = parameters_to_read(gen, self.mapper.n_thrusters)
+        needed = [k for k in names if k not in OPTIONAL_PARAMETERS]
         assert self._link is not None
-        for _ in range(mv.command_retries):
+        for attempt in range(mv.command_retries):
             with self._lock:
-                missing = [k for k in names if k not in self._params]
+                # a name this firmware lacks is never answered: those are asked once
+                missing = [k for k in (names if attempt == 0 else needed)
+                           if k not in self._params]  # fmt: skip
                 target = self._target
             if not missing:
                 break
             for k in missing:
                 self._link.send_param_request(target, k)
             with self._lock:
-                self._wait(lambda: all(k in self._params for k in names), mv.command_timeout,
+                self._wait(lambda: all(k in self._params for k in needed), mv.command_timeout,
                            stop)  # fmt: skip
         with self._lock:
             return version, dict(self._params)

@@ -39,6 +39,7 @@ from bridge.config import BridgeConfig, OutputMode, PilotTransport
 
 __all__ = [
     "ACRO_YAW_P_BUILTIN",
+    "OPTIONAL_PARAMETERS",
     "Finding",
     "Preflight",
     "VehicleSetup",
@@ -92,9 +93,9 @@ def parameters_to_read(generation: str, n_motors: int = 8) -> list[str]:
     return names
 
 
-OPTIONAL: Final = frozenset({"SYSID_MYGCS", "MAV_GCS_SYSID", "RC_OVERRIDE_TIME", "FS_GCS_ENABLE",
-                             *(f"SERVO{n}_FUNCTION" for n in range(9, 17)),
-                             *(f"RC{c}_DZ" for c in range(1, 7))})
+OPTIONAL_PARAMETERS: Final = frozenset({
+    "SYSID_MYGCS", "MAV_GCS_SYSID", "RC_OVERRIDE_TIME", "FS_GCS_ENABLE",
+    *(f"SERVO{n}_FUNCTION" for n in range(9, 17)), *(f"RC{c}_DZ" for c in range(1, 7))})
 """Parameters whose absence is no finding (a name only some generations have, or unused)."""
 
 
@@ -201,7 +202,8 @@ def assess(flight_sw_version: int | None, params: Mapping[str, float],
     version = version_text(flight_sw_version)
     gen = generation_of(version)
     n = config.vehicle.B_config.shape[1]
-    missing = [k for k in parameters_to_read(gen, n) if k not in params and k not in OPTIONAL]
+    missing = [k for k in parameters_to_read(gen, n)
+               if k not in params and k not in OPTIONAL_PARAMETERS]  # fmt: skip
     for name in missing:
         refuse(name, "not read from the vehicle: the mapping depends on it")
     if missing:
