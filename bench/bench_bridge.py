@@ -9,8 +9,17 @@ Latency = receipt of the command's last datagram (the RC override) - the instant
 Zenoh put, both on this process's monotonic clock. Wrenches go out at 50 Hz (the loop's rate);
 only the first appearance of each command counts (the bridge re-sends the last one at 50 Hz).
 
+The "vehicle" answers the bridge's preflight as an ArduSub 4.6 BlueROV2 Heavy would
+(AUTOPILOT_VERSION, the parameters of ``ardusub_sim.firmware.default_params``, joystick gain 1):
+pitch and roll travel in MANUAL_CONTROL s, t, one datagram per command. Thrusters mode is not
+measured: the bridge refuses it on ArduSub.
+
+The anchor, in the same run: a raw relay (``--relay``, its own process like the bridge), a
+Zenoh subscriber that sends one MANUAL_CONTROL per wrench with no mapping (x, y carry the
+wrench's stamp). Target: bridge p99 <= 1.5 x relay p99, and the mapping alone p50 < 100 us.
+
 Also printed: the bridge's own figure (wrench receipt -> last send returned, from its --summary)
-and the mapping alone in process (``mapper.command``), which is most of the budget in pilot mode.
+and the mapping alone in process (``mapper.command``).
 
 Run: .venv/bin/python bench/bench_bridge.py [--count N] [--rate HZ]
 """
@@ -38,6 +47,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run from a checkout, no install
 
+from ardusub_sim import firmware as fw  # noqa: E402
 from bridge.config import load_bridge_config  # noqa: E402
 from bridge.service import (  # noqa: E402
     ManualControlOut,
@@ -45,6 +55,7 @@ from bridge.service import (  # noqa: E402
     make_mapper,
     mavutil_v2,
 )
+from bridge.vehicle_setup import assess  # noqa: E402
 from interfaces.clock import MonotonicClock  # noqa: E402
 from interfaces.keys import Keys, Role  # noqa: E402
 from interfaces.messages import Wrench  # noqa: E402
@@ -64,8 +75,13 @@ def pct(values: Sequence[float], p: float) -> float:
     return float(np.percentile(np.asarray(values), p))
 
 
+GENERATION = fw.Generation.V4_6
+PARAMS = fw.default_params(GENERATION) | {"JS_GAIN_DEFAULT": 1.0}
+
+
 class Vehicle:
-    """The MAVLink end: answers the bridge's heartbeats and commands, timestamps what arrives."""
+    """The MAVLink end: answers the bridge's heartbeats, commands and parameter reads, and
+    timestamps what arrives."""
 
     def __init__(self, port: int) -> None:
         self.conn = mavutil_v2().mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1,
@@ -82,12 +98,16 @@ class Vehicle:
             fn()
 
     def _loop(self) -> None:
-        next_hb = 0
+        next_hb = next_pos = 0
         while not self._stop.is_set():
             now = time.monotonic_ns()
             if now >= next_hb:
                 self._send(lambda: self.mav.heartbeat_send(12, 3, 1, 19, 4))  # MANUAL, disarmed
                 next_hb = now + 1_000_000_000
+            if now >= next_pos:  # a position fix, or the bridge holds its outputs neutral
+                self._send(lambda: self.mav.local_position_ned_send(0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                                                    0.0))  # fmt: skip
+                next_pos = now + 200_000_000
             ready, _, _ = select.select([self.conn.fd], [], [], 0.05)
             if not ready:
                 continue
@@ -100,6 +120,15 @@ class Vehicle:
                 elif kind == "COMMAND_LONG":
                     self._send(lambda m=m: self.mav.command_ack_send(
                         m.command, 0, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
+                    if m.command == 512:  # REQUEST_MESSAGE: AUTOPILOT_VERSION
+                        self._send(lambda: self.mav.autopilot_version_send(
+                            0, fw.flight_sw_version(GENERATION), 0, 0, 0, b"\0" * 8,
+                            b"\0" * 8, b"\0" * 8, 0, 0, 0))
+                elif kind == "PARAM_REQUEST_READ":
+                    name = m.param_id.rstrip("\x00")
+                    if name in PARAMS:
+                        self._send(lambda name=name: self.mav.param_value_send(
+                            name.encode(), PARAMS[name], 9, len(PARAMS), 0))
                 m = self.conn.recv_msg()
 
     def close(self) -> None:
@@ -113,11 +142,11 @@ def key_of(messages: Sequence[Any]) -> tuple[int, ...]:
     out: list[int] = []
     for m in messages:
         if isinstance(m, ManualControlOut):
-            out += [m.x, m.y, m.z, m.r]
+            out += [m.x, m.y, m.z, m.r, m.s, m.t]
         elif isinstance(m, RcOverrideOut):
             out += list(m.channels)
         elif m.get_type() == "MANUAL_CONTROL":
-            out += [m.x, m.y, m.z, m.r]
+            out += [m.x, m.y, m.z, m.r, m.s, m.t]
         else:
             out += [getattr(m, f"chan{i}_raw") for i in range(1, 19)]
     return tuple(out)
@@ -136,7 +165,9 @@ def run_case(name: str, mode_args: list[str], taus: np.ndarray, rate: float) -> 
     log = log_path.open("w")
     cfg = load_bridge_config(overrides={"output.mode": (mode_args[1], "--output-mode")}
                              if mode_args else None)  # fmt: skip
-    mapper = make_mapper(cfg.vehicle, cfg.output)
+    pre = assess(fw.flight_sw_version(GENERATION), PARAMS, cfg)
+    assert pre.ok, pre.report()
+    mapper = make_mapper(cfg.vehicle, cfg.output, pre.setup)
     t0 = time.perf_counter()
     cmds = [mapper.command(t) for t in taus]
     compute_us = (time.perf_counter() - t0) / len(taus) * 1e6
@@ -215,7 +246,78 @@ def run_case(name: str, mode_args: list[str], taus: np.ndarray, rate: float) -> 
             "compute_p99": pct(single, 99), "saturated": saturated}  # fmt: skip
 
 
+def relay(endpoint: str, namespace: str, udp: int) -> int:
+    """The anchor: every wrench -> one MANUAL_CONTROL, x, y = its stamp (mod 1000, // 1000)."""
+    import zenoh
+
+    keys = Keys(namespace)
+    conn = mavutil_v2().mavlink_connection(f"udpout:127.0.0.1:{udp}", source_system=255,
+                                           source_component=190)  # fmt: skip
+    lock = threading.Lock()
+
+    def on_wrench(sample: Any) -> None:
+        k = Wrench.from_bytes(bytes(sample.payload)).stamp_ns
+        with lock:
+            conn.mav.manual_control_send(1, k % 1000, k // 1000 % 1000, 500, 0, 0)
+
+    with zenoh.open(zenoh_config(SessionSettings(connect=(endpoint,)))) as session:
+        sub = session.declare_subscriber(keys.wrench, on_wrench)
+        token = session.liveliness().declare_token(keys.alive(Role.BRIDGE))
+        sys.stdin.read()  # until the benchmark closes our stdin
+        token.undeclare()
+        sub.undeclare()
+    return 0
+
+
+def run_relay(taus: np.ndarray, rate: float) -> list[float]:
+    """End-to-end latencies (us) through the raw relay process."""
+    import zenoh
+
+    port, udp = free_tcp_port(), free_udp_port()
+    keys = Keys(f"bench/{uuid.uuid4().hex[:8]}")
+    ep = f"tcp/127.0.0.1:{port}"
+    vehicle = Vehicle(udp)
+    with zenoh.open(zenoh_config(SessionSettings(listen=(ep,)))) as session:
+        ready = threading.Event()
+        sub = session.liveliness().declare_subscriber(
+            keys.alive(Role.BRIDGE), lambda s: ready.set(), history=True)
+        proc = subprocess.Popen([sys.executable, __file__, "--relay", ep, keys.namespace,
+                                 str(udp)], cwd=ROOT, stdin=subprocess.PIPE, text=True)
+        try:
+            if not ready.wait(60):
+                msg = "the relay did not come up"
+                raise RuntimeError(msg)
+            pub = session.declare_publisher(
+                keys.wrench, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+            clock = MonotonicClock()
+            stop = threading.Event()
+            sent_ns = [0] * len(taus)
+            period = int(1e9 / rate)
+            start = clock.now_ns() + period
+            for k, t in enumerate(taus):
+                data = Wrench(stamp_ns=k + 1, tau=t).to_bytes()
+                clock.sleep_until(start + k * period, stop)
+                sent_ns[k] = time.monotonic_ns()
+                pub.put(data)
+            clock.sleep_until(clock.now_ns() + 200_000_000, stop)
+        finally:
+            assert proc.stdin is not None
+            proc.stdin.close()
+            proc.wait(30)
+            sub.undeclare()
+            vehicle.close()
+    lat = []
+    for t, m in vehicle.received:
+        k = m.x + 1000 * m.y
+        if 1 <= k <= len(taus) and sent_ns[k - 1]:
+            lat.append((t - sent_ns[k - 1]) / 1e3)
+    return lat
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["--relay"]:
+        return relay(argv[1], argv[2], int(argv[3]))
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--count", type=int, default=1000, help="wrenches per case (default 1000)")
     parser.add_argument("--rate", type=float, default=50.0, help="wrench rate, Hz (default 50)")
@@ -223,13 +325,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     rng = np.random.default_rng(7)
     typical = rng.normal(size=(args.count, 6)) * SIGMA
     large = rng.normal(size=(args.count, 6)) * SIGMA * 6.0
-    cases = [("pilot (MANUAL_CONTROL + RC 1, 2), typical wrenches", [], typical),
-             ("pilot, large wrenches (most saturate)", [], large),
-             ("thrusters (RC passthrough), typical wrenches", ["--output-mode", "thrusters"],
-              typical)]  # fmt: skip
+    cases = [("pilot (ArduSub 4.6: MANUAL_CONTROL with s, t), typical wrenches", [], typical),
+             ("pilot, large wrenches (most saturate)", [], large)]  # fmt: skip
     print(f"mavlink-bridge latency: {args.count} wrenches per case at {args.rate:g} Hz; "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
     print("  end to end = Zenoh put of the wrench -> last MAVLink datagram of its command received")
+    anchor = run_relay(typical, args.rate)
+    relay_p99 = pct(anchor, 99)
+    print(f"raw relay (one MANUAL_CONTROL per wrench, no mapping): {len(anchor)}/{args.count} "
+          f"received")
+    print(f"  end to end       p50 {pct(anchor, 50):7.0f} us  p99 {relay_p99:7.0f} us  "
+          f"max {max(anchor):7.0f} us")  # fmt: skip
     for name, mode_args, taus in cases:
         r = run_case(name, mode_args, taus, args.rate)
         lat = r["lat"]
@@ -243,7 +349,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                   "  (wrench callback entry -> send returned)")  # fmt: skip
         print(f"  mapping alone    p50 {r['compute_p50']:7.0f} us  p99 {r['compute_p99']:7.0f} us"
               f"  mean {r['compute_mean']:.0f} us (in this process)")  # fmt: skip
-    print("target: end-to-end p99 < 2000 us")
+        if lat:
+            print(f"  bridge p99 / relay p99 = {pct(lat, 99) / relay_p99:.2f} (target <= 1.5); "
+                  f"mapping p50 {r['compute_p50']:.0f} us (target < 100)")  # fmt: skip
     return 0
 
 

@@ -37,6 +37,7 @@ it declares ``{ns}/alive/bridge/<zid>`` next to ``{ns}/alive/bridge``.
 
 from __future__ import annotations
 
+import bisect
 import copy
 import json
 import logging
@@ -66,8 +67,6 @@ from bridge.ardusub import (
     Mixer,
     PilotInverse,
     ardusub_sense,
-    mix,
-    motor_pwm,
 )
 from bridge.config import (
     BridgeConfig,
@@ -308,6 +307,44 @@ def _reach(target: float, scale: float, base: float, lo: float, hi: float) -> fl
     return v
 
 
+class _Forward:
+    """ArduSub's mixer, PWM and the T200 curve forwards, in plain floats (the per-wrench record:
+    numpy's per-call overhead on 8-element arrays would be most of its cost)."""
+
+    def __init__(self, mixer: Mixer, curve: T200Curve, B: np.ndarray) -> None:
+        self.vertical = [tuple(r) for r in mixer.factors[:, [ROLL, PITCH, THROTTLE]].tolist()]
+        self.horizontal = [tuple(r) for r in mixer.factors[:, [YAW, FORWARD, LATERAL]].tolist()]
+        self.sense: list[float] = mixer.sense.tolist()
+        self.pwm_table: list[float] = curve.pwm.tolist()
+        self.force_table: list[float] = curve.force.tolist()
+        self.B = [tuple(r) for r in B.tolist()]
+
+    def thrust(self, pwm: float) -> float:
+        """np.interp of the curve at ``pwm`` (clamped at the ends)."""
+        xs, ys = self.pwm_table, self.force_table
+        if pwm <= xs[0]:
+            return ys[0]
+        if pwm >= xs[-1]:
+            return ys[-1]
+        k = bisect.bisect_right(xs, pwm) - 1
+        x0, x1 = xs[k], xs[k + 1]
+        return ys[k] + (ys[k + 1] - ys[k]) * (pwm - x0) / (x1 - x0)
+
+    def __call__(self, u: list[float]) -> tuple[list[float], list[float], list[float]]:
+        """PWM (whole us), force along each e_i (N) and wrench of pilot inputs ``u``."""
+        roll, pitch, yaw, throttle, forward, lateral = u
+        rpt = [a * roll + b * pitch + c * throttle for a, b, c in self.vertical]
+        yfl = [a * yaw + b * forward + c * lateral for a, b, c in self.horizontal]
+        rpt_max = max(1.0, max(abs(v) for v in rpt))
+        yfl_max = max(1.0, max(abs(v) for v in yfl))
+        pwm = [float(math.floor(PWM_NEUTRAL + PWM_RANGE * min(max(a / rpt_max + b / yfl_max,
+                                                                  -1.0), 1.0)))
+               for a, b in zip(rpt, yfl, strict=True)]  # fmt: skip
+        force = [s * self.thrust(p) for s, p in zip(self.sense, pwm, strict=True)]
+        tau = [sum(b * f for b, f in zip(row, force, strict=True)) for row in self.B]
+        return pwm, force, tau
+
+
 class _Mapper:
     """What both output mappers share: the geometry, the allocator and the neutral command
     (subclasses set ``_B``, ``_alloc`` and ``_neutral`` in their constructor)."""
@@ -357,6 +394,7 @@ class PilotMapper(_Mapper):
         f_min, f_max = self._mixer.force_limits(self._curve)
         self._alloc = Allocator.from_vehicle(vehicle, f_min=f_min, f_max=f_max)
         self._inverse = PilotInverse(self._curve, self._B, mixer=self._mixer)
+        self._forward = _Forward(self._mixer, self._curve, self._B)
         self._transport = output.pilot.transport
         self.setup = setup
         self._gain = setup.gain if setup is not None else output.pilot.joystick_gain
@@ -457,9 +495,8 @@ class PilotMapper(_Mapper):
                neutral: bool = False) -> ActuatorCommand:  # fmt: skip
         msgs, sent = self._encode([min(max(v, -1.0), 1.0) for v in u.tolist()])
         check_actuator_messages(msgs)
-        pwm = motor_pwm(mix(sent, self._mixer), quantize=True)
-        force = self._mixer.sense * self._curve.pwm_to_force(pwm)
-        tau_achieved = self._B @ force
+        pwm_l, force_l, tau_l = self._forward(sent)
+        pwm, force, tau_achieved = np.array(pwm_l), np.array(force_l), np.array(tau_l)
         tau_req = np.array(tau, dtype=np.float64)
         _read_only(pwm, force, tau_achieved, tau_req)
         return ActuatorCommand(messages=msgs, force=force, pwm=pwm, tau_requested=tau_req,
