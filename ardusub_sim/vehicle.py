@@ -572,6 +572,7 @@ class ArduSubSim:
         log.warning("pilot-input failsafe: no input for %.1f s", (now - last) / 1e9)
         self._event("failsafe", now)
         self._neutral_controls(now)
+        self._update_outputs(now)  # the motors see the neutral controls before the disarm
         if action == FS_PILOT_INPUT_DISARM:
             self._set_armed(False, now, "failsafe")
 

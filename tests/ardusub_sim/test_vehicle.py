@@ -281,8 +281,8 @@ def test_sim_process_speaks_ardusub(spawn: Any, monitor: SimMonitor, tmp_path: P
         assert delay >= 3.0, f"failsafe {delay:.3f} s after the last input"
         within("failsafe after the last input", delay, 3.0, 0.1, "s")
         assert monitor.wait(lambda e: e["event"] == "disarmed")["reason"] == "failsafe"
-        neutral = monitor.wait(lambda e: e["event"] == "outputs")
-        assert neutral["neutral"] and neutral["t_ns"] == fs["t_ns"]  # in the failsafe's step
+        neutral = next(e for e in monitor.events if e["event"] == "outputs" and e["neutral"])
+        assert neutral["t_ns"] == fs["t_ns"]  # in the failsafe's step, before the disarm
         text = gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and "manual" in m.text)
         assert text.text == "Lost manual control" and text.severity == 2
     finally:
