@@ -10,7 +10,7 @@ from typing import Any
 
 from bridge.config import BridgeConfig, OutputMode, load_bridge_config
 from bridge.service import BridgeService, status_key
-from interfaces import cli
+from interfaces import cli, realtime
 from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
 from interfaces.keys import Keys
@@ -74,6 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the run's figures here at exit")
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_arguments(p)
+    realtime.add_realtime_arguments(p)
     return p
 
 
@@ -99,6 +100,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cfg = config_from_args(args)
         conf: Any = zenoh_config(settings_from_args(args))  # a zenoh.Config
+        rt = realtime.settings_from_args(args)
         if args.summary:
             cli.writable_file(args.summary, "--summary")  # written at exit: refused now, not then
     except (ConfigError, ValueError, FileNotFoundError) as e:
@@ -119,6 +121,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if session is None:  # stopped while waiting for a router
         return 0
+    realtime.apply(rt)
     with session:
         svc = BridgeService(cfg, session)
         svc.check_only = args.check
