@@ -366,6 +366,14 @@ def recorder_priority_flags(scenario: Scenario) -> list[str]:
     return []
 
 
+def recorder_time_flags(scenario: Scenario) -> list[str]:
+    """A lockstep run is recorded on its simulated time (log times, /clock); a realtime run on
+    the receive time (see ``recordings.recorder``)."""
+    from interfaces.scenario import Mode
+
+    return ["--sim-time"] if scenario.mode is Mode.LOCKSTEP else []
+
+
 def _start_recorder(recording: Path, scenario: Scenario, keys: Keys, port: int, run_id: str,
                     watcher: _Watcher, opts: RunOptions) -> tuple[_Child, list[str]]:  # fmt: skip
     """Start the recorder, wait for its token; the flags that connect a service to it."""
@@ -375,7 +383,8 @@ def _start_recorder(recording: Path, scenario: Scenario, keys: Keys, port: int, 
     cmd = recorder_command(
         recording, namespace=keys.namespace, connect=[_endpoint(port, opts.secure)],
         listen=[_endpoint(rec_port, opts.secure)], scenario=scenario.path or scenario.name,
-        extra=[*recorder_priority_flags(scenario), *_secure_flags(opts.secure),
+        extra=[*recorder_priority_flags(scenario), *recorder_time_flags(scenario),
+               *_secure_flags(opts.secure),
                *opts.extra_args.get("recorder", [])])  # fmt: skip
     rec = _Child("recorder", cmd, opts.log_dir / f"{run_id}-recorder.log")
 

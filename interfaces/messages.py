@@ -32,6 +32,7 @@ import operator
 import struct
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import Any, ClassVar, Final, Self, cast
 
 import numpy as np
@@ -55,13 +56,19 @@ __all__ = [
     "BODY_FRAME",
     "BRIDGE_STATUS_MSG",
     "BRIDGE_STATUS_SCHEMA",
+    "CLOCK_SCHEMA",
     "CONTROLLER_INPUT_MSG",
     "CONTROLLER_INPUT_SCHEMA",
     "CONTROLLER_STATUS_MSG",
     "CONTROLLER_STATUS_SCHEMA",
+    "LIVELINESS_EVENT_MSG",
+    "LIVELINESS_EVENT_SCHEMA",
     "MESSAGE_TYPES",
+    "MSG_PACKAGE",
     "ODOMETRY_SCHEMA",
     "POSE_STAMPED_SCHEMA",
+    "RAW_SAMPLE_MSG",
+    "RAW_SAMPLE_SCHEMA",
     "THRUSTER_COMMAND_MSG",
     "THRUSTER_COMMAND_SCHEMA",
     "WORLD_FRAME",
@@ -104,6 +111,7 @@ _STANDARD_DEFINITIONS: Final[Mapping[str, str]] = {
     "geometry_msgs/Wrench": "geometry_msgs/Vector3 force\ngeometry_msgs/Vector3 torque\n",
     "geometry_msgs/PoseStamped": "std_msgs/Header header\ngeometry_msgs/Pose pose\n",
     "geometry_msgs/WrenchStamped": "std_msgs/Header header\ngeometry_msgs/Wrench wrench\n",
+    "rosgraph_msgs/Clock": "builtin_interfaces/Time clock\n",
     "nav_msgs/Odometry": (
         "std_msgs/Header header\n"
         "string child_frame_id\n"
@@ -112,165 +120,27 @@ _STANDARD_DEFINITIONS: Final[Mapping[str, str]] = {
     ),
 }
 
-CONTROLLER_STATUS_MSG: Final = """\
-# dp-hil: the internals of one step of the adaptive backstepping quaternion DP controller.
-# Published on {ns}/controller/status once per answered state. Symbols follow the seed and
-# Fossen (2021). Frames: NED world, body x forward / y starboard / z down.
+MSG_PACKAGE: Final = Path(__file__).resolve().parent / "dp_hil_msgs"
+"""The ROS 2 interface package dp_hil_msgs (package.xml, CMakeLists.txt, msg/*.msg): its .msg
+files are the one source of the project's own types, read here."""
 
-# Definition version; bumped on any change to the fields below.
-uint8 VERSION = 1
 
-# stamp: the stamp of the state this step answered (as the wrench's); frame_id: empty.
-std_msgs/Header header
+def _msg_text(name: str) -> str:
+    return (MSG_PACKAGE / "msg" / f"{name}.msg").read_text(encoding="utf-8")
 
-# Backstepping errors. z1 = [p - p_d (NED, m); 2 eps_e (rad, small-angle rotation vector)],
-# z2 = nu - alpha (body frame; m/s, rad/s).
-float64[6] z1
-float64[6] z2
-# Compound Lyapunov function V = V1 + V2 + V_theta + V_d (mixed units).
-float64 lyapunov_v
-# Scalar part of the error quaternion dq = q_d* x q, sign chosen so that eta_e >= 0; det J_e.
-float64 eta_e
 
-# Adaptive estimates: damping Theta_hat, interleaved [d_lin_1, d_quad_1, ..., d_lin_6, d_quad_6]
-# (N s/m, N s^2/m^2; N m s/rad, N m s^2/rad^2), and the disturbance tau_d_hat (body; N, N m).
-float64[12] theta_hat
-float64[6] tau_d_hat
-
-# The law's wrench before saturation to the vehicle's per-axis limits (body; N, N m).
-float64[6] tau_unsaturated
-# Per axis [X Y Z K M N]: the wrench was clipped to its limit.
-bool[6] saturated
-# Theta_hat was projected back into its admissible set this step.
-bool projected
-# Per axis: adaptation held (not integrated) this step, e.g. because that axis saturated.
-bool[6] adaptation_frozen
-# J_e was (near) singular (eta_e close to 0, a 180 deg attitude error) and the step was guarded.
-bool singular
-
-# Wall time the pure step took, ns; steps computed since start.
-uint64 compute_time_ns
-uint64 steps
-
-# Payloads rejected since start: total, and per reason (parallel arrays, sorted by reason).
-uint64 rejected_total
-string[] reject_reasons
-uint64[] reject_counts
-
-# A setpoint has been received (false: holding the pose at start-up).
-bool has_setpoint
-"""
-"""Text of interfaces/msg/ControllerStatus.msg (dp_hil_msgs/msg/ControllerStatus)."""
-
-THRUSTER_COMMAND_MSG: Final = """\
-# dp-hil: what the MAVLink bridge made of one wrench: per-thruster forces and ESC commands.
-# Published on {ns}/thrusters once per wrench. Body frame x forward / y starboard / z down.
-
-# Definition version; bumped on any change to the fields below.
-uint8 VERSION = 1
-
-# stamp: the stamp of the wrench it realises; frame_id: the body frame.
-std_msgs/Header header
-
-# Per thruster i, in vehicle-file order (force, pwm and saturated have the same length):
-# force along its direction e_i (N) and ESC pulse width (us).
-float64[] force
-float64[] pwm
-
-# Wrench asked for, and the wrench the clipped forces give, B_config force ([X Y Z K M N]; N, N m).
-float64[6] tau_requested
-float64[6] tau_achieved
-
-# Per thruster: the force was clipped to the thruster's limits.
-bool[] saturated
-
-# true: computed and published only; nothing was sent to the autopilot.
-bool dry_run
-"""
-"""Text of interfaces/msg/ThrusterCommand.msg (dp_hil_msgs/msg/ThrusterCommand)."""
-
-BRIDGE_STATUS_MSG: Final = """\
-# dp-hil: the MAVLink bridge's link and output state.
-# Published on {ns}/bridge/status at a fixed rate (1 Hz by default) and at once on every change.
-
-# Definition version; bumped on any change to the fields below.
-uint8 VERSION = 1
-
-# stamp: the bridge's monotonic clock, ns; frame_id: empty.
-std_msgs/Header header
-
-# The MAVLink link: "waiting" (no vehicle heartbeat yet), "up", or "lost" (no heartbeat for the
-# heartbeat timeout; nothing is sent to the vehicle then).
-string link
-# The actuator stream: "active" (realising wrenches), "neutral" (neutral inputs, see reason) or
-# "stopped" (nothing sent: no link, or shutting down).
-string output
-# Why the output is neutral or stopped ("" when active): "starting", "wrong_mode" (the vehicle
-# left the flight mode the bridge set), "no_controller", "controller_gone", "no_wrench",
-# "wrench_timeout", "no_link", "link_lost", "shutdown".
-string reason
-
-# The vehicle, from its last heartbeat: system id, the armed flag of base_mode, the flight mode
-# (custom_mode) and whether it is the mode the bridge is configured for.
-uint32 vehicle_system
-bool armed
-uint32 custom_mode
-bool mode_ok
-
-# true: commands are computed and published only; nothing is sent to the autopilot.
-bool dry_run
-
-# Time since the vehicle's last heartbeat and since the last accepted wrench, s (-1: none yet).
-float64 heartbeat_age
-float64 wrench_age
-
-# Since start: actuator command sets sent to the vehicle, states published.
-uint64 commands_sent
-uint64 states_published
-
-# Inputs rejected since start (wrench payloads, telemetry): total, and per reason (parallel
-# arrays, sorted by reason).
-uint64 rejected_total
-string[] reject_reasons
-uint64[] reject_counts
-"""
-"""Text of interfaces/msg/BridgeStatus.msg (dp_hil_msgs/msg/BridgeStatus)."""
-
-CONTROLLER_INPUT_MSG: Final = """\
-# dp-hil: one input dp-service applied to the controller: a setpoint, a reset or a bridge status.
-# Published on {ns}/controller/input at the moment dp-service applies the input, which is just
-# before it answers the next state: every wrench stamped after header.stamp was computed with it.
-# hil replay applies each input at that same step, whatever order a recorder received it in.
-
-# Definition version; bumped on any change to the fields below.
-uint8 VERSION = 1
-
-# Values of kind.
-uint8 SETPOINT = 0
-uint8 RESET = 1
-uint8 BRIDGE_STATUS = 2
-
-# stamp: the last new state dp-service had answered when it applied the input, ns (0 with
-# after_state false: applied before the first state); frame_id: empty.
-std_msgs/Header header
-bool after_state
-
-# New states answered before the input was applied (the status' steps at that moment).
-uint64 steps
-# Inputs applied since dp-service started, counted from 0 (a gap in a recording: one was lost).
-uint64 sequence
-uint8 kind
-# Inputs of this kind received since the last one applied that this one replaced: setpoints
-# superseded before the next state (the newest wins), resets merged into this one.
-uint32 superseded
-# Why the controller refused the input ("" when it took it): a setpoint out of its limits.
-string refused
-
-# The input as received: a geometry_msgs/PoseStamped (setpoint) or dp_hil_msgs/BridgeStatus in
-# CDR; for a reset, the put's payload ("" or "reset"), empty for a reset query.
-uint8[] payload
-"""
-"""Text of interfaces/msg/ControllerInput.msg (dp_hil_msgs/msg/ControllerInput)."""
+CONTROLLER_STATUS_MSG: Final = _msg_text("ControllerStatus")
+"""Text of dp_hil_msgs/msg/ControllerStatus.msg."""
+THRUSTER_COMMAND_MSG: Final = _msg_text("ThrusterCommand")
+"""Text of dp_hil_msgs/msg/ThrusterCommand.msg."""
+BRIDGE_STATUS_MSG: Final = _msg_text("BridgeStatus")
+"""Text of dp_hil_msgs/msg/BridgeStatus.msg."""
+CONTROLLER_INPUT_MSG: Final = _msg_text("ControllerInput")
+"""Text of dp_hil_msgs/msg/ControllerInput.msg."""
+LIVELINESS_EVENT_MSG: Final = _msg_text("LivelinessEvent")
+"""Text of dp_hil_msgs/msg/LivelinessEvent.msg (the recorder's log of liveliness tokens)."""
+RAW_SAMPLE_MSG: Final = _msg_text("RawSample")
+"""Text of dp_hil_msgs/msg/RawSample.msg (the recorder's wrapper of a key of unknown type)."""
 
 _SEPARATOR: Final = "=" * 80
 
@@ -305,10 +175,13 @@ def _schema_text(root_text: str) -> str:
 ODOMETRY_SCHEMA: Final = _schema_text(_STANDARD_DEFINITIONS["nav_msgs/Odometry"])
 WRENCH_STAMPED_SCHEMA: Final = _schema_text(_STANDARD_DEFINITIONS["geometry_msgs/WrenchStamped"])
 POSE_STAMPED_SCHEMA: Final = _schema_text(_STANDARD_DEFINITIONS["geometry_msgs/PoseStamped"])
+CLOCK_SCHEMA: Final = _schema_text(_STANDARD_DEFINITIONS["rosgraph_msgs/Clock"])
 CONTROLLER_STATUS_SCHEMA: Final = _schema_text(CONTROLLER_STATUS_MSG)
 THRUSTER_COMMAND_SCHEMA: Final = _schema_text(THRUSTER_COMMAND_MSG)
 BRIDGE_STATUS_SCHEMA: Final = _schema_text(BRIDGE_STATUS_MSG)
 CONTROLLER_INPUT_SCHEMA: Final = _schema_text(CONTROLLER_INPUT_MSG)
+LIVELINESS_EVENT_SCHEMA: Final = _schema_text(LIVELINESS_EVENT_MSG)
+RAW_SAMPLE_SCHEMA: Final = _schema_text(RAW_SAMPLE_MSG)
 
 # --- array helpers -----------------------------------------------------------------------------
 
@@ -898,7 +771,7 @@ _STATUS_BOOL_NAMES: Final = (
 class ControllerStatus(Message):
     """The internals of one controller step, as ``dp_hil_msgs/msg/ControllerStatus``.
 
-    See interfaces/msg/ControllerStatus.msg (CONTROLLER_STATUS_MSG) for each field's meaning,
+    See interfaces/dp_hil_msgs/msg/ControllerStatus.msg (CONTROLLER_STATUS_MSG) for each field,
     unit and frame. Arrays: z1, z2, tau_d_hat, tau_unsaturated (6,); theta_hat (12,);
     saturated, adaptation_frozen 6 bools. reject_reasons and reject_counts are parallel (same
     length), e.g. from RejectCounter.as_lists().
@@ -1090,7 +963,7 @@ class ThrusterCommand(Message):
 class BridgeStatus(Message):
     """The MAVLink bridge's link and output state, as ``dp_hil_msgs/msg/BridgeStatus``.
 
-    See interfaces/msg/BridgeStatus.msg (BRIDGE_STATUS_MSG) for each field's meaning.
+    See interfaces/dp_hil_msgs/msg/BridgeStatus.msg (BRIDGE_STATUS_MSG) for each field's meaning.
     reject_reasons and reject_counts are parallel, e.g. from RejectCounter.as_lists().
     """
 
@@ -1204,7 +1077,7 @@ class BridgeStatus(Message):
 class ControllerInput(Message):
     """One input dp-service applied, and the step: ``dp_hil_msgs/msg/ControllerInput``.
 
-    See interfaces/msg/ControllerInput.msg (CONTROLLER_INPUT_MSG) for each field's meaning.
+    See interfaces/dp_hil_msgs/msg/ControllerInput.msg (CONTROLLER_INPUT_MSG) for the fields.
     ``stamp_ns`` is the last new state answered before the input applied (0 with
     ``after_state`` False); ``kind`` is SETPOINT, RESET or BRIDGE_STATUS.
     """

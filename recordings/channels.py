@@ -1,4 +1,4 @@
-"""How a Zenoh key becomes an MCAP channel: topic, schema and encodings.
+"""How a Zenoh key becomes an MCAP channel: topic, schema, encodings and rosbag2's metadata.
 
 | key | MCAP topic | schema (ros2msg) |
 |---|---|---|
@@ -10,14 +10,21 @@
 | {ns}/controller/input | /{ns}/controller/input | dp_hil_msgs/msg/ControllerInput |
 | {ns}/thrusters | /{ns}/thrusters | dp_hil_msgs/msg/ThrusterCommand |
 | {ns}/bridge/status | /{ns}/bridge/status | dp_hil_msgs/msg/BridgeStatus |
-| any other key | /{key} | none: schema encoding "", message encoding application/octet-stream |
+| any other key | /{key} | dp_hil_msgs/msg/RawSample: the key and the payload as received |
 
 The topic is the key with a leading '/', the ROS 2 spelling Foxglove's message paths expect; the
 key itself is kept in the channel's metadata (``zenoh_key``). The recorder also writes channels of
 its own, marked ``derived = "true"`` in their metadata (``hil play`` does not republish them):
 ``/tf`` and ``/tf_static`` (tf2_msgs/msg/TFMessage, see :mod:`recordings.tf`),
 ``/{ns}/setpoint/scheduled`` (the scenario's setpoint steps as the controller applies them,
-PoseStamped) and ``/{ns}/alive`` (liveliness tokens appearing and disappearing, JSON).
+PoseStamped), ``/{ns}/alive`` (liveliness tokens appearing and going away,
+dp_hil_msgs/msg/LivelinessEvent) and, in a lockstep recording, ``/clock``
+(rosgraph_msgs/msg/Clock, the simulated time of each state).
+
+Every channel is CDR with a ``ros2msg`` schema and carries what rosbag2's MCAP storage plugin
+writes and reads: ``offered_qos_profiles`` (YAML, rosbag2 metadata version 9: policy names as
+strings, as Jazzy and later write them) and ``topic_type_hash`` (RIHS01). The file also holds
+rosbag2's ``rosbag2`` metadata record with ``ROS_DISTRO`` (:data:`ROS_DISTRO`).
 """
 
 from __future__ import annotations
@@ -26,8 +33,13 @@ import struct
 from dataclasses import dataclass
 from typing import Final
 
+from interfaces.cdr import CdrReader, CdrWriter, encode_string
+from interfaces.errors import EncodingError
 from interfaces.keys import Keys
 from interfaces.messages import (
+    CLOCK_SCHEMA,
+    LIVELINESS_EVENT_SCHEMA,
+    RAW_SAMPLE_SCHEMA,
     BridgeStatus,
     ControllerInput,
     ControllerStatus,
@@ -40,17 +52,30 @@ from interfaces.messages import (
 
 __all__ = [
     "CDR",
+    "CLOCK",
     "DERIVED",
-    "JSON",
-    "JSON_SCHEMA",
-    "LIVELINESS_SCHEMA",
+    "LIVELINESS_EVENT",
     "OCTET_STREAM",
+    "QOS_KEY",
+    "QOS_RELIABLE",
+    "QOS_TRANSIENT_LOCAL",
+    "RAW_SAMPLE",
     "ROS2MSG",
+    "ROSBAG2_RECORD",
+    "ROS_DISTRO",
+    "TYPE_HASHES",
+    "TYPE_HASH_KEY",
     "ZENOH_KEY",
     "ChannelSpec",
+    "TypeSpec",
     "channel_spec",
+    "decode_raw_sample",
+    "encode_clock",
+    "encode_liveliness_event",
+    "encode_raw_sample",
     "key_of_topic",
     "message_types",
+    "ros_metadata",
     "stamp_ns_of",
     "topic_of_key",
 ]
@@ -60,24 +85,128 @@ ROS2MSG: Final = "ros2msg"
 """Schema encoding of ROS 2 .msg text."""
 CDR: Final = "cdr"
 """Message encoding of ROS 2 CDR payloads."""
-JSON: Final = "json"
-"""Message encoding of the liveliness log."""
-JSON_SCHEMA: Final = "jsonschema"
-"""Schema encoding of the liveliness log."""
 OCTET_STREAM: Final = "application/octet-stream"
-"""Message encoding of a key whose payload type is unknown (no schema)."""
+"""Message encoding older recordings gave a key of unknown type (no schema)."""
 
 ZENOH_KEY: Final = "zenoh_key"
 """Channel metadata: the Zenoh key expression the channel's samples were received on."""
 DERIVED: Final = "derived"
 """Channel metadata ``"true"``: written by the recorder, not received (hil play skips it)."""
+QOS_KEY: Final = "offered_qos_profiles"
+"""Channel metadata rosbag2 reads the publishers' QoS from (``ros2 bag play`` offers it)."""
+TYPE_HASH_KEY: Final = "topic_type_hash"
+"""Channel metadata rosbag2 reads the type's RIHS01 hash from."""
+ROSBAG2_RECORD: Final = "rosbag2"
+"""Name of the metadata record rosbag2 writes into every MCAP file (key ``ROS_DISTRO``)."""
+ROS_DISTRO: Final = "jazzy"
+"""The ROS 2 distribution whose formats the recordings follow (QoS YAML, type hashes)."""
 
-LIVELINESS_SCHEMA: Final = (
-    '{"type": "object", "title": "dp_hil/LivelinessEvent", "properties": {'
-    '"key": {"type": "string", "description": "liveliness token key, {ns}/alive/{role}"}, '
-    '"alive": {"type": "boolean", "description": "true: token appeared; false: it went away"}}}'
-)
-"""JSON schema of the ``/{ns}/alive`` channel's messages."""
+_INFINITE: Final = "\n    sec: 9223372036\n    nsec: 854775807"  # RMW_DURATION_INFINITE
+
+
+def _qos(durability: str, depth: int) -> str:
+    """One offered QoS profile as rosbag2 writes it (a YAML list of one profile)."""
+    return (
+        f"- history: keep_last\n  depth: {depth}\n  reliability: reliable\n"
+        f"  durability: {durability}\n  deadline:{_INFINITE}\n  lifespan:{_INFINITE}\n"
+        f"  liveliness: automatic\n  liveliness_lease_duration:{_INFINITE}\n"
+        "  avoid_ros_namespace_conventions: false\n"
+    )
+
+
+QOS_RELIABLE: Final = _qos("volatile", 10)
+"""Every key's publisher: reliable (Zenoh's reliable channel), volatile, keep last 10."""
+QOS_TRANSIENT_LOCAL: Final = _qos("transient_local", 1)
+"""``/tf_static``: latched, so tf2's static listeners that join late still get it."""
+
+
+@dataclass(frozen=True, slots=True)
+class TypeSpec:
+    """A ROS 2 message type: its name, ros2msg schema text and RIHS01 type hash."""
+
+    name: str
+    schema_text: str
+
+    @property
+    def type_hash(self) -> str:
+        return TYPE_HASHES[self.name]
+
+
+TYPE_HASHES: Final[dict[str, str]] = {
+    "nav_msgs/msg/Odometry":
+        "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0",
+    "geometry_msgs/msg/WrenchStamped":
+        "RIHS01_8dc3deaf06b2ab281f9f9a742a8961c328ca7cec16e3fd6586d3a5c83fa78f77",
+    "geometry_msgs/msg/PoseStamped":
+        "RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8",
+    "tf2_msgs/msg/TFMessage":
+        "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087",
+    "rosgraph_msgs/msg/Clock":
+        "RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564",
+    "dp_hil_msgs/msg/ControllerStatus":
+        "RIHS01_5da0898c342d558f07d0da51f98573aa5ba63be9c598731bf4690601f4e9e77f",
+    "dp_hil_msgs/msg/ThrusterCommand":
+        "RIHS01_c480485c2e19ad3217db8417fa22462c9ea243c074c5d08b5899b63e63bef860",
+    "dp_hil_msgs/msg/BridgeStatus":
+        "RIHS01_13b759148b392981d576fa0a3cbb49547bb4bde88387513a979ab0ff624a65bc",
+    "dp_hil_msgs/msg/ControllerInput":
+        "RIHS01_899f083bdfe464400f95f096d8c593b7b32e093a266934f246ed6fdad043a1e9",
+    "dp_hil_msgs/msg/LivelinessEvent":
+        "RIHS01_02249fcb6b44dda1e0bc200408b901d4e71445a70bd17166dd64151f08cf40f4",
+    "dp_hil_msgs/msg/RawSample":
+        "RIHS01_397d61016cd3d00d209421c675bacbf37de93069ec4379366f8ddc580839302e",
+}
+"""RIHS01 hash of every type a recording or a live rmw_zenoh topic carries, by type name. The
+standard types' are the public Jazzy values; all of them are what an independent implementation
+(rosbags) computes from the schema texts, which tests/recordings/test_rosbags.py checks: a change
+to a .msg file fails it until this table is updated."""
+
+LIVELINESS_EVENT: Final = TypeSpec("dp_hil_msgs/msg/LivelinessEvent", LIVELINESS_EVENT_SCHEMA)
+RAW_SAMPLE: Final = TypeSpec("dp_hil_msgs/msg/RawSample", RAW_SAMPLE_SCHEMA)
+CLOCK: Final = TypeSpec("rosgraph_msgs/msg/Clock", CLOCK_SCHEMA)
+
+
+def ros_metadata(qos: str = QOS_RELIABLE, type_hash: str = "") -> dict[str, str]:
+    """The channel metadata rosbag2 reads: offered QoS and type hash."""
+    return {QOS_KEY: qos, TYPE_HASH_KEY: type_hash}
+
+
+def encode_liveliness_event(stamp_ns: int, key: str, alive: bool) -> bytes:
+    """dp_hil_msgs/msg/LivelinessEvent CDR payload."""
+    w = CdrWriter()
+    w.header(stamp_ns, encode_string("", "header.frame_id"))
+    w.string(encode_string(key, "key"))
+    w.uint8(1 if alive else 0)
+    return w.to_bytes()
+
+
+def encode_raw_sample(key: str, payload: bytes) -> bytes:
+    """dp_hil_msgs/msg/RawSample CDR payload: the key and the bytes as received."""
+    w = CdrWriter()
+    w.string(encode_string(key, "key"))
+    w.octet_sequence(payload)
+    return w.to_bytes()
+
+
+def decode_raw_sample(data: bytes) -> tuple[str, bytes]:
+    """(key, payload) of a dp_hil_msgs/msg/RawSample CDR payload.
+
+    Raises:
+        EncodingError: a truncated or malformed payload.
+    """
+    r = CdrReader(data, RAW_SAMPLE.name)
+    raw = r.octet_sequence("key")
+    if not raw or raw[-1] != 0:
+        msg = f"{RAW_SAMPLE.name}: key: expected a NUL-terminated string"
+        raise EncodingError(msg)
+    return raw[:-1].decode("utf-8", errors="replace"), bytes(r.octet_sequence("payload"))
+
+
+def encode_clock(stamp_ns: int) -> bytes:
+    """rosgraph_msgs/msg/Clock CDR payload of a simulated time, ns."""
+    w = CdrWriter()
+    w.header(stamp_ns, b"")  # a Time is the first 8 bytes of a Header: the same alignment
+    return w.to_bytes()[:12]
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,8 +219,11 @@ class ChannelSpec:
         schema_name: ROS 2 type, e.g. ``nav_msgs/msg/Odometry`` ("" for an unknown key).
         schema_encoding: ``ros2msg``, or "" (no schema).
         schema_text: full ros2msg definition text ("" for none).
-        message_encoding: ``cdr`` or ``application/octet-stream``.
-        stamped: True when the payload starts with a std_msgs/Header (publish time = its stamp).
+        message_encoding: ``cdr``.
+        stamped: True when the payload starts with a std_msgs/Header (its stamp is the
+            message's time); False for a key of unknown type, whose payload is wrapped in a
+            dp_hil_msgs/msg/RawSample (:func:`encode_raw_sample`).
+        type_hash: RIHS01 hash of the type.
     """
 
     key: str
@@ -101,6 +233,7 @@ class ChannelSpec:
     schema_text: str
     message_encoding: str
     stamped: bool
+    type_hash: str
 
 
 def message_types(keys: Keys) -> dict[str, type[Message]]:
@@ -128,17 +261,19 @@ def key_of_topic(topic: str) -> str:
 
 
 def channel_spec(key: str, types: dict[str, type[Message]]) -> ChannelSpec:
-    """The channel of ``key``: typed if ``types`` (:func:`message_types`) knows it, else raw."""
+    """The channel of ``key``: typed if ``types`` (:func:`message_types`) knows it, else a
+    dp_hil_msgs/msg/RawSample channel."""
     cls = types.get(key)
     if cls is None:
         return ChannelSpec(
             key=key,
             topic=topic_of_key(key),
-            schema_name="",
-            schema_encoding="",
-            schema_text="",
-            message_encoding=OCTET_STREAM,
+            schema_name=RAW_SAMPLE.name,
+            schema_encoding=ROS2MSG,
+            schema_text=RAW_SAMPLE.schema_text,
+            message_encoding=CDR,
             stamped=False,
+            type_hash=RAW_SAMPLE.type_hash,
         )
     return ChannelSpec(
         key=key,
@@ -148,6 +283,7 @@ def channel_spec(key: str, types: dict[str, type[Message]]) -> ChannelSpec:
         schema_text=cls.schema_text,
         message_encoding=CDR,
         stamped=True,
+        type_hash=TYPE_HASHES[cls.ros_type],
     )
 
 

@@ -3,12 +3,14 @@
 | record name | keys |
 |---|---|
 | ``run`` | namespace, mode, rate_hz (plant), controller_rate_hz, scenario_name, duration_s, |
-|  | steps, package_version, git_commit, git_dirty, created_utc, log_time_clock, recorder, |
+|  | steps, package_version, git_commit, git_dirty, created_utc, log_time_clock, |
+|  | publish_time_clock, recorder, |
 |  | python, and any ``--meta KEY=VALUE`` |
 | ``scenario`` | path, text (the scenario file exactly as the services read it) |
 | ``plant_vehicle`` | path, text (the plant's vehicle file) |
 | ``controller_config`` | path, text (the controller's config file) |
 | ``controller_vehicle`` | path, text (the vehicle file the controller config refers to) |
+| ``rosbag2`` | ROS_DISTRO (written by the recorder, as rosbag2 does) |
 
 Every value is a string (MCAP metadata is a string map). A file given to the recorder that it
 cannot read is a :class:`RecordingSetupError` at start, never a silently missing record.
@@ -41,6 +43,7 @@ __all__ = [
     "controller_vehicle_path",
     "git_commit",
     "package_version",
+    "receive_times_in_publish_time",
 ]
 
 RUN: Final = "run"
@@ -54,6 +57,20 @@ LOG_TIME_CLOCK: Final = "receive time: Zenoh timestamp on arrival (wall clock, U
 session stamps each sample on arrival). Wall time, not monotonic, so the file shows real dates in
 Foxglove and lines up with other logs; publish_time is the message's header.stamp (simulated time
 in lockstep, the plant's monotonic clock in realtime)."""
+
+LOG_TIME_SIM: Final = "simulated time: the message's header.stamp (else the newest state's), ns"
+"""log_time of a lockstep recording (``--sim-time``): tools play it at the run's own pace."""
+PUBLISH_TIME_RECEIVE: Final = "receive time: Zenoh timestamp on arrival (wall clock, UTC epoch, ns)"
+"""publish_time of a lockstep recording: the receive time that log_time holds otherwise."""
+PUBLISH_TIME_STAMP: Final = "the message's header.stamp (else the receive time), ns"
+"""publish_time of a recording on receive time."""
+
+
+def receive_times_in_publish_time(metadata: dict[str, dict[str, str]]) -> bool:
+    """True if a recording's receive times are its publish times (a ``--sim-time`` recording);
+    False for one whose log times are the receive times (every older recording)."""
+    return metadata.get(RUN, {}).get("log_time_clock") == LOG_TIME_SIM
+
 
 _REPO_ROOT: Final = Path(__file__).resolve().parent.parent
 

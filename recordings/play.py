@@ -1,8 +1,10 @@
 """``hil play FILE.mcap``: republish a recording onto Zenoh at its original timing, or faster.
 
 Every message of a channel the recorder received (not ``/tf``, ``/tf_static`` or the liveliness
-log, which it derived) is put on its Zenoh key, in log-time order, its bytes unchanged, spaced by
-the recorded log-time deltas divided by ``--rate`` (``--rate inf``: as fast as possible).
+log, which it derived) is put on its Zenoh key, in log-time order, its bytes unchanged (a key of
+unknown type: the payload its dp_hil_msgs/msg/RawSample wraps), spaced by the recorded log-time
+deltas divided by ``--rate`` (``--rate inf``: as fast as possible): a lockstep recording, whose
+log times are simulated time, plays at the run's own pace.
 Publishers are reliable with congestion control BLOCK, so a slow subscriber slows the playback
 instead of losing messages (a put waits up to 5 s for it, not the services' 50 ms).
 
@@ -31,10 +33,11 @@ from pathlib import Path
 from typing import Any, Final
 
 from interfaces import cli
+from interfaces.errors import EncodingError
 from interfaces.keys import Keys, Role
 from interfaces.session import declare_publishers, linger, unmatched, wait_for_subscribers
 from recordings import metadata as meta
-from recordings.channels import DERIVED, ZENOH_KEY, key_of_topic
+from recordings.channels import DERIVED, RAW_SAMPLE, ZENOH_KEY, decode_raw_sample, key_of_topic
 from recordings.mcap_scan import ChannelInfo, McapContents, McapScanError, Sink, scan_mcap
 
 __all__ = ["PlayStats", "add_arguments", "load_plan", "play", "run_args"]
@@ -92,6 +95,16 @@ def load_plan(
             return None
         source_ns = contents.metadata.get(meta.RUN, {}).get("namespace")
         out_key = _remap(key, source_ns, namespace)
+
+        if channel.schema is not None and channel.schema.name == RAW_SAMPLE.name:
+
+            def unwrap(log_ns: int, _pub: int, data: bytes, index: int) -> None:
+                try:
+                    plan.append((log_ns, index, out_key, decode_raw_sample(data)[1]))
+                except EncodingError as e:
+                    log.warning("%s: message %d skipped: %s", channel.topic, index, e)
+
+            return unwrap
 
         def sink(log_ns: int, _pub: int, data: bytes, index: int) -> None:
             plan.append((log_ns, index, out_key, data))

@@ -7,12 +7,18 @@ also writes the body's frame transform on ``/tf`` (and ``/tf_static`` once), so 
 the vehicle in a z-up scene (:mod:`recordings.tf`), and the setpoint in force as the
 ``setpoint`` frame: the scenario's steps (``--scenario``) also as PoseStamped on
 ``/{ns}/setpoint/scheduled``, operator setpoints as they arrive. Liveliness tokens appearing and
-going away are logged on ``/{ns}/alive`` as JSON.
+going away are logged on ``/{ns}/alive`` (dp_hil_msgs/msg/LivelinessEvent). Every channel is CDR
+with a ros2msg schema, rosbag2's QoS and type hash (:mod:`recordings.channels`).
 
-Times: log_time is the receive time, ns since the UTC epoch: the Zenoh timestamp the recorder's
-session (timestamping on) gives each sample on arrival, before any Python runs (a sample already
-stamped upstream, by a router, keeps that stamp); publish_time is the payload's header.stamp
-(for keys without a known type: the log time).
+Times. The receive time is the Zenoh timestamp the recorder's session (timestamping on) gives each
+sample on arrival, before any Python runs (a sample already stamped upstream, by a router, keeps
+that stamp), ns since the UTC epoch. By default log_time is the receive time and publish_time the
+payload's header.stamp (for keys without a header: the receive time). With ``sim_time``
+(``--sim-time``; ``hil run`` sets it for lockstep runs) the two swap: log_time is the simulated
+time (the header.stamp; for messages without one the newest state's stamp), so tools play the run
+at its own pace, publish_time keeps the receive time, and each state's stamp also goes on
+``/clock`` (rosgraph_msgs/msg/Clock) for ``use_sim_time``. The ``run`` metadata record says which
+(``log_time_clock``, ``publish_time_clock``).
 
 Nothing is dropped on the way in: Zenoh queues the samples in a large channel, without taking
 Python's GIL (and on one Zenoh thread: :data:`ZENOH_RUNTIME`), and one writer thread takes them
@@ -32,7 +38,6 @@ other processes of the namespace go away (their last samples in flight arrive), 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import sys
@@ -49,17 +54,26 @@ from interfaces.errors import EncodingError
 from interfaces.keys import DEFAULT_NAMESPACE, Keys, Role
 from interfaces.messages import Setpoint, VehicleState
 from interfaces.scenario import SetpointStep
+from recordings import metadata as meta
 from recordings.channels import (
     CDR,
+    CLOCK,
     DERIVED,
-    JSON,
-    JSON_SCHEMA,
-    LIVELINESS_SCHEMA,
+    LIVELINESS_EVENT,
+    QOS_RELIABLE,
+    QOS_TRANSIENT_LOCAL,
     ROS2MSG,
+    ROS_DISTRO,
+    ROSBAG2_RECORD,
     ZENOH_KEY,
     ChannelSpec,
+    TypeSpec,
     channel_spec,
+    encode_clock,
+    encode_liveliness_event,
+    encode_raw_sample,
     message_types,
+    ros_metadata,
     stamp_ns_of,
     topic_of_key,
 )
@@ -97,6 +111,7 @@ EXIT_WRITE_FAILED: Final = 1
 EXIT_SETUP_FAILED: Final = 2
 TF_TOPIC: Final = "/tf"
 TF_STATIC_TOPIC: Final = "/tf_static"
+CLOCK_TOPIC: Final = "/clock"
 COMPRESSIONS: Final = ("zstd", "lz4", "none")
 
 _BATCH_INTERVAL_S: Final = 0.02
@@ -148,6 +163,8 @@ class RecorderConfig:
             receive threads, which stamp the log times, keep theirs.
         schedule: the scenario's setpoint steps, mirrored on ``/{ns}/setpoint/scheduled`` as
             the controller applies them (for Foxglove; the scenario itself is in the metadata).
+        sim_time: log times are the simulated time, publish times the receive time, and
+            ``/clock`` is written (for a lockstep run); False: log time = receive time.
     """
 
     output: Path
@@ -160,6 +177,7 @@ class RecorderConfig:
     tf: bool = True
     schedule: tuple[SetpointStep, ...] = ()
     writer_nice: int = 0
+    sim_time: bool = False
 
     def __post_init__(self) -> None:
         if self.compression not in COMPRESSIONS:
@@ -228,6 +246,7 @@ class Recorder:
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._tf_channel = 0
+        self._sim_ns = 0  # the newest state's stamp: the simulated clock, for sim_time
         self._tf_static_written = False
         self._pending: list[SetpointStep] = list(config.schedule)
         self._t0_ns: int | None = None
@@ -252,7 +271,7 @@ class Recorder:
         """Write the MCAP header and the metadata records, flushed; start the writer thread."""
         try:
             self._writer.start(profile="ros2", library="dp-hil recorder")
-            for name, record in self.cfg.metadata.items():
+            for name, record in self._metadata().items():
                 self._writer.add_metadata(name, record)
             self._writer.flush()
         except OSError as e:
@@ -261,6 +280,19 @@ class Recorder:
             raise RecordingSetupError(msg) from None
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self._thread.start()
+
+    def _metadata(self) -> dict[str, dict[str, str]]:
+        """The configured records, with rosbag2's and the run record's clocks."""
+        records = {name: dict(r) for name, r in self.cfg.metadata.items()}
+        run = records.setdefault(meta.RUN, {})
+        if self.cfg.sim_time:
+            run["log_time_clock"] = meta.LOG_TIME_SIM
+            run["publish_time_clock"] = meta.PUBLISH_TIME_RECEIVE
+        else:
+            run["log_time_clock"] = meta.LOG_TIME_CLOCK
+            run["publish_time_clock"] = meta.PUBLISH_TIME_STAMP
+        records[ROSBAG2_RECORD] = {"ROS_DISTRO": ROS_DISTRO}
+        return records
 
     def attach(self, session: Any) -> None:
         """Subscribe to everything of the namespace, then declare ``{ns}/alive/recorder``."""
@@ -418,37 +450,40 @@ class Recorder:
         return sid
 
     def _channel(self, spec: ChannelSpec) -> int:
-        sid = (
-            self._schema(spec.schema_name, spec.schema_encoding, spec.schema_text)
-            if (spec.schema_encoding)
-            else 0
-        )
+        sid = self._schema(spec.schema_name, spec.schema_encoding, spec.schema_text)
         cid = self._writer.register_channel(
             topic=spec.topic,
             message_encoding=spec.message_encoding,
             schema_id=sid,
-            metadata={ZENOH_KEY: spec.key},
+            metadata={ZENOH_KEY: spec.key, **ros_metadata(type_hash=spec.type_hash)},
         )
         self._channels[spec.key] = cid
         self._names[cid] = spec.key
         return cid
 
-    def _derived_channel(self, topic: str, schema: tuple[str, str, str], encoding: str) -> int:
-        sid = self._schema(*schema)
+    def _derived_channel(self, topic: str, t: TypeSpec, qos: str = QOS_RELIABLE) -> int:
+        sid = self._schema(t.name, ROS2MSG, t.schema_text)
         cid = self._writer.register_channel(
-            topic=topic, message_encoding=encoding, schema_id=sid, metadata={DERIVED: "true"}
+            topic=topic,
+            message_encoding=CDR,
+            schema_id=sid,
+            metadata={DERIVED: "true", **ros_metadata(qos, t.type_hash)},
         )
         self._channels[topic] = cid
         self._names[cid] = topic
         return cid
 
+    def _times(self, recv_ns: int, stamp_ns: int) -> tuple[int, int]:
+        """(log_time, publish_time) of a message received at ``recv_ns`` stamped ``stamp_ns``."""
+        return (stamp_ns, recv_ns) if self.cfg.sim_time else (recv_ns, stamp_ns)
+
     def _count(self, topic: str) -> None:
         self._seq[topic] = self._seq.get(topic, 0) + 1
 
     def _write(self, item: tuple[int, str | None, Any, Any]) -> None:
-        log_ns, key, data, kind = item
+        recv_ns, key, data, kind = item
         if key is None:  # a liveliness event: data is the token key, kind the alive flag
-            self._write_liveliness(log_ns, data, kind)
+            self._write_liveliness(recv_ns, data, kind)
             return
         if kind == self._delete:
             self.stats.deletes += 1
@@ -458,8 +493,16 @@ class Recorder:
             spec = channel_spec(key, self._types)
             cid = self._channel(spec)
             log.info("recording %s as %s", spec.topic, spec.schema_name or spec.message_encoding)
-        stamped = key in self._types
-        pub = stamp_ns_of(data, log_ns) if stamped else log_ns
+        clock = self._sim_ns if self.cfg.sim_time else recv_ns
+        if key in self._types:
+            stamp = stamp_ns_of(data, clock)
+        else:
+            stamp = clock
+            data = encode_raw_sample(key, data)
+        is_state = key == self.cfg.keys.state
+        if is_state and self.cfg.sim_time and stamp > self._sim_ns:
+            self._sim_ns = stamp
+        log_ns, pub = self._times(recv_ns, stamp)
         self._writer.add_message(
             channel_id=cid,
             log_time=log_ns,
@@ -468,13 +511,29 @@ class Recorder:
             sequence=self._seq.get(key, 0),
         )
         self._count(key)
-        if self.cfg.tf and key == self.cfg.keys.state:
-            self._write_tf(log_ns, data)
-            self._scheduled_setpoint(log_ns, pub)
+        if is_state and self.cfg.sim_time:
+            self._write_clock(recv_ns, stamp)
+        if self.cfg.tf and is_state:
+            self._write_tf(recv_ns, data)
+            self._scheduled_setpoint(recv_ns, stamp)
         elif self.cfg.tf and key == self.cfg.keys.setpoint:
-            self._operator_setpoint(log_ns, data)
+            self._operator_setpoint(recv_ns, data)
 
-    def _scheduled_setpoint(self, log_ns: int, stamp_ns: int) -> None:
+    def _write_clock(self, recv_ns: int, stamp_ns: int) -> None:
+        cid = self._channels.get(CLOCK_TOPIC)
+        if cid is None:
+            cid = self._derived_channel(CLOCK_TOPIC, CLOCK)
+        log_ns, pub = self._times(recv_ns, stamp_ns)
+        self._writer.add_message(
+            channel_id=cid,
+            log_time=log_ns,
+            data=encode_clock(stamp_ns),
+            publish_time=pub,
+            sequence=self._seq.get(CLOCK_TOPIC, 0),
+        )
+        self._count(CLOCK_TOPIC)
+
+    def _scheduled_setpoint(self, recv_ns: int, stamp_ns: int) -> None:
         """The scenario's setpoint steps as the controller applies them (ControllerLoop's rule:
         from t after the first state's stamp, until an operator setpoint cancels the rest), on
         ``/{ns}/setpoint/scheduled`` and as the ``setpoint`` frame: what Foxglove shows."""
@@ -492,37 +551,38 @@ class Recorder:
         topic = topic_of_key(self.cfg.keys.setpoint) + "/scheduled"
         cid = self._channels.get(topic)
         if cid is None:
-            schema = (Setpoint.ros_type, ROS2MSG, Setpoint.schema_text)
-            cid = self._derived_channel(topic, schema, CDR)
+            cid = self._derived_channel(topic, TypeSpec(Setpoint.ros_type, Setpoint.schema_text))
+        log_ns, pub = self._times(recv_ns, stamp_ns)
         self._writer.add_message(
-            channel_id=cid, log_time=log_ns, data=sp.to_bytes(), publish_time=stamp_ns
+            channel_id=cid, log_time=log_ns, data=sp.to_bytes(), publish_time=pub
         )
         self._count(topic)
-        self._setpoint_tf(log_ns, sp)
+        self._setpoint_tf(recv_ns, sp)
 
-    def _operator_setpoint(self, log_ns: int, data: bytes) -> None:
+    def _operator_setpoint(self, recv_ns: int, data: bytes) -> None:
         try:
             sp = Setpoint.from_bytes(data)
         except EncodingError:
             return
         self._pending = []  # it cancels what is left of the schedule, as in the controller
-        self._setpoint_tf(log_ns, sp)
+        self._setpoint_tf(recv_ns, sp)
 
-    def _setpoint_tf(self, log_ns: int, sp: Setpoint) -> None:
+    def _setpoint_tf(self, recv_ns: int, sp: Setpoint) -> None:
         if not self._tf_channel:
             return  # no state yet: the tree has no root to hang it on
         x, y, z, qw, qx, qy, qz = sp.eta_d.tolist()
         t = Transform(sp.stamp_ns, sp.frame_id, SETPOINT_FRAME, (x, y, z), (qx, qy, qz, qw))
+        log_ns, pub = self._times(recv_ns, sp.stamp_ns)
         self._writer.add_message(
             channel_id=self._tf_channel,
             log_time=log_ns,
             data=encode_tf_message((t,)),
-            publish_time=sp.stamp_ns,
+            publish_time=pub,
             sequence=self._seq.get(TF_TOPIC, 0),
         )
         self._count(TF_TOPIC)
 
-    def _write_tf(self, log_ns: int, data: bytes) -> None:
+    def _write_tf(self, recv_ns: int, data: bytes) -> None:
         tf = tf_from_odometry(data)
         if tf is None:
             self.stats.tf_skipped += 1
@@ -535,36 +595,37 @@ class Recorder:
                 self.stats.tf_skipped += 1
                 return
             self._tf_static_written = True
-            schema = (TF_MESSAGE_TYPE, ROS2MSG, TF_MESSAGE_SCHEMA)
-            cid = self._derived_channel(TF_STATIC_TOPIC, schema, CDR)
+            tf_type = TypeSpec(TF_MESSAGE_TYPE, TF_MESSAGE_SCHEMA)
+            cid = self._derived_channel(TF_STATIC_TOPIC, tf_type, QOS_TRANSIENT_LOCAL)
             static = encode_tf_message(
                 static_transforms(
                     st.stamp_ns, world_frame=st.frame_id, body_frame=st.child_frame_id
                 )
             )
+            log_ns, pub = self._times(recv_ns, st.stamp_ns)
             self._writer.add_message(
-                channel_id=cid, log_time=log_ns, data=static, publish_time=st.stamp_ns
+                channel_id=cid, log_time=log_ns, data=static, publish_time=pub
             )
             self._count(TF_STATIC_TOPIC)
-            self._tf_channel = self._derived_channel(TF_TOPIC, schema, CDR)
+            self._tf_channel = self._derived_channel(TF_TOPIC, tf_type)
+        log_ns, pub = self._times(recv_ns, stamp_ns)
         self._writer.add_message(
             channel_id=self._tf_channel,
             log_time=log_ns,
             data=payload,
-            publish_time=stamp_ns,
+            publish_time=pub,
             sequence=self._seq.get(TF_TOPIC, 0),
         )
         self._count(TF_TOPIC)
 
-    def _write_liveliness(self, log_ns: int, token: str, alive: bool) -> None:
+    def _write_liveliness(self, recv_ns: int, token: str, alive: bool) -> None:
         topic = topic_of_key(f"{self.cfg.keys.namespace}/alive")
         cid = self._channels.get(topic)
         if cid is None:
-            cid = self._derived_channel(
-                topic, ("dp_hil/LivelinessEvent", JSON_SCHEMA, LIVELINESS_SCHEMA), JSON
-            )
-        payload = json.dumps({"key": token, "alive": alive}).encode()
-        self._writer.add_message(channel_id=cid, log_time=log_ns, data=payload, publish_time=log_ns)
+            cid = self._derived_channel(topic, LIVELINESS_EVENT)
+        log_ns, pub = self._times(recv_ns, self._sim_ns if self.cfg.sim_time else recv_ns)
+        payload = encode_liveliness_event(log_ns, token, alive)
+        self._writer.add_message(channel_id=cid, log_time=log_ns, data=payload, publish_time=pub)
         self._count(topic)
 
 
@@ -685,6 +746,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     w.add_argument("--no-tf", action="store_true", help="do not write /tf and /tf_static")
     w.add_argument(
+        "--sim-time",
+        action="store_true",
+        help="log times are the simulated time (header stamps), publish times the receive time, "
+        "and each state's stamp goes on /clock: tools play a lockstep run at its own pace "
+        "(`hil run` sets it for lockstep runs)",
+    )
+    w.add_argument(
         "--nice",
         type=_nice,
         default=10,
@@ -757,6 +825,7 @@ def config_from_args(args: argparse.Namespace) -> RecorderConfig:
         tf=not args.no_tf,
         schedule=schedule,
         writer_nice=max(0, args.nice - max(0, args.receive_nice)),  # on top of the process's
+        sim_time=args.sim_time,
     )
 
 

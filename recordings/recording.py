@@ -143,11 +143,12 @@ def load_recording(path: str | Path) -> Recording:
     }
     found: dict[str, Keys] = {}
 
-    def sink_for(kind: str) -> Sink:
+    def sink_for(kind: str, receive_in_publish: bool) -> Sink:
+        """Keeps (receive time, data): the log time, or the publish time of a sim-time file."""
         items = raw[kind]
 
-        def sink(log_ns: int, _pub: int, data: bytes, _index: int) -> None:
-            items.append((log_ns, data))
+        def sink(log_ns: int, pub_ns: int, data: bytes, _index: int) -> None:
+            items.append((pub_ns if receive_in_publish else log_ns, data))
 
         return sink
 
@@ -170,7 +171,9 @@ def load_recording(path: str | Path) -> Recording:
             k.reset: "reset",
         }
         kind = {topic_of_key(key): v for key, v in kinds.items()}.get(channel.topic)
-        return sink_for(kind) if kind else None
+        if not kind:
+            return None
+        return sink_for(kind, meta.receive_times_in_publish_time(contents.metadata))
 
     contents = scan_mcap(p, route)
     keys = found.get("keys", Keys())

@@ -252,9 +252,13 @@ def _scan(path: Path) -> tuple[McapContents, list[tuple[int, int, int, bytes]], 
     events: list[tuple[int, int, int, bytes]] = []
     wrenches: list[bytes] = []
 
+    receive_in_publish = False  # set from the metadata, which precedes every channel
+
     def event_sink(kind: int) -> Sink:
-        def sink(log_ns: int, _pub: int, data: bytes, index: int) -> None:
-            events.append((log_ns, index, kind, data))
+        """Events ordered by receive time: the log time, or the publish time of a sim-time file."""
+
+        def sink(log_ns: int, pub_ns: int, data: bytes, index: int) -> None:
+            events.append((pub_ns if receive_in_publish else log_ns, index, kind, data))
 
         return sink
 
@@ -262,6 +266,8 @@ def _scan(path: Path) -> tuple[McapContents, list[tuple[int, int, int, bytes]], 
         wrenches.append(data)
 
     def route(channel: ChannelInfo, contents: McapContents) -> Sink | None:
+        nonlocal receive_in_publish
+        receive_in_publish = meta.receive_times_in_publish_time(contents.metadata)
         ns = contents.metadata.get(meta.RUN, {}).get("namespace")
         keys = Keys(ns) if ns else None
         if keys is None:  # a recording without run metadata: go by type and topic name

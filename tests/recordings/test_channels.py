@@ -1,4 +1,4 @@
-"""Keys to channels: the type table, topics, raw channels, the cheap stamp read."""
+"""Keys to channels: the type table, topics, raw-sample channels, the cheap stamp read."""
 
 from __future__ import annotations
 
@@ -16,8 +16,11 @@ from interfaces.messages import (
 )
 from recordings.channels import (
     CDR,
-    OCTET_STREAM,
+    RAW_SAMPLE,
     ROS2MSG,
+    TYPE_HASHES,
+    decode_raw_sample,
+    encode_raw_sample,
     channel_spec,
     key_of_topic,
     message_types,
@@ -54,12 +57,16 @@ def test_typed_and_raw_channels() -> None:
     r = channel_spec("hil/bluerov2/custom/thing", types)
     assert (r.topic, r.schema_name, r.schema_encoding, r.schema_text, r.message_encoding) == (
         "/hil/bluerov2/custom/thing",
-        "",
-        "",
-        "",
-        OCTET_STREAM,
+        "dp_hil_msgs/msg/RawSample",
+        ROS2MSG,
+        RAW_SAMPLE.schema_text,
+        CDR,
     )
     assert not r.stamped
+    assert s.type_hash == TYPE_HASHES["nav_msgs/msg/Odometry"]
+    assert r.type_hash == TYPE_HASHES["dp_hil_msgs/msg/RawSample"]
+    wrapped = encode_raw_sample("hil/bluerov2/custom/thing", b"\x00\xffreset")
+    assert decode_raw_sample(wrapped) == ("hil/bluerov2/custom/thing", b"\x00\xffreset")
     assert topic_of_key("x/y") == "/x/y" and topic_of_key("/x/y") == "/x/y"
     assert key_of_topic("/x/y") == "x/y" and key_of_topic("x/y") == "x/y"
 

@@ -22,6 +22,7 @@ from support import Alive, Net
 
 from interfaces.messages import ControllerStatus, Setpoint, ThrusterCommand, VehicleState, Wrench
 from interfaces.quaternion import quat_from_euler
+from recordings.channels import QOS_RELIABLE, QOS_TRANSIENT_LOCAL, RAW_SAMPLE, TYPE_HASHES
 from recordings.recorder import RecorderConfig, default_output
 
 pytestmark = pytest.mark.integration
@@ -186,12 +187,18 @@ def test_each_sample_is_stored_as_received_and_decodes_independently(
         (keys.thrusters, ThrusterCommand),
     ):
         ch = d.channels["/" + key]
-        assert ch.message_encoding == "cdr" and ch.metadata == {"zenoh_key": key}
+        assert ch.message_encoding == "cdr" and ch.metadata == {
+            "zenoh_key": key,
+            "offered_qos_profiles": QOS_RELIABLE,
+            "topic_type_hash": TYPE_HASHES[cls.ros_type],
+        }
         sc = d.schemas[cls.ros_type]
         assert (sc.encoding, sc.data.decode()) == ("ros2msg", cls.schema_text)
-    assert d.channels[ns + "/custom/blob"].message_encoding == "application/octet-stream"
-    assert d.channels[ns + "/custom/blob"].schema_id == 0
-    assert d.on(ns + "/custom/blob")[0][2] == raw
+    # a key of unknown type: its payload wrapped in a RawSample, with the key
+    assert d.channels[ns + "/custom/blob"].message_encoding == "cdr"
+    assert d.schemas["dp_hil_msgs/msg/RawSample"].data.decode() == RAW_SAMPLE.schema_text
+    blob = d.on(ns + "/custom/blob")[0][2]
+    assert (blob.key, bytes(blob.payload)) == (f"{keys.namespace}/custom/blob", raw)
     assert len(d.on(ns + "/controller/reset")) == 1
 
     got = d.on(ns + "/state")
@@ -247,7 +254,9 @@ def test_each_sample_is_stored_as_received_and_decodes_independently(
     sched = load_scenario("pitch90").setpoints[0].eta_d
     ((_, pub_t, m),) = d.on(ns + "/setpoint/scheduled")
     assert pub_t == states[0].stamp_ns and d.channels[ns + "/setpoint/scheduled"].metadata == {
-        "derived": "true"
+        "derived": "true",
+        "offered_qos_profiles": QOS_RELIABLE,
+        "topic_type_hash": TYPE_HASHES["geometry_msgs/msg/PoseStamped"],
     }
     o = m.pose.orientation
     assert [m.pose.position.x, m.pose.position.y, m.pose.position.z, o.w, o.x, o.y, o.z] == (
@@ -260,9 +269,14 @@ def test_each_sample_is_stored_as_received_and_decodes_independently(
     ]
     frames = [(t.header.frame_id, t.child_frame_id) for t in d.on("/tf_static")[0][2].transforms]
     assert frames == [("map", "ned"), ("base_link_frd", "base_link")]
-    events = [m for _, _, m in d.on(ns + "/alive")]
-    assert {"key": f"{keys.namespace}/alive/recorder", "alive": True} in events
-    assert d.channels[ns + "/alive"].metadata == {"derived": "true"}
+    events = [(m.key, m.alive, _ns_of(m.header.stamp) == lt) for lt, _, m in d.on(ns + "/alive")]
+    assert (f"{keys.namespace}/alive/recorder", True, True) in events
+    assert d.channels[ns + "/alive"].metadata == {
+        "derived": "true",
+        "offered_qos_profiles": QOS_RELIABLE,
+        "topic_type_hash": TYPE_HASHES["dp_hil_msgs/msg/LivelinessEvent"],
+    }
+    assert d.channels["/tf_static"].metadata["offered_qos_profiles"] == QOS_TRANSIENT_LOCAL
     # metadata: enough to re-run
     assert set(d.metadata) == {
         "run",
@@ -270,7 +284,9 @@ def test_each_sample_is_stored_as_received_and_decodes_independently(
         "plant_vehicle",
         "controller_config",
         "controller_vehicle",
+        "rosbag2",
     }
+    assert d.metadata["rosbag2"] == {"ROS_DISTRO": "jazzy"}
     run = d.metadata["run"]
     assert (run["namespace"], run["mode"], run["rate_hz"], run["scenario_name"]) == (
         keys.namespace,
