@@ -206,6 +206,7 @@ def build_metadata(
         "git_dirty": "unknown" if dirty is None else str(dirty).lower(),
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "log_time_clock": LOG_TIME_CLOCK,
+        "publish_time_clock": PUBLISH_TIME_STAMP,
         "recorder": "recordings.recorder (dp-hil)",
         "python": platform.python_version(),
     }

@@ -284,13 +284,10 @@ class Recorder:
     def _metadata(self) -> dict[str, dict[str, str]]:
         """The configured records, with rosbag2's and the run record's clocks."""
         records = {name: dict(r) for name, r in self.cfg.metadata.items()}
-        run = records.setdefault(meta.RUN, {})
-        if self.cfg.sim_time:
+        if self.cfg.sim_time:  # the default, receive time, is what build_metadata says
+            run = records.setdefault(meta.RUN, {})
             run["log_time_clock"] = meta.LOG_TIME_SIM
             run["publish_time_clock"] = meta.PUBLISH_TIME_RECEIVE
-        else:
-            run["log_time_clock"] = meta.LOG_TIME_CLOCK
-            run["publish_time_clock"] = meta.PUBLISH_TIME_STAMP
         records[ROSBAG2_RECORD] = {"ROS_DISTRO": ROS_DISTRO}
         return records
 

@@ -5,6 +5,10 @@ Fixtures:
 - ``read_mcap(path)``: mcap's StreamReader (which reads a file without summary or footer up to
   where it was cut off) with mcap-ros2-support's CDR decoder; ``complete``: a DataEnd record
   was read (a killed recorder's file ends with a footer but no DataEnd).
+- ``read_rosbags(path)``: rosbags (the pure-Python rosbag2 library) opens the file as it is and
+  deserialises every message with the typestore it builds from the file's schemas; each message
+  must also decode with the project's codec to the same bytes, and ``rosbags-convert`` must turn
+  the file into a rosbag2 bag.
 - ``read_node(path)``: the @mcap/core TypeScript reader (with @foxglove/rosmsg2-serialization)
   through ``read_mcap.cjs``; skipped, with the reason, where Node.js or the packages
   (``make test`` installs them into .venv/node when npm exists) are missing.
@@ -16,6 +20,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -135,3 +140,56 @@ def reference_files() -> list[Path]:
     files = sorted(REFERENCE.glob("*.mcap"))
     assert [p.stem for p in files] == ["current", "pitch90", "schedule"]
     return files
+
+
+@dataclass
+class RosbagsRead:
+    """What rosbags found: (topic, log_time, message) in file order, types and QoS by topic, and
+    the metadata.yaml rosbags-convert wrote."""
+
+    messages: list[tuple[str, int, Any]]
+    types: dict[str, str]
+    qos: dict[str, list[Any]]
+    converted: dict[str, Any]
+
+    def on(self, topic: str) -> list[tuple[int, Any]]:
+        return [(t, m) for top, t, m in self.messages if top == topic]
+
+
+def _read_rosbags(path: Path, tmp: Path) -> RosbagsRead:
+    from rosbags.highlevel import AnyReader
+    from ruamel.yaml import YAML
+
+    from interfaces.messages import MESSAGE_TYPES
+
+    ours = {cls.ros_type: cls for cls in MESSAGE_TYPES}
+    out = RosbagsRead([], {}, {}, {})
+    with AnyReader([path]) as reader:
+        for c in reader.connections:
+            out.types[c.topic] = c.msgtype
+            out.qos[c.topic] = list(c.ext.offered_qos_profiles)
+        for conn, log_time, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            # rosbags' reading holds every byte: it writes the same message back
+            assert reader.typestore.serialize_cdr(msg, conn.msgtype) == raw, conn.topic
+            cls = ours.get(conn.msgtype)
+            if cls is not None:  # and the project reads the same bytes
+                assert cls.from_bytes(raw).to_bytes() == raw, conn.topic
+            out.messages.append((conn.topic, log_time, msg))
+    dst = tmp / f"{path.stem}-rosbag2"
+    res = subprocess.run(
+        ["rosbags-convert", "--src", str(path), "--dst", str(dst), "--dst-storage", "sqlite3"],
+        capture_output=True, text=True, timeout=120, check=False,
+        env=dict(os.environ, PATH=f"{Path(sys.executable).parent}:{os.environ.get('PATH', '')}"),
+    )  # fmt: skip
+    assert res.returncode == 0, res.stdout + res.stderr
+    out.converted = YAML(typ="safe").load((dst / "metadata.yaml").read_text())
+    info = out.converted["rosbag2_bagfile_information"]
+    assert info["message_count"] == len(out.messages)
+    return out
+
+
+@pytest.fixture
+def read_rosbags(tmp_path: Path) -> Callable[[Path], RosbagsRead]:
+    """read_rosbags(path): rosbags' Reader and rosbags-convert on the file as it is."""
+    return lambda path: _read_rosbags(path, tmp_path)

@@ -119,6 +119,7 @@ def test_each_sample_is_stored_as_received_and_decodes_independently(
     recorders: Callable[..., Recorder],
     read_mcap: Any,
     read_node: Any,
+    read_rosbags: Any,
 ) -> None:
     out = tmp_path / "run.mcap"
     rec = recorders("-o", str(out), *net.service_args(), "--scenario", "pitch90")
@@ -200,6 +201,15 @@ def test_each_sample_is_stored_as_received_and_decodes_independently(
     blob = d.on(ns + "/custom/blob")[0][2]
     assert (blob.key, bytes(blob.payload)) == (f"{keys.namespace}/custom/blob", raw)
     assert len(d.on(ns + "/controller/reset")) == 1
+
+    # rosbags opens the file as it is: every channel typed, every message read (conftest)
+    rb = read_rosbags(out)
+    assert set(rb.types) == set(d.channels) and len(rb.messages) == len(d.messages)
+    assert rb.types[ns + "/alive"] == "dp_hil_msgs/msg/LivelinessEvent"
+    ((_, rb_blob),) = rb.on(ns + "/custom/blob")
+    assert (rb_blob.key, bytes(rb_blob.payload)) == (f"{keys.namespace}/custom/blob", raw)
+    assert rb.qos["/tf_static"][0].durability.name == "TRANSIENT_LOCAL"
+    assert {q[0].durability.name for t, q in rb.qos.items() if t != "/tf_static"} == {"VOLATILE"}
 
     got = d.on(ns + "/state")
     assert len(got) == 20
@@ -545,7 +555,7 @@ def test_the_file_is_indexed_and_checksummed_as_the_mcap_spec_says(
         assert summary is not None and summary.statistics is not None
         st = summary.statistics
         assert (st.message_count, st.chunk_count, st.channel_count, st.metadata_count) == (
-            len(streamed), len(chunks), 4, 1)  # fmt: skip
+            len(streamed), len(chunks), 4, 2)  # fmt: skip (run, rosbag2)
         assert st.message_start_time == min(m[1] for m in streamed)
         assert st.message_end_time == max(m[1] for m in streamed)
         topics = {summary.channels[c].topic: n for c, n in st.channel_message_counts.items()}
@@ -554,7 +564,8 @@ def test_the_file_is_indexed_and_checksummed_as_the_mcap_spec_says(
         indexed = [(c.id, m.log_time, m.publish_time, m.data)
                    for _, c, m in reader.iter_messages(log_time_order=False)]  # fmt: skip
         assert indexed == streamed
-        assert [dict(m.metadata) for m in reader.iter_metadata()] == [{"a": "1"}]
+        assert [dict(m.metadata) for m in reader.iter_metadata()] == [
+            {"a": "1"}, {"ROS_DISTRO": "jazzy"}]  # fmt: skip
         # each message index points at the messages of its channel in the chunk
         data = out.read_bytes()
         n_indexed = 0

@@ -36,7 +36,7 @@ def _opts(tmp_path: Path, recording: Path | None) -> RunOptions:
 
 
 def test_a_lockstep_run_of_n_steps_records_exactly_what_was_published(
-    tmp_path: Path, read_mcap: Any, read_node: Any
+    tmp_path: Path, read_mcap: Any, read_node: Any, read_rosbags: Any
 ) -> None:
     sc = dataclasses.replace(load_scenario("schedule"), duration=3.0)  # N = 300 steps
     n = sc.steps
@@ -52,11 +52,21 @@ def test_a_lockstep_run_of_n_steps_records_exactly_what_was_published(
     states = d.on(ns + "/state")
     wrenches = d.on(ns + "/wrench")
     assert len(states) == published_states
-    state_stamps = [pub for _, pub, _ in states]
+    # on simulated time: the log time is the stamp, the publish time the wall receive time
+    state_stamps = [log for log, _, _ in states]
     assert sorted(set(state_stamps)) == [k * PERIOD_NS for k in range(n + 1)]
+    assert [log for log, _, _ in states] == [_stamp_ns(m.header.stamp) for _, _, m in states]
+    assert all(pub > 1_600_000_000 * 10**9 for _, pub, _ in states)  # wall clock, UTC epoch
+    assert [_stamp_ns(m.clock) for _, _, m in d.on("/clock")] == state_stamps
+    assert [log for log, _, _ in d.on("/clock")] == state_stamps
     # dp-service answers every state, the last one too, and the recorder waits for it
-    wrench_stamps = [pub for _, pub, _ in wrenches]
+    wrench_stamps = [log for log, _, _ in wrenches]
     assert sorted(wrench_stamps) == sorted(state_stamps)
+    # rosbags reads it all, on the same times; /clock is rosgraph_msgs/Clock
+    rb = read_rosbags(res.recording)
+    assert [t for t, _ in rb.on(ns + "/state")] == state_stamps
+    assert rb.types["/clock"] == "rosgraph_msgs/msg/Clock"
+    assert d.metadata["run"]["log_time_clock"].startswith("simulated time")
     # the plant applied N wrenches (state N is the last; it is not integrated further); it
     # publishes the applied one only where it differs from the command (clipped)
     assert ps["wrenches"] in (n, n + 1)  # the answer to state N may come before it stops
@@ -101,6 +111,10 @@ def test_a_lockstep_run_of_n_steps_records_exactly_what_was_published(
     assert rep.axes["x"].final == pytest.approx(res.eta[-1, 0] - 2.0, abs=1e-12)
     final_angle = m.final_attitude_error_deg
     assert rep.final_attitude_deg == pytest.approx(final_angle, abs=1e-6)
+
+
+def _stamp_ns(t: Any) -> int:
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
 
 
 def _ns(d: Any) -> str:
