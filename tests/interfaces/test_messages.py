@@ -448,7 +448,8 @@ def test_schema_layout_is_rosbag2_style() -> None:
     ],
 )
 def test_msg_files_are_the_schema_roots(filename: str, text: str, cls: type[Message]) -> None:
-    on_disk = (resources.files("interfaces") / "dp_hil_msgs" / "msg" / filename).read_text(encoding="utf-8")
+    package = resources.files("interfaces") / "dp_hil_msgs"
+    on_disk = (package / "msg" / filename).read_text(encoding="utf-8")
     assert on_disk == text
     assert cls.schema_text.startswith(text + "=" * 80 + "\n")
     assert "uint8 VERSION = 1\n" in text
