@@ -128,7 +128,7 @@ def run_case(name: str, mode_args: list[str], taus: np.ndarray, rate: float) -> 
 
     port = free_tcp_port()
     udp = free_udp_port()
-    keys = Keys(f"bench/{uuid.uuid4().hex[:8]}")
+    keys = Keys(f"bench/t{uuid.uuid4().hex[:8]}")
     ep = f"tcp/127.0.0.1:{port}"
     folder = Path(tempfile.mkdtemp())
     summary = folder / "bridge.json"

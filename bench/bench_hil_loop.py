@@ -143,7 +143,7 @@ def hil_loop(steps: int, rate_hz: float, mode: str, workdir: Path,
     scen = workdir / f"bench-{mode}-{rate_hz:g}.toml"
     scen.write_text(sc.to_toml())
     port = free_tcp_port()
-    ns = f"bench/{uuid.uuid4().hex[:8]}"
+    ns = f"bench/t{uuid.uuid4().hex[:8]}"
     summary = workdir / f"summary-{mode}-{rate_hz:g}.json"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     common = ["--scenario", str(scen), "--namespace", ns]

@@ -36,7 +36,7 @@ def _rate(recording: Path | None, logs: Path, duration: float, rate_hz: float,
         plant_step=min(0.001, 1.0 / rate_hz),
     )
     opts = RunOptions(
-        port=0, namespace=f"bench/{uuid.uuid4().hex[:8]}", log_dir=logs, recording=recording,
+        port=0, namespace=f"bench/t{uuid.uuid4().hex[:8]}", log_dir=logs, recording=recording,
         extra_args={"recorder": recorder_args},
     )
     res = run_scenario(sc, opts)

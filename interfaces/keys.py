@@ -27,7 +27,7 @@ __all__ = ["DEFAULT_NAMESPACE", "Keys", "Role"]
 
 DEFAULT_NAMESPACE: Final = "hil/bluerov2"
 
-_ALLOWED: Final = re.compile(r"[A-Za-z0-9_/-]+")
+_ALLOWED: Final = re.compile(r"[A-Za-z0-9_/]+")
 
 
 class Role(StrEnum):
@@ -55,11 +55,16 @@ def _check_namespace(ns: object) -> str:
         problem = "it holds an empty chunk ('//')"
     elif _ALLOWED.fullmatch(ns) is None:
         bad = sorted({c for c in ns if _ALLOWED.fullmatch(c) is None})
-        problem = f"it holds {''.join(bad)!r} (only A-Z a-z 0-9 _ - and '/' between chunks)"
+        problem = f"it holds {''.join(bad)!r} (only A-Z a-z 0-9 _ and '/' between chunks)"
+    elif (digit := next((c for c in ns.split("/") if c[0].isdigit()), None)) is not None:
+        problem = f"chunk {digit!r} starts with a digit"
+    elif "__" in ns:
+        problem = "it holds a repeated underscore ('__')"
     if problem is not None:
         msg = (
-            f"namespace: expected chunks of [A-Za-z0-9_-] joined by '/', such as "
-            f"{DEFAULT_NAMESPACE!r}, got {ns!r}: {problem}"
+            f"namespace: expected chunks of [A-Za-z0-9_] joined by '/', such as "
+            f"{DEFAULT_NAMESPACE!r}, got {ns!r}: {problem} (the ROS 2 name rules: the keys are "
+            "also ROS 2 topic names)"
         )
         raise ValueError(msg)
     return ns
@@ -69,9 +74,13 @@ def _check_namespace(ns: object) -> str:
 class Keys:
     """The key expressions of one namespace; ``Keys()`` is the default vehicle's.
 
+    The namespace follows ROS 2's name rules as well as Zenoh's, since ``/{key}`` is the topic
+    in recordings and on rmw_zenoh: chunks of letters, digits and '_', none starting with a digit,
+    no '__'.
+
     Raises:
         ValueError: if ``namespace`` is empty, holds a wildcard, starts or ends with '/', has an
-            empty chunk or a character outside [A-Za-z0-9_/-].
+            empty chunk, a character outside [A-Za-z0-9_/], a chunk starting with a digit or '__'.
     """
 
     namespace: str = DEFAULT_NAMESPACE

@@ -30,7 +30,7 @@ def _compiled_kernels() -> None:
 
 @pytest.fixture
 def net() -> Net:
-    return Net(port=free_tcp_port(), keys=Keys(f"test/{uuid.uuid4().hex[:10]}"))
+    return Net(port=free_tcp_port(), keys=Keys(f"test/t{uuid.uuid4().hex[:10]}"))
 
 @pytest.fixture
 def spawn(tmp_path: Path) -> Iterator[Callable[..., Service]]:

@@ -717,7 +717,7 @@ def zenoh_pair() -> Iterator[tuple[Any, Any, Keys]]:
     import zenoh
 
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-    keys = Keys(f"test/{uuid.uuid4().hex[:10]}")
+    keys = Keys(f"test/t{uuid.uuid4().hex[:10]}")
     with zenoh.open(zenoh_config(SessionSettings(listen=(ep,)))) as a, \
             zenoh.open(zenoh_config(SessionSettings(connect=(ep,)))) as b:  # fmt: skip
         yield a, b, keys

@@ -72,7 +72,7 @@ def test_three_vehicles_do_not_see_each_others_wrenches(ps: Procs, tmp_path: Pat
     import zenoh
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    prefix = f"test/{uuid.uuid4().hex[:10]}"
+    prefix = f"test/t{uuid.uuid4().hex[:10]}"
     router = ps.module("router", "hil.router", "--listen", endpoint)
     router.wait_line("router up")
     client: Any = zenoh_config(SessionSettings(mode="client", listen=(), connect=(endpoint,)))

@@ -21,7 +21,7 @@ pytestmark = pytest.mark.integration
 
 
 def _opts(tmp_path: Path) -> RunOptions:
-    return RunOptions(port=0, namespace=f"test/{uuid.uuid4().hex[:10]}", log_dir=tmp_path,
+    return RunOptions(port=0, namespace=f"test/t{uuid.uuid4().hex[:10]}", log_dir=tmp_path,
                       recording=tmp_path)
 
 
@@ -76,7 +76,7 @@ def test_a_killed_service_makes_hil_run_fail_naming_it(
     from interfaces.keys import Keys
     from interfaces.session import SessionSettings, free_tcp_port, zenoh_config
 
-    keys = Keys(f"test/{uuid.uuid4().hex[:10]}")
+    keys = Keys(f"test/t{uuid.uuid4().hex[:10]}")
     port = free_tcp_port()
     hil = subprocess.Popen(
         [sys.executable, "-m", "hil", "run", "pitch90", "--mode", "realtime", "--duration", "120",

@@ -57,7 +57,7 @@ def test_soak_realtime_with_recorder(tmp_path: Path) -> None:
 
     seconds = float(os.environ.get("DP_HIL_SOAK_SECONDS", "1800"))
     sc = dataclasses.replace(load_scenario("current"), duration=seconds, mode=Mode.REALTIME)
-    ns = f"soak/{uuid.uuid4().hex[:8]}"
+    ns = f"soak/t{uuid.uuid4().hex[:8]}"
     rec = tmp_path / "soak.mcap"
     opts = RunOptions(port=0, namespace=ns, log_dir=tmp_path, recording=rec)
     result: dict[str, Any] = {}

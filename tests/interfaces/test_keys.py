@@ -24,8 +24,8 @@ def test_default_keys() -> None:
 
 @pytest.mark.parametrize("role", list(Role), ids=lambda r: r.value)
 def test_alive_key_per_role(role: Role) -> None:
-    k = Keys("lab/rov-2_a")
-    assert k.alive(role) == f"lab/rov-2_a/alive/{role.value}"
+    k = Keys("lab/rov_2a")
+    assert k.alive(role) == f"lab/rov_2a/alive/{role.value}"
     assert k.alive(role.value) == k.alive(role)
 
 
@@ -42,7 +42,7 @@ def test_alive_rejects_unknown_roles(role: object) -> None:
     )
 
 
-@pytest.mark.parametrize("ns", ["a", "hil/bluerov2", "A-b_9/x/Y-z"])
+@pytest.mark.parametrize("ns", ["a", "hil/bluerov2", "A_b9/x/_Y_z", "t3f0a/rov1"])
 def test_namespace_accepted(ns: str) -> None:
     k = Keys(ns)
     assert k.state == f"{ns}/state"
@@ -60,18 +60,35 @@ def test_namespace_accepted(ns: str) -> None:
         ("/hil", "it starts or ends with '/'"),
         ("hil/", "it starts or ends with '/'"),
         ("hil//x", "it holds an empty chunk ('//')"),
-        ("hil x", "it holds ' ' (only A-Z a-z 0-9 _ - and '/' between chunks)"),
-        ("hil#?", "it holds '#?' (only A-Z a-z 0-9 _ - and '/' between chunks)"),
-        ("blå", "it holds 'å' (only A-Z a-z 0-9 _ - and '/' between chunks)"),
+        ("hil x", "it holds ' ' (only A-Z a-z 0-9 _ and '/' between chunks)"),
+        ("hil#?", "it holds '#?' (only A-Z a-z 0-9 _ and '/' between chunks)"),
+        ("blå", "it holds 'å' (only A-Z a-z 0-9 _ and '/' between chunks)"),
+        ("hil/blue-rov2", "it holds '-' (only A-Z a-z 0-9 _ and '/' between chunks)"),
+        ("hil/2rov", "chunk '2rov' starts with a digit"),
+        ("3fa/rov", "chunk '3fa' starts with a digit"),
+        ("hil/rov__1", "it holds a repeated underscore ('__')"),
     ],
 )
 def test_namespace_rejected_with_the_reason(ns: str, problem: str) -> None:
     with pytest.raises(ValueError) as info:
         Keys(ns)
     assert str(info.value) == (
-        "namespace: expected chunks of [A-Za-z0-9_-] joined by '/', such as 'hil/bluerov2', "
-        f"got {ns!r}: {problem}"
+        "namespace: expected chunks of [A-Za-z0-9_] joined by '/', such as 'hil/bluerov2', "
+        f"got {ns!r}: {problem} (the ROS 2 name rules: the keys are also ROS 2 topic names)"
     )
+
+
+@pytest.mark.parametrize(
+    "ns", ["a", "hil/bluerov2", "A_b9/x/_Y_z", "hil/blue-rov2", "hil/2rov", "hil/rov__1"]
+)
+def test_namespace_rules_agree_with_pamoja_ros2(ns: str) -> None:
+    ros2 = pytest.importorskip("pamoja.ros2")
+    try:
+        Keys(ns)
+        ours = True
+    except ValueError:
+        ours = False
+    assert ours == ros2.is_valid_name(f"/{ns}/state")
 
 
 @pytest.mark.parametrize("ns", [None, 5, b"hil"])

@@ -292,7 +292,7 @@ def test_bad_identity_and_namespace_are_refused() -> None:
 
 
 def test_zenoh_config_holds_the_profile(certs: Path) -> None:
-    secure = SecureSettings(str(certs), "controller", "v/1")
+    secure = SecureSettings(str(certs), "controller", "v/v1")
     conf: Any = zenoh_config(SessionSettings(listen=("tls/127.0.0.1:0",), secure=secure))
     get = lambda key: json.loads(conf.get_json(key))  # noqa: E731
     assert get("transport/link/protocols") == ["tls"]
@@ -309,7 +309,7 @@ def test_zenoh_config_holds_the_profile(certs: Path) -> None:
     }  # fmt: skip
     acl = get("access_control")
     assert (acl["enabled"], acl["default_permission"]) == (True, "deny")
-    ours = access_control("v/1")
+    ours = access_control("v/v1")
     fields = ("id", "permission", "flows", "messages", "key_exprs")
     assert [tuple(r[f] for f in fields) for r in acl["rules"]] == \
            [tuple(r[f] for f in fields) for r in ours["rules"]]
@@ -340,7 +340,7 @@ def _who_may(acl: dict[str, Any], message: str, key: str) -> set[str]:
 
 
 def test_policy_who_may_do_what() -> None:
-    k = Keys("lab/rov-1")
+    k = Keys("lab/rov_1")
     ns = k.namespace
     acl = access_control(ns)
     may = lambda message, key: _who_may(acl, message, key) - {"router"}  # noqa: E731
@@ -393,9 +393,9 @@ def test_the_router_identity_is_trusted_in_client_and_router_mode_only(certs: Pa
         conf = zenoh_config(SessionSettings(
             mode=mode, listen=() if mode == "client" else ("tls/127.0.0.1:0",),
             connect=("tls/127.0.0.1:7447",) if mode == "client" else (),
-            secure=SecureSettings(str(certs), "plant", "lab/rov-1")))  # fmt: skip
+            secure=SecureSettings(str(certs), "plant", "lab/rov_1")))  # fmt: skip
         acl = json.loads(conf.get_json("access_control"))
-        assert ("router" in _who_may(acl, "put", "lab/rov-1/wrench")) is trusted, mode
+        assert ("router" in _who_may(acl, "put", "lab/rov_1/wrench")) is trusted, mode
 
 
 def test_policy_for_any_namespace() -> None:

@@ -95,7 +95,7 @@ def _steer(keys: Keys, port: int, stop: threading.Event, seed: int) -> dict[str,
 
 def _steered_run(tmp_path: Path, seed: int) -> tuple[RunResult, dict[str, int]]:
     sc = dataclasses.replace(load_scenario("current"), mode=Mode.REALTIME, duration=7.0)
-    keys = Keys(f"test/{uuid.uuid4().hex[:10]}")
+    keys = Keys(f"test/t{uuid.uuid4().hex[:10]}")
     port = free_tcp_port()
     stop = threading.Event()
     sent: dict[str, int] = {}

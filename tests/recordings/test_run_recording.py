@@ -29,7 +29,7 @@ PERIOD_NS = 10_000_000
 def _opts(tmp_path: Path, recording: Path | None) -> RunOptions:
     return RunOptions(
         port=0,
-        namespace=f"test/{uuid.uuid4().hex[:10]}",
+        namespace=f"test/t{uuid.uuid4().hex[:10]}",
         log_dir=tmp_path / "logs",
         recording=recording,
     )
@@ -149,7 +149,7 @@ def test_a_recording_failing_mid_run_leaves_the_run_going_and_is_reported(tmp_pa
         "--port",
         "0",
         "-n",
-        f"test/{uuid.uuid4().hex[:10]}",
+        f"test/t{uuid.uuid4().hex[:10]}",
         "--log-dir",
         str(tmp_path / "logs"),
         "--record",
@@ -185,7 +185,7 @@ def test_hil_run_prints_the_recording_and_report_paths(tmp_path: Path) -> None:
         "--port",
         "0",
         "-n",
-        f"test/{uuid.uuid4().hex[:10]}",
+        f"test/t{uuid.uuid4().hex[:10]}",
         "--log-dir",
         str(tmp_path / "logs"),
         "--record",
