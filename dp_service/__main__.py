@@ -15,6 +15,7 @@ from interfaces import cli
 from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
 from interfaces.keys import Keys
+from interfaces.ros2 import add_ros2_argument, ros2_domain
 from interfaces.scenario import load_scenario
 from interfaces.session import add_zenoh_arguments, open_session, settings_from_args, zenoh_config
 
@@ -41,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="key-expression namespace (default hil/bluerov2)")
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_arguments(p, identity="controller")
+    add_ros2_argument(p)
     return p
 
 
@@ -53,7 +55,7 @@ def config_from_args(args: argparse.Namespace) -> DpServiceConfig:
     status_every = max(1, round(rate / args.status_rate)) if args.status_rate > 0 else 1
     loop = LoopSettings(rate_hz=rate, schedule=sc.setpoints if sc else (), setpoint_limits=limits)
     return DpServiceConfig(controller=ctrl, loop=loop, keys=Keys(args.namespace),
-                           status_every=status_every)  # fmt: skip
+                           status_every=status_every, ros2_domain=ros2_domain(args))  # fmt: skip
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -34,7 +34,15 @@ from dp_service.controller import ControllerConfig
 from dp_service.loop import ControllerLoop, LoopSettings
 from interfaces.errors import EncodingError
 from interfaces.keys import Keys, Role
-from interfaces.messages import BridgeStatus, ControllerInput, Setpoint
+from interfaces.messages import (
+    BridgeStatus,
+    ControllerInput,
+    ControllerStatus,
+    Setpoint,
+    VehicleState,
+    Wrench,
+)
+from interfaces.ros2 import TYPE_HASHES, Ros2Node
 from interfaces.sources import SourceFollower, sample_source, source_info, token_zid
 from interfaces.throttle import ThrottledLog
 
@@ -54,6 +62,8 @@ class DpServiceConfig:
     loop: LoopSettings = field(default_factory=LoopSettings)
     keys: Keys = field(default_factory=Keys)
     status_every: int = 1
+    ros2_domain: int | None = None
+    """Also a ROS 2 node on rmw_zenoh in this domain (interfaces.ros2); None: not."""
 
 
 _MAX_PENDING_BRIDGE: Final = 64
@@ -111,6 +121,7 @@ class DpService:
         self._status_pub = session.declare_publisher(keys.controller_status, **reliable)
         self._input_pub = session.declare_publisher(keys.controller_input, express=True,
                                                     **reliable)  # fmt: skip
+        self.ros2 = None if config.ros2_domain is None else self._ros2_node(session, reliable)
         self._subs = [
             session.declare_subscriber(keys.state, self._on_state),
             session.declare_subscriber(keys.setpoint, self._on_setpoint),
@@ -126,6 +137,26 @@ class DpService:
         self._source_token = session.liveliness().declare_token(
             keys.alive_source(Role.CONTROLLER, session.zid()))
         self._token = session.liveliness().declare_token(keys.alive(Role.CONTROLLER))
+
+    def _ros2_node(self, session: Any, options: dict[str, Any]) -> Ros2Node:
+        """The controller as the ROS 2 node ``dp_service``: its publishers mirrored on their
+        rmw_zenoh keys, its inputs also taken from theirs."""
+        keys = self.cfg.keys
+        assert self.cfg.ros2_domain is not None
+        node = Ros2Node(session, keys, "dp_service", self.cfg.ros2_domain)
+        for attr, key, cls in (("_wrench_pub", keys.wrench, Wrench),
+                               ("_status_pub", keys.controller_status, ControllerStatus),
+                               ("_input_pub", keys.controller_input, ControllerInput)):  # fmt: skip
+            plain = getattr(self, attr)
+            setattr(self, attr, node.publisher(plain, key, cls.ros_type,
+                                               TYPE_HASHES[cls.ros_type], **options))  # fmt: skip
+        for key, ros_type, callback in (
+            (keys.state, VehicleState.ros_type, self._on_state),
+            (keys.setpoint, Setpoint.ros_type, self._on_setpoint),
+            (keys.bridge_status, BridgeStatus.ros_type, self._on_bridge_status),
+        ):
+            node.subscribe(key, ros_type, TYPE_HASHES[ros_type], callback)
+        return node
 
     @property
     def steps(self) -> int:

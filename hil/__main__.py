@@ -12,6 +12,7 @@ from typing import Any
 
 from interfaces import cli
 from interfaces.errors import ConfigError, EncodingError
+from interfaces.ros2 import add_ros2_argument, ros2_domain
 from interfaces.scenario import MAX_ANGLE_DEG, MAX_POSITION_M, Scenario
 from interfaces.session import add_zenoh_arguments
 
@@ -76,9 +77,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(f"scenario {sc.name}: {sc.description}")
     print(f"  plant {sc.vehicle}, controller {sc.controller}, {sc.duration:g} s at "
           f"{sc.rate_hz:g} Hz, {sc.mode.value}, as separate processes over Zenoh")  # fmt: skip
+    try:
+        domain = ros2_domain(args)
+    except ConfigError as e:
+        print(f"hil run: error: {e}", file=sys.stderr)
+        return 2
+    ros2 = [] if domain is None else ["--ros2", str(domain)]
     opts = RunOptions(port=args.port, namespace=args.namespace, log_dir=log_dir,
                       secure=args.secure,
                       progress=sys.stderr,
+                      extra_args={"plant": ros2, "controller": ros2},
                       recording=None if args.no_record else Path(args.record))  # fmt: skip
     try:
         res = run_scenario(sc, opts)
@@ -306,6 +314,7 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
                    help="where the recorder writes the run (a folder: <time>-<scenario>.mcap in "
                    "it; default recordings); the report figure goes to reports/")  # fmt: skip
     p.add_argument("--no-record", action="store_true", help="run without the recorder")
+    add_ros2_argument(p)
     p.add_argument("--secure", type=cli.nonempty, metavar="DIR",
                    help="mutual TLS and access control for every process, with the certificates in "
                    "DIR (make them with scripts/make-test-certs.sh DIR)")  # fmt: skip

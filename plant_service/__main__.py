@@ -13,6 +13,7 @@ from interfaces import cli
 from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
 from interfaces.keys import Keys
+from interfaces.ros2 import add_ros2_argument, ros2_domain
 from interfaces.scenario import Mode, load_scenario
 from interfaces.session import (
     add_zenoh_arguments,
@@ -67,6 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the run's figures (steps, latency, late periods) here at exit")
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_arguments(p, identity="plant")
+    add_ros2_argument(p)
     return p
 
 
@@ -91,6 +93,7 @@ def config_from_args(args: argparse.Namespace) -> PlantConfig:
         current=sc.current if sc else np.zeros(3), eta0=eta0,
         nu0=sc.nu0 if sc else np.zeros(6), steps=steps, wrench_timeout=timeout,
         keys=Keys(args.namespace), wait_for_controller=not args.no_wait,
+        ros2_domain=ros2_domain(args),
     )  # fmt: skip
 
 

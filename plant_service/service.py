@@ -32,7 +32,15 @@ from interfaces.clock import Clock, MonotonicClock
 from interfaces.errors import EncodingError
 from interfaces.histogram import LatencyHistogram
 from interfaces.keys import Keys, Role
-from interfaces.messages import RejectCounter, pack_state, pack_wrench, unpack_wrench
+from interfaces.messages import (
+    RejectCounter,
+    VehicleState,
+    Wrench,
+    pack_state,
+    pack_wrench,
+    unpack_wrench,
+)
+from interfaces.ros2 import TYPE_HASHES, Ros2Node
 from interfaces.scenario import Mode
 from interfaces.sources import SourceFollower, sample_source, source_info
 from interfaces.throttle import ThrottledLog
@@ -68,6 +76,7 @@ class PlantConfig:
         wait_for_controller: realtime: start the clock only once the controller is live
             (lockstep always waits).
         keys: the key expressions of this vehicle's namespace.
+        ros2_domain: also a ROS 2 node on rmw_zenoh in this domain (interfaces.ros2); None: not.
     """
 
     vehicle: VehicleParams
@@ -82,6 +91,7 @@ class PlantConfig:
     resend_after: float = 1.0
     wait_for_controller: bool = True
     keys: Keys = field(default_factory=Keys)
+    ros2_domain: int | None = None
 
     @property
     def period_ns(self) -> int:
@@ -161,6 +171,15 @@ class PlantService:
         self._state_source = source_info(self._pub)
         self._applied_pub = session.declare_publisher(keys.applied_wrench, **reliable)
         self._sub = session.declare_subscriber(keys.wrench, self._on_wrench)
+        self.ros2 = None
+        if config.ros2_domain is not None:  # also the ROS 2 node plant_service (interfaces.ros2)
+            node = Ros2Node(session, keys, "plant_service", config.ros2_domain)
+            odom, wrench = VehicleState.ros_type, Wrench.ros_type
+            self._pub = node.publisher(self._pub, keys.state, odom, TYPE_HASHES[odom], **reliable)
+            self._applied_pub = node.publisher(self._applied_pub, keys.applied_wrench, wrench,
+                                               TYPE_HASHES[wrench], **reliable)  # fmt: skip
+            node.subscribe(keys.wrench, wrench, TYPE_HASHES[wrench], self._on_wrench)
+            self.ros2 = node
         self._alive_sub = session.liveliness().declare_subscriber(
             keys.alive(Role.CONTROLLER), self._on_controller, history=True
         )

@@ -1,0 +1,294 @@
+"""The contract as rmw_zenoh sees it: topic keys, the sample attachment, graph liveliness tokens.
+
+With ``--ros2 [DOMAIN_ID]`` each service is also a ROS 2 node on rmw_zenoh (the layout of
+rmw_zenoh's ``docs/design.md``), so ``ros2 topic list/echo/hz`` and ``ros2 bag record`` on
+rmw_zenoh see a running HIL with no bridge:
+
+- every published key also goes out on ``<domain_id>/<key>/<DDS type name>/<RIHS01 hash>``
+  (the topic ``/{key}``: ``0/hil/bluerov2/state/nav_msgs::msg::dds_::Odometry_/RIHS01_3cc9...``),
+  the same CDR bytes, with the attachment rmw_zenoh subscribers require: sequence number (int64
+  LE, from 1), source timestamp (int64 LE, ns since the UNIX epoch), the GID length (one byte,
+  16) and the publisher's 16-byte GID;
+- every subscribed key is also received on its rmw_zenoh key (samples of this project's own
+  mirrors, which also arrive on the plain key, are skipped: their GIDs start with
+  :data:`GID_MARK`);
+- the node and each publisher and subscription declare rmw_zenoh's liveliness tokens
+  ``@ros2_lv/<domain>/<zid>/<node_id>/<entity_id>/<kind>/%/<mangled ns>/<node>[/<mangled
+  topic>/<type>/<hash>/<qos>]`` (kinds NN, MP, MS; ``/`` mangled as ``%``; the QoS in
+  rmw_zenoh's compact form: reliable, volatile, keep last 10).
+
+The keys and tokens are pure functions of names and hashes (tested against an independent
+implementation); :class:`Ros2Node` declares them on a session.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import os
+import struct
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Final
+
+from interfaces.errors import ConfigError
+from interfaces.keys import Keys
+
+__all__ = [
+    "ATTACHMENT",
+    "GID_MARK",
+    "QOS_DEFAULT",
+    "TYPE_HASHES",
+    "Attachment",
+    "Ros2Node",
+    "add_ros2_argument",
+    "dds_type_name",
+    "domain_id_from",
+    "entity_token",
+    "mangle",
+    "node_token",
+    "parse_attachment",
+    "ros2_domain",
+    "topic_key",
+]
+
+ATTACHMENT: Final = struct.Struct("<qqB16s")
+"""sequence number, source timestamp (ns), GID length (16), GID."""
+GID_LEN: Final = 16
+GID_MARK: Final = b"dphl"
+"""First bytes of every GID this project's mirrors use (so a service skips its peers' mirrored
+samples, which it also gets on the plain key)."""
+QOS_DEFAULT: Final = "::,10:,:,:,,"
+"""rmw_zenoh's compact QoS of a reliable, volatile, keep-last-10 endpoint (the defaults but the
+depth, as rmw_zenoh writes them)."""
+MAX_DOMAIN_ID: Final = 232
+
+TYPE_HASHES: Final[dict[str, str]] = {
+    "nav_msgs/msg/Odometry":
+        "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0",
+    "geometry_msgs/msg/WrenchStamped":
+        "RIHS01_8dc3deaf06b2ab281f9f9a742a8961c328ca7cec16e3fd6586d3a5c83fa78f77",
+    "geometry_msgs/msg/PoseStamped":
+        "RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8",
+    "tf2_msgs/msg/TFMessage":
+        "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087",
+    "rosgraph_msgs/msg/Clock":
+        "RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564",
+    "dp_hil_msgs/msg/ControllerStatus":
+        "RIHS01_5da0898c342d558f07d0da51f98573aa5ba63be9c598731bf4690601f4e9e77f",
+    "dp_hil_msgs/msg/ThrusterCommand":
+        "RIHS01_c480485c2e19ad3217db8417fa22462c9ea243c074c5d08b5899b63e63bef860",
+    "dp_hil_msgs/msg/BridgeStatus":
+        "RIHS01_13b759148b392981d576fa0a3cbb49547bb4bde88387513a979ab0ff624a65bc",
+    "dp_hil_msgs/msg/ControllerInput":
+        "RIHS01_899f083bdfe464400f95f096d8c593b7b32e093a266934f246ed6fdad043a1e9",
+    "dp_hil_msgs/msg/LivelinessEvent":
+        "RIHS01_02249fcb6b44dda1e0bc200408b901d4e71445a70bd17166dd64151f08cf40f4",
+    "dp_hil_msgs/msg/RawSample":
+        "RIHS01_397d61016cd3d00d209421c675bacbf37de93069ec4379366f8ddc580839302e",
+}
+"""RIHS01 hash of every type a recording or a live rmw_zenoh topic carries, by type name. The
+standard types' are the public Jazzy values; all of them are what an independent implementation
+(rosbags) computes from the schema texts, which tests/recordings/test_rosbags.py checks: a change
+to a .msg file fails it until this table is updated."""
+
+
+def dds_type_name(ros_type: str) -> str:
+    """``pkg/msg/Type`` -> ``pkg::msg::dds_::Type_``, the DDS name rmw_zenoh keys carry.
+
+    Raises:
+        ValueError: ``ros_type`` is not ``package/msg/Type``.
+    """
+    parts = ros_type.split("/")
+    if len(parts) != 3 or not all(parts):
+        msg = f"ros_type: expected package/msg/Type, got {ros_type!r}"
+        raise ValueError(msg)
+    pkg, sub, name = parts
+    return f"{pkg}::{sub}::dds_::{name}_"
+
+
+def mangle(name: str) -> str:
+    """A name as a liveliness token chunk: each '/' as '%' (an empty name: '%')."""
+    return name.replace("/", "%") if name else "%"
+
+
+def topic_key(domain_id: int, key: str, ros_type: str, type_hash: str) -> str:
+    """The rmw_zenoh key of the topic ``/{key}``."""
+    return f"{domain_id}/{key}/{dds_type_name(ros_type)}/{type_hash}"
+
+
+def node_token(domain_id: int, zid: str, node_id: int, namespace: str, node: str) -> str:
+    """Liveliness token of a node (``namespace`` with its leading '/')."""
+    return f"@ros2_lv/{domain_id}/{zid}/{node_id}/{node_id}/NN/%/{mangle(namespace)}/{node}"
+
+
+def entity_token(domain_id: int, zid: str, node_id: int, entity_id: int, kind: str,
+                 namespace: str, node: str, topic: str, ros_type: str, type_hash: str,
+                 qos: str = QOS_DEFAULT) -> str:  # fmt: skip
+    """Liveliness token of a publisher (``MP``) or subscription (``MS``) of ``node``."""
+    return (
+        f"@ros2_lv/{domain_id}/{zid}/{node_id}/{entity_id}/{kind}/%/{mangle(namespace)}/{node}/"
+        f"{mangle(topic)}/{dds_type_name(ros_type)}/{type_hash}/{qos}"
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class Attachment:
+    """What an rmw_zenoh publisher attaches to each sample."""
+
+    sequence: int
+    source_timestamp_ns: int
+    gid: bytes
+
+    def to_bytes(self) -> bytes:
+        return ATTACHMENT.pack(self.sequence, self.source_timestamp_ns, GID_LEN, self.gid)
+
+
+def parse_attachment(data: bytes) -> Attachment:
+    """The attachment of an rmw_zenoh sample.
+
+    Raises:
+        ValueError: wrong length or GID length.
+    """
+    if len(data) != ATTACHMENT.size:
+        msg = f"attachment: expected {ATTACHMENT.size} bytes, got {len(data)}"
+        raise ValueError(msg)
+    seq, ts, n, gid = ATTACHMENT.unpack(data)
+    if n != GID_LEN:
+        msg = f"attachment: expected a GID of {GID_LEN} bytes, got length {n}"
+        raise ValueError(msg)
+    return Attachment(seq, ts, gid)
+
+
+def domain_id_from(text: str | None) -> int:
+    """``--ros2`` value: a domain id 0..232; none given: ``ROS_DOMAIN_ID``, else 0.
+
+    Raises:
+        ValueError: not an integer in range.
+    """
+    raw = text if text is not None else os.environ.get("ROS_DOMAIN_ID", "0") or "0"
+    try:
+        d = int(raw)
+    except ValueError:
+        d = -1
+    if not 0 <= d <= MAX_DOMAIN_ID:
+        msg = f"expected a ROS 2 domain id 0..{MAX_DOMAIN_ID}, got {raw!r}"
+        raise ValueError(msg)
+    return d
+
+
+_FROM_ENV: Final = "env"
+
+
+def _domain_arg(text: str) -> str:
+    if text != _FROM_ENV:  # that one is read at start (ros2_domain)
+        try:
+            domain_id_from(text)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
+def add_ros2_argument(parser: argparse.ArgumentParser) -> None:
+    """``--ros2 [DOMAIN_ID]``: also be a ROS 2 node on rmw_zenoh (domain: ROS_DOMAIN_ID or 0)."""
+    parser.add_argument(
+        "--ros2", nargs="?", const=_FROM_ENV, type=_domain_arg, default=None, metavar="DOMAIN_ID",
+        help="also publish and subscribe the topics on their rmw_zenoh keys, with rmw_zenoh's "
+        "attachment and graph tokens, so ROS 2 nodes on rmw_zenoh see them (domain id 0..232; "
+        "default ROS_DOMAIN_ID, else 0)",
+    )  # fmt: skip
+
+
+def ros2_domain(args: argparse.Namespace) -> int | None:
+    """The domain id ``--ros2`` asked for, or None without it.
+
+    Raises:
+        ConfigError: ``--ros2`` without a value and a bad ``ROS_DOMAIN_ID``.
+    """
+    value = getattr(args, "ros2", None)
+    if value is None:
+        return None
+    try:
+        return domain_id_from(None if value == _FROM_ENV else value)
+    except ValueError as e:
+        msg = f"--ros2: ROS_DOMAIN_ID: {e}"
+        raise ConfigError(msg) from None
+
+
+class _Mirror:
+    """A publisher's rmw_zenoh twin: ``put(payload)`` puts on the plain key, then on the
+    rmw_zenoh key with the attachment. Same ``put`` as a Zenoh publisher."""
+
+    def __init__(self, plain: Any, ros: Any, gid: bytes) -> None:
+        self._plain = plain
+        self._ros = ros
+        self._gid = gid
+        self._seq = itertools.count(1)
+        self._lock = threading.Lock()
+
+    def put(self, payload: bytes, **kwargs: Any) -> None:
+        self._plain.put(payload, **kwargs)
+        with self._lock:  # sequence numbers in the order the samples go out
+            att = Attachment(next(self._seq), time.time_ns(), self._gid).to_bytes()
+            self._ros.put(payload, attachment=att)
+
+    def undeclare(self) -> None:
+        self._ros.undeclare()
+        self._plain.undeclare()
+
+
+class Ros2Node:
+    """One ROS 2 node on rmw_zenoh for a service: ``publisher`` wraps a Zenoh publisher so each
+    put also goes out on the rmw_zenoh key; ``subscribe`` also receives a key from ROS 2 nodes.
+    The node token is declared at once; each entity's token with it."""
+
+    def __init__(self, session: Any, keys: Keys, node: str, domain_id: int) -> None:
+        self._session = session
+        self._domain = domain_id
+        self._zid = str(session.zid())
+        self._ns = "/" + keys.namespace
+        self._node = node
+        self._ids = itertools.count(1)
+        self._tokens = [session.liveliness().declare_token(
+            node_token(domain_id, self._zid, 0, self._ns, node))]  # fmt: skip
+        self._subs: list[Any] = []
+
+    def _token(self, kind: str, key: str, ros_type: str, type_hash: str) -> int:
+        eid = next(self._ids)
+        self._tokens.append(self._session.liveliness().declare_token(entity_token(
+            self._domain, self._zid, 0, eid, kind, self._ns, self._node, "/" + key, ros_type,
+            type_hash)))  # fmt: skip
+        return eid
+
+    def publisher(self, plain: Any, key: str, ros_type: str, type_hash: str,
+                  **options: Any) -> _Mirror:  # fmt: skip
+        """``plain`` (declared on ``key``) and its twin on the rmw_zenoh key."""
+        ros = self._session.declare_publisher(
+            topic_key(self._domain, key, ros_type, type_hash), **options)
+        eid = self._token("MP", key, ros_type, type_hash)
+        gid = GID_MARK + bytes.fromhex(self._zid.rjust(16, "0")[-16:])[:8] + struct.pack(">I", eid)
+        return _Mirror(plain, ros, gid[:GID_LEN])
+
+    def subscribe(self, key: str, ros_type: str, type_hash: str,
+                  callback: Callable[[Any], None]) -> None:  # fmt: skip
+        """Also hand ``callback`` the samples ROS 2 nodes publish on ``key``'s rmw_zenoh key."""
+
+        def foreign_only(sample: Any) -> None:
+            att = sample.attachment
+            if att is not None and att.to_bytes()[17:21] == GID_MARK:
+                return  # one of our mirrors: the plain key delivers it
+            callback(sample)
+
+        self._subs.append(self._session.declare_subscriber(
+            topic_key(self._domain, key, ros_type, type_hash), foreign_only))  # fmt: skip
+        self._token("MS", key, ros_type, type_hash)
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        for t in self._tokens:
+            t.undeclare()
+        self._subs = []
+        self._tokens = []
