@@ -20,7 +20,8 @@ demo: $(STAMP)
 # TypeScript), installed into the venv when npm exists; without it that one check is skipped.
 NODE_DIR := $(VENV)/node
 NODE_STAMP := $(NODE_DIR)/.installed-stamp
-NODE_PACKAGES := @mcap/core@2 fzstd@0.1 @foxglove/rosmsg@5 @foxglove/rosmsg2-serialization@3
+NODE_PACKAGES := @mcap/core@2 fzstd@0.1 @foxglove/rosmsg@5 @foxglove/rosmsg2-serialization@3 \
+	@foxglove/ws-protocol@0.8 ws@8
 
 $(NODE_STAMP): $(STAMP)
 	@if command -v npm >/dev/null 2>&1; then \

@@ -83,6 +83,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"hil run: error: {e}", file=sys.stderr)
         return 2
     ros2 = [] if domain is None else ["--ros2", str(domain)]
+    viewer = None
+    if args.foxglove is not None:
+        if args.secure:
+            print("hil run: error: --foxglove: not with --secure (the viewer has no certificate)",
+                  file=sys.stderr)  # fmt: skip
+            return 2
+        viewer = _start_viewer(args.namespace, args.foxglove, log_dir)
+        if isinstance(viewer, str):
+            print(f"hil run: FAILED: {viewer}", file=sys.stderr)
+            return EXIT_PROCESS_DIED
+        ros2 = [*ros2, "--connect", viewer[1]]
     opts = RunOptions(port=args.port, namespace=args.namespace, log_dir=log_dir,
                       secure=args.secure,
                       progress=sys.stderr,
@@ -93,6 +104,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     except RunFailed as e:
         print(f"hil run: FAILED: {e}", file=sys.stderr)
         return EXIT_PROCESS_DIED
+    finally:
+        if viewer is not None and not isinstance(viewer, str):
+            viewer[0].terminate()
+            viewer[0].wait(10)
     m = res.metrics()
     ps = res.plant_summary
     st = res.controller_status
@@ -148,6 +163,37 @@ def _print_recording(recording: Path | None, error: str | None) -> bool:
         return False
     print(f"  report: {png} (hil report {recording} prints the metrics)")
     return True
+
+
+def _start_viewer(namespace: str, port: int, log_dir: Path) -> tuple[Any, str] | str:
+    """A ``recordings.view`` process listening on a free loopback endpoint (the services of the
+    run connect to it), once its server is up: (process, endpoint), or why it did not start."""
+    import subprocess
+
+    from interfaces.session import free_tcp_port
+    from recordings.view import view_command
+
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    log = (log_dir / "foxglove-view.log").open("w")
+    proc = subprocess.Popen([*view_command(namespace, port, ()), "--listen", endpoint],
+                            stdout=subprocess.PIPE, stderr=log, stdin=subprocess.DEVNULL,
+                            text=True)  # fmt: skip
+    assert proc.stdout is not None
+    line = proc.stdout.readline()  # its one line once serving; "" if it exited
+    if not line.startswith("foxglove:"):
+        proc.wait(10)
+        log.close()
+        why = (log_dir / "foxglove-view.log").read_text().strip().splitlines()[-1:]
+        return f"the Foxglove viewer did not start: {' '.join(why) or 'no output'}"
+    print(f"  {line.strip()}", file=sys.stderr)
+    return proc, endpoint
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    """Serve a running namespace to Foxglove."""
+    from recordings.view import run_args
+
+    return run_args(args)
 
 
 def cmd_record(args: argparse.Namespace) -> int:
@@ -315,6 +361,9 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
                    "it; default recordings); the report figure goes to reports/")  # fmt: skip
     p.add_argument("--no-record", action="store_true", help="run without the recorder")
     add_ros2_argument(p)
+    p.add_argument("--foxglove", nargs="?", const=8765, type=cli.port, metavar="PORT",
+                   help="serve the run live to the Foxglove app on ws://127.0.0.1:PORT "
+                   "(default 8765; as `hil view` does)")  # fmt: skip
     p.add_argument("--secure", type=cli.nonempty, metavar="DIR",
                    help="mutual TLS and access control for every process, with the certificates in "
                    "DIR (make them with scripts/make-test-certs.sh DIR)")  # fmt: skip
@@ -368,7 +417,7 @@ def build_parser() -> argparse.ArgumentParser:
     ls = sub.add_parser("scenarios", help="list the built-in scenarios")
     ls.set_defaults(func=cmd_scenarios)
 
-    from recordings import play, recorder, recover, replay, report
+    from recordings import play, recorder, recover, replay, report, view
 
     rec = sub.add_parser("record", help="record a namespace into an MCAP file until Ctrl-C "
                          "(next to a hardware run; hil run starts one itself)",
@@ -391,6 +440,11 @@ def build_parser() -> argparse.ArgumentParser:
                          description=report.DESCRIPTION)  # fmt: skip
     report.add_arguments(rpt)
     rpt.set_defaults(func=cmd_report)
+
+    vw = sub.add_parser("view", help="serve a running namespace live to the Foxglove app "
+                        "(Foxglove WebSocket)", description=view.DESCRIPTION)  # fmt: skip
+    view.add_arguments(vw)
+    vw.set_defaults(func=cmd_view)
 
     rcv = sub.add_parser("recover", help="rewrite a killed recorder's file (no summary) as a "
                          "complete, indexed one", description=recover.DESCRIPTION)  # fmt: skip
