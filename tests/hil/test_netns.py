@@ -159,7 +159,7 @@ class Loop:
 def start_loop(hosts: Hosts, ps: Procs, tmp_path: Path, *, steps: int,
                impairment: Impairment | None = None) -> Loop:  # fmt: skip
     """Router, observer, dp-service (through the impaired link if asked) and plant-service."""
-    top, veh, ns = hosts["topside"], hosts["vehicle"], f"test/netns-{hosts.tag[-6:]}"
+    top, veh, ns = hosts["topside"], hosts["vehicle"], f"test/netns_{hosts.tag[-6:]}"
     router = ps.module("router", "hil.router", "--listen", f"tcp/{top.hub_addr}:{PORT}",
                        "--listen", f"tcp/{veh.hub_addr}:{PORT}", netns=hosts.hub)  # fmt: skip
     router.wait_line("router up")
