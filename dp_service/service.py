@@ -33,7 +33,15 @@ from dp_service.controller import ControllerConfig
 from dp_service.loop import ControllerLoop, LoopSettings
 from interfaces.errors import EncodingError
 from interfaces.keys import Keys, Role
-from interfaces.messages import BridgeStatus, ControllerInput, Setpoint
+from interfaces.messages import (
+    BridgeStatus,
+    ControllerInput,
+    ControllerStatus,
+    Setpoint,
+    VehicleState,
+    Wrench,
+)
+from interfaces.ros2 import TYPE_HASHES, Ros2Node, is_mirror
 from interfaces.sources import SourceFollower, sample_source, source_info, token_zid
 from interfaces.throttle import ThrottledLog
 
@@ -53,6 +61,8 @@ class DpServiceConfig:
     loop: LoopSettings = field(default_factory=LoopSettings)
     keys: Keys = field(default_factory=Keys)
     status_every: int = 1
+    ros2_domain: int | None = None
+    """Also a ROS 2 node on rmw_zenoh in this domain (interfaces.ros2); None: not."""
 
 
 INPUT_QUEUE: Final = 8
@@ -119,6 +129,9 @@ class DpService:
         self._setpoints = session.declare_subscriber(keys.setpoint, queue(INPUT_QUEUE))
         self._reset_puts = session.declare_subscriber(keys.reset, queue(INPUT_QUEUE))
         self._bridge_statuses = session.declare_subscriber(keys.bridge_status, queue(INPUT_QUEUE))
+        self._setpoint_queues = [self._setpoints]
+        self._bridge_queues = [self._bridge_statuses]
+        self.ros2 = None if config.ros2_domain is None else self._ros2_node(session, reliable)
         self._subs = [
             session.declare_subscriber(keys.state, self._on_state),
             self._setpoints,
@@ -134,6 +147,27 @@ class DpService:
         self._source_token = session.liveliness().declare_token(
             keys.alive_source(Role.CONTROLLER, session.zid()))
         self._token = session.liveliness().declare_token(keys.alive(Role.CONTROLLER))
+
+    def _ros2_node(self, session: Any, options: dict[str, Any]) -> Ros2Node:
+        """The controller as the ROS 2 node ``dp_service``: its publishers mirrored on their
+        rmw_zenoh keys, its inputs also taken from theirs."""
+        keys = self.cfg.keys
+        assert self.cfg.ros2_domain is not None
+        node = Ros2Node(session, keys, "dp_service", self.cfg.ros2_domain)
+        for attr, key, cls in (("_wrench_pub", keys.wrench, Wrench),
+                               ("_status_pub", keys.controller_status, ControllerStatus),
+                               ("_input_pub", keys.controller_input, ControllerInput)):  # fmt: skip
+            plain = getattr(self, attr)
+            setattr(self, attr, node.publisher(plain, key, cls.ros_type,
+                                               TYPE_HASHES[cls.ros_type], **options))  # fmt: skip
+        node.subscribe(keys.state, VehicleState.ros_type, TYPE_HASHES[VehicleState.ros_type],
+                       self._on_state)  # fmt: skip
+        for key, ros_type, queues in (
+            (keys.setpoint, Setpoint.ros_type, self._setpoint_queues),
+            (keys.bridge_status, BridgeStatus.ros_type, self._bridge_queues),
+        ):
+            queues.append(node.queue(key, ros_type, TYPE_HASHES[ros_type], INPUT_QUEUE))
+        return node
 
     @property
     def steps(self) -> int:
@@ -163,7 +197,7 @@ class DpService:
         caller holds the lock."""
         rejects = self.loop.rejects
         p = self._pending
-        for sample in _drain(self._setpoints):
+        for sample in _drain(*self._setpoint_queues):
             data = sample.payload.to_bytes()
             try:
                 Setpoint.from_bytes(data)
@@ -182,7 +216,7 @@ class DpService:
                 rejects.add("bad_reset")
                 self._reject_log.warning("rejected reset: payload must be empty or b'reset', "
                                          "got %d bytes", len(payload))  # fmt: skip
-        for sample in _drain(self._bridge_statuses):
+        for sample in _drain(*self._bridge_queues):
             data = sample.payload.to_bytes()
             try:
                 BridgeStatus.from_bytes(data)
@@ -293,9 +327,12 @@ class DpService:
                 self._status_pub.put(loop.status_payload(time.perf_counter_ns() - t_start))
 
 
-def _drain(subscriber: Any) -> list[Any]:
-    """The samples a ring-channel subscriber holds now, oldest first."""
+def _drain(*subscribers: Any) -> list[Any]:
+    """The samples ring-channel subscribers hold now, oldest first per subscriber, without the
+    ones a dp-hil process mirrored onto an rmw_zenoh key (their plain twins come too)."""
     samples = []
-    while (sample := subscriber.try_recv()) is not None:
-        samples.append(sample)
+    for subscriber in subscribers:
+        while (sample := subscriber.try_recv()) is not None:
+            if not is_mirror(sample):
+                samples.append(sample)
     return samples

@@ -22,6 +22,7 @@ from support import Alive, Net
 
 from interfaces.messages import ControllerStatus, Setpoint, ThrusterCommand, VehicleState, Wrench
 from interfaces.quaternion import quat_from_euler
+from recordings.channels import QOS_RELIABLE, QOS_TRANSIENT_LOCAL, RAW_SAMPLE, TYPE_HASHES
 from recordings.recorder import RecorderConfig, default_output
 
 pytestmark = pytest.mark.integration
@@ -118,6 +119,7 @@ def test_each_sample_is_stored_as_received_and_decodes_independently(
     recorders: Callable[..., Recorder],
     read_mcap: Any,
     read_node: Any,
+    read_rosbags: Any,
 ) -> None:
     out = tmp_path / "run.mcap"
     rec = recorders("-o", str(out), *net.service_args(), "--scenario", "pitch90")
@@ -186,13 +188,28 @@ def test_each_sample_is_stored_as_received_and_decodes_independently(
         (keys.thrusters, ThrusterCommand),
     ):
         ch = d.channels["/" + key]
-        assert ch.message_encoding == "cdr" and ch.metadata == {"zenoh_key": key}
+        assert ch.message_encoding == "cdr" and ch.metadata == {
+            "zenoh_key": key,
+            "offered_qos_profiles": QOS_RELIABLE,
+            "topic_type_hash": TYPE_HASHES[cls.ros_type],
+        }
         sc = d.schemas[cls.ros_type]
         assert (sc.encoding, sc.data.decode()) == ("ros2msg", cls.schema_text)
-    assert d.channels[ns + "/custom/blob"].message_encoding == "application/octet-stream"
-    assert d.channels[ns + "/custom/blob"].schema_id == 0
-    assert d.on(ns + "/custom/blob")[0][2] == raw
+    # a key of unknown type: its payload wrapped in a RawSample, with the key
+    assert d.channels[ns + "/custom/blob"].message_encoding == "cdr"
+    assert d.schemas["dp_hil_msgs/msg/RawSample"].data.decode() == RAW_SAMPLE.schema_text
+    blob = d.on(ns + "/custom/blob")[0][2]
+    assert (blob.key, bytes(blob.payload)) == (f"{keys.namespace}/custom/blob", raw)
     assert len(d.on(ns + "/controller/reset")) == 1
+
+    # rosbags opens the file as it is: every channel typed, every message read (conftest)
+    rb = read_rosbags(out)
+    assert set(rb.types) == set(d.channels) and len(rb.messages) == len(d.messages)
+    assert rb.types[ns + "/alive"] == "dp_hil_msgs/msg/LivelinessEvent"
+    ((_, rb_blob),) = rb.on(ns + "/custom/blob")
+    assert (rb_blob.key, bytes(rb_blob.payload)) == (f"{keys.namespace}/custom/blob", raw)
+    assert rb.qos["/tf_static"][0].durability.name == "TRANSIENT_LOCAL"
+    assert {q[0].durability.name for t, q in rb.qos.items() if t != "/tf_static"} == {"VOLATILE"}
 
     got = d.on(ns + "/state")
     assert len(got) == 20
@@ -247,7 +264,9 @@ def test_each_sample_is_stored_as_received_and_decodes_independently(
     sched = load_scenario("pitch90").setpoints[0].eta_d
     ((_, pub_t, m),) = d.on(ns + "/setpoint/scheduled")
     assert pub_t == states[0].stamp_ns and d.channels[ns + "/setpoint/scheduled"].metadata == {
-        "derived": "true"
+        "derived": "true",
+        "offered_qos_profiles": QOS_RELIABLE,
+        "topic_type_hash": TYPE_HASHES["geometry_msgs/msg/PoseStamped"],
     }
     o = m.pose.orientation
     assert [m.pose.position.x, m.pose.position.y, m.pose.position.z, o.w, o.x, o.y, o.z] == (
@@ -260,9 +279,14 @@ def test_each_sample_is_stored_as_received_and_decodes_independently(
     ]
     frames = [(t.header.frame_id, t.child_frame_id) for t in d.on("/tf_static")[0][2].transforms]
     assert frames == [("map", "ned"), ("base_link_frd", "base_link")]
-    events = [m for _, _, m in d.on(ns + "/alive")]
-    assert {"key": f"{keys.namespace}/alive/recorder", "alive": True} in events
-    assert d.channels[ns + "/alive"].metadata == {"derived": "true"}
+    events = [(m.key, m.alive, _ns_of(m.header.stamp) == lt) for lt, _, m in d.on(ns + "/alive")]
+    assert (f"{keys.namespace}/alive/recorder", True, True) in events
+    assert d.channels[ns + "/alive"].metadata == {
+        "derived": "true",
+        "offered_qos_profiles": QOS_RELIABLE,
+        "topic_type_hash": TYPE_HASHES["dp_hil_msgs/msg/LivelinessEvent"],
+    }
+    assert d.channels["/tf_static"].metadata["offered_qos_profiles"] == QOS_TRANSIENT_LOCAL
     # metadata: enough to re-run
     assert set(d.metadata) == {
         "run",
@@ -270,7 +294,9 @@ def test_each_sample_is_stored_as_received_and_decodes_independently(
         "plant_vehicle",
         "controller_config",
         "controller_vehicle",
+        "rosbag2",
     }
+    assert d.metadata["rosbag2"] == {"ROS_DISTRO": "jazzy"}
     run = d.metadata["run"]
     assert (run["namespace"], run["mode"], run["rate_hz"], run["scenario_name"]) == (
         keys.namespace,
@@ -529,7 +555,7 @@ def test_the_file_is_indexed_and_checksummed_as_the_mcap_spec_says(
         assert summary is not None and summary.statistics is not None
         st = summary.statistics
         assert (st.message_count, st.chunk_count, st.channel_count, st.metadata_count) == (
-            len(streamed), len(chunks), 4, 1)  # fmt: skip
+            len(streamed), len(chunks), 4, 2)  # fmt: skip (run, rosbag2)
         assert st.message_start_time == min(m[1] for m in streamed)
         assert st.message_end_time == max(m[1] for m in streamed)
         topics = {summary.channels[c].topic: n for c, n in st.channel_message_counts.items()}
@@ -538,7 +564,8 @@ def test_the_file_is_indexed_and_checksummed_as_the_mcap_spec_says(
         indexed = [(c.id, m.log_time, m.publish_time, m.data)
                    for _, c, m in reader.iter_messages(log_time_order=False)]  # fmt: skip
         assert indexed == streamed
-        assert [dict(m.metadata) for m in reader.iter_metadata()] == [{"a": "1"}]
+        assert [dict(m.metadata) for m in reader.iter_metadata()] == [
+            {"a": "1"}, {"ROS_DISTRO": "jazzy"}]  # fmt: skip
         # each message index points at the messages of its channel in the chunk
         data = out.read_bytes()
         n_indexed = 0
