@@ -22,7 +22,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout, no install
 
-from bridge.allocation import Allocator, allocate
 from bridge.ardusub import (
     Mixer,
     mix,
@@ -30,6 +29,7 @@ from bridge.ardusub import (
     rc_override_from_inputs,
     realizable_forces,
 )
+from interfaces.allocation import Allocator, allocate
 from interfaces.t200 import t200_curve
 from interfaces.vehicle import load_vehicle
 

@@ -51,7 +51,6 @@ from typing import Any, Final, Protocol
 
 import numpy as np
 
-from bridge.allocation import Allocator, allocate
 from bridge.ardusub import (
     FORWARD,
     LATERAL,
@@ -75,6 +74,7 @@ from bridge.config import (
     PositionSource,
     TelemetrySettings,
 )
+from interfaces.allocation import Allocator, allocate
 from interfaces.arrays import Vec, Vec6, as_vector
 from interfaces.clock import Clock, MonotonicClock
 from interfaces.errors import EncodingError, RejectCounter

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from bridge.allocation import Allocator
 from bridge.ardusub import Mixer
+from interfaces.allocation import Allocator
 from interfaces.t200 import T200Curve, t200_curve
 from interfaces.vehicle import VehicleParams, load_vehicle
 

@@ -1,4 +1,4 @@
-"""bridge.allocation: exact when feasible, never outside the limits, the documented priority."""
+"""interfaces.allocation: exact when feasible, never outside the limits, the documented priority."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog, lsq_linear, minimize
 
-from bridge.allocation import DEFAULT_PRIORITY, Allocator, allocate
-from bridge.effectiveness import effectiveness_from_vehicle
+from interfaces.allocation import DEFAULT_PRIORITY, Allocator, allocate
+from interfaces.effectiveness import effectiveness_from_vehicle
 from interfaces.errors import ConfigError
 from interfaces.t200 import KGF
 from interfaces.vehicle import VehicleParams

@@ -12,7 +12,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import minimize
 
-from bridge.allocation import Allocator, allocate
 from bridge.ardusub import (
     FORWARD,
     HORIZONTAL,
@@ -37,6 +36,7 @@ from bridge.ardusub import (
     rc_override_from_inputs,
     realizable_forces,
 )
+from interfaces.allocation import Allocator, allocate
 from interfaces.errors import ConfigError
 from interfaces.t200 import KGF, T200Curve, t200_curve
 from interfaces.vehicle import Thruster, VehicleParams

@@ -1,4 +1,4 @@
-"""bridge.effectiveness and interfaces.vehicle.configuration_matrix: B, B+, null space, rank."""
+"""interfaces.effectiveness and interfaces.vehicle.configuration_matrix: B, B+, null space, rank."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from bridge.effectiveness import Effectiveness, effectiveness, effectiveness_from_vehicle
+from interfaces.effectiveness import Effectiveness, effectiveness, effectiveness_from_vehicle
 from interfaces.errors import ConfigError
 from interfaces.vehicle import Thruster, VehicleParams, configuration_matrix
 

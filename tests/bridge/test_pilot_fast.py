@@ -12,7 +12,6 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from bridge.allocation import Allocator, allocate
 from bridge.ardusub import (
     FORWARD,
     HORIZONTAL,
@@ -39,6 +38,7 @@ from bridge.service import (
     check_actuator_messages,
     make_mapper,
 )
+from interfaces.allocation import Allocator, allocate
 from interfaces.arrays import Vec, Vec6, as_matrix, as_vector
 from interfaces.t200 import PWM_NEUTRAL, T200Curve, t200_curve
 

@@ -18,7 +18,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from support import deadline
 
-from bridge.allocation import allocate
 from bridge.ardusub import (
     Mixer,
     inputs_from_rc_override,
@@ -54,6 +53,7 @@ from bridge.service import (
     odometry_of,
     status_key,
 )
+from interfaces.allocation import allocate
 from interfaces.keys import Keys, Role
 from interfaces.messages import BridgeStatus, ThrusterCommand, Wrench
 from interfaces.quaternion import quat_from_euler, rotation_matrix
