@@ -2,7 +2,10 @@
 
 This is the reference the separate-process run is checked against, and the fastest way to try
 gains. The plant holds each wrench over one control period (zero-order hold) and applies only what
-the thrusters can give (the vehicle's per-axis wrench limits).
+the thrusters can give (the vehicle's per-axis wrench limits). Between the two lie the scenario's
+sensors and link (``interfaces.link``), the same objects plant-service uses: the controller sees
+the measured, delayed state, skips the steps whose state is lost, and its commands reach the
+vehicle through the wrench path.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import numpy.typing as npt
 from dp_service.configs import load_controller_config
 from dp_service.controller import ControllerConfig, Estimates, step
 from hil.metrics import RunMetrics
+from interfaces.link import channels
 from interfaces.scenario import Scenario
 from interfaces.vehicle import VehicleParams, load_vehicle
 from plant_service.integrate import integrate
@@ -25,10 +29,12 @@ __all__ = ["SimResult", "simulate"]
 
 @dataclass(frozen=True, slots=True)
 class SimResult:
-    """Time series of one run, sampled at the control rate (row k is the state the controller saw).
+    """Time series of one run, sampled at the control rate.
 
-    t (N,) s; eta (N, 7); nu (N, 6); eta_d (N, 7); tau (N, 6) applied body wrench N, N m;
-    theta_hat (N, 12); tau_d_hat (N, 6); singular (N,) bool; saturated (N,) bool (any axis).
+    t (N,) s; eta (N, 7), nu (N, 6): the true state; eta_meas, nu_meas: the state the controller
+    saw at step k (NaN where it was lost; the true state itself with ideal sensors and link);
+    eta_d (N, 7); tau (N, 6) applied body wrench N, N m; theta_hat (N, 12); tau_d_hat (N, 6);
+    singular (N,) bool; saturated (N,) bool (any axis).
     """
 
     scenario: Scenario
@@ -42,6 +48,8 @@ class SimResult:
     singular: npt.NDArray[np.bool_]
     saturated: npt.NDArray[np.bool_]
     wall_time_s: float
+    eta_meas: npt.NDArray[np.float64]
+    nu_meas: npt.NDArray[np.float64]
 
     def metrics(self) -> RunMetrics:
         """Errors and settling times after the last setpoint change."""
@@ -72,22 +80,37 @@ def simulate(
     tau_d_hat = np.empty((n, 6))
     singular = np.zeros(n, dtype=bool)
     saturated = np.zeros(n, dtype=bool)
+    x_meas = np.full((n, 13), np.nan)
     x = np.concatenate([scenario.eta0, scenario.nu0])
     est = Estimates.zero()
+    state_ch, wrench_ch = channels(scenario.link, scenario.sensors, scenario.rate_hz,
+                                   scenario.seed)  # fmt: skip
+    period_ns = round(1e9 / scenario.rate_hz)
+    k_last = -1
     t0 = time.perf_counter()
     for k in range(n):
         eta[k], nu[k] = x[:7], x[7:]
         eta_d[k] = scenario.setpoint_at(t[k])
         theta_hat[k], tau_d_hat[k] = est.theta_hat, est.tau_d_hat
-        tau_k, est, diag = step(cfg, est, x[:7], x[7:], eta_d[k], dt)
-        tau_applied = np.clip(tau_k, veh.tau_min, veh.tau_max)
+        y = state_ch.measure(k, x)
+        tau_k = None
+        if y is not None:
+            x_meas[k] = y
+            # dt as dp-service takes it from the stamps (k periods), clamped to 5 periods
+            gap = k - k_last
+            dt_k = dt if k_last < 0 or gap == 1 else min(gap * period_ns / 1e9, 5 * dt)
+            k_last = k
+            tau_k, est, diag = step(cfg, est, y[:7], y[7:], eta_d[k], dt_k)
+            singular[k] = diag.singular
+            saturated[k] = bool(np.any(diag.saturated))
+        tau_in = wrench_ch.deliver(k, tau_k)
+        tau_applied = np.clip(tau_in, veh.tau_min, veh.tau_max)
         tau[k] = tau_applied
-        singular[k] = diag.singular
-        saturated[k] = bool(np.any(diag.saturated)) or not np.array_equal(tau_applied, tau_k)
+        saturated[k] |= not np.array_equal(tau_applied, tau_in)
         if k + 1 < n:
             x = integrate(x, tau_applied, veh, scenario.current, dt, h=scenario.plant_step)
     return SimResult(
         scenario=scenario, t=t, eta=eta, nu=nu, eta_d=eta_d, tau=tau, theta_hat=theta_hat,
         tau_d_hat=tau_d_hat, singular=singular, saturated=saturated,
-        wall_time_s=time.perf_counter() - t0,
+        wall_time_s=time.perf_counter() - t0, eta_meas=x_meas[:, :7], nu_meas=x_meas[:, 7:],
     )  # fmt: skip

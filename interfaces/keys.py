@@ -8,6 +8,8 @@
 | controller_status | {ns}/controller/status | ControllerStatus |
 | controller_input | {ns}/controller/input | ControllerInput (each input the controller applied) |
 | thrusters | {ns}/thrusters | ThrusterCommand |
+| applied_wrench | {ns}/plant/applied_wrench | Wrench (what the simulated plant applied) |
+| truth | {ns}/plant/truth | VehicleState (the simulated plant's true state) |
 | reset | {ns}/controller/reset | (a request to reset the controller's estimates) |
 | alive(role) | {ns}/alive/{role} | liveliness token of a plant, controller, bridge or recorder |
 | alive_source(role, zid) | {ns}/alive/{role}/{zid} | the same token naming the Zenoh session |
@@ -116,6 +118,13 @@ class Keys:
         timeout), published by plant-service with the stamp of the state it started from: every
         period in realtime mode; in lockstep only when it differs from the commanded wrench."""
         return f"{self.namespace}/plant/applied_wrench"
+
+    @property
+    def truth(self) -> str:
+        """The simulated plant's true state, published by plant-service with the stamp of the
+        state of the same step when its sensors or link are not ideal (``interfaces.link``):
+        then ``state`` is what the controller gets, this what the vehicle did."""
+        return f"{self.namespace}/plant/truth"
 
     @property
     def bridge_status(self) -> str:

@@ -7,7 +7,7 @@ built-in scenarios resolve to that folder, so ``hil run pitch90`` works from any
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import Enum
 from importlib import resources
 from pathlib import Path
@@ -18,6 +18,7 @@ import numpy as np
 from interfaces.arrays import Vec
 from interfaces.cli import MAX_DURATION_S, MAX_RATE_HZ, MAX_WAIT_S
 from interfaces.errors import ConfigError, load_toml
+from interfaces.link import QUANTITIES, LinkSpec, SensorSpec, link_from_dict, sensors_from_dict
 from interfaces.quaternion import check_unit_quaternion, quat_from_euler
 
 __all__ = ["MAX_ANGLE_DEG", "MAX_POSITION_M", "MAX_STEPS", "Mode", "Scenario", "SetpointStep",
@@ -40,7 +41,7 @@ meaningless long before it overflows (1e308 deg is finite)."""
 
 _TOP_KEYS = frozenset({"name", "description", "duration", "mode", "rate_hz", "plant_step",
                        "vehicle", "controller", "current", "wrench_timeout", "initial",
-                       "setpoints", "criteria"})  # fmt: skip
+                       "setpoints", "criteria", "seed", "link", "sensors"})  # fmt: skip
 _POSE_KEYS = frozenset({"position", "quaternion", "rpy_deg"})
 _CRITERIA_KEYS = frozenset({"attitude_deg", "position_m"})
 
@@ -88,6 +89,9 @@ class Scenario:
         setpoints: the schedule, sorted by time; the first applies from t = 0.
         attitude_tol_deg, position_tol_m: the bands used for settling times in the summary.
         wrench_timeout: realtime mode: a wrench older than this means zero thrust, s.
+        link, sensors: delays, dropouts, sensor rates and noise between the vehicle and the
+            controller (``interfaces.link``); the defaults are ideal: the exact state at once.
+        seed: seeds every random draw of the run (noise, jitter, dropouts), an int >= 0.
         path: the file it came from ("" for one built in code).
     """
 
@@ -106,6 +110,9 @@ class Scenario:
     attitude_tol_deg: float = 0.5
     position_tol_m: float = 0.01
     wrench_timeout: float = 0.1
+    link: LinkSpec = field(default_factory=LinkSpec)
+    sensors: SensorSpec = field(default_factory=SensorSpec)
+    seed: int = 0
     path: str = ""
 
     def setpoint_at(self, t: float) -> Vec:
@@ -152,6 +159,20 @@ class Scenario:
                       f"quaternion = {lst(sp.eta_d[3:])}", ""]  # fmt: skip
         lines += ["[criteria]", f"attitude_deg = {f(self.attitude_tol_deg)}",
                   f"position_m = {f(self.position_tol_m)}", ""]  # fmt: skip
+        if self.seed:
+            lines[10:10] = [f"seed = {self.seed}"]
+        for name in ("state", "wrench"):
+            ps = getattr(self.link, name)
+            if not ps.ideal:
+                lines += [f"[link.{name}]", f"delay = {f(ps.delay)}", f"jitter = {f(ps.jitter)}",
+                          f"dropout = {f(ps.dropout)}", ""]  # fmt: skip
+        for name in QUANTITIES:
+            qs = getattr(self.sensors, name)
+            if not qs.ideal:
+                lines += [f"[sensors.{name}]"]
+                if qs.rate_hz is not None:
+                    lines += [f"rate_hz = {f(qs.rate_hz)}"]
+                lines += [f"noise = {f(qs.noise)}", f"bias_walk = {f(qs.bias_walk)}", ""]
         return "\n".join(lines)
 
     @classmethod
@@ -287,6 +308,11 @@ class Scenario:
         description = data.get("description", "")
         if not isinstance(description, str):
             raise err("description", "a string", description)
+        seed = data.get("seed", 0)
+        if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+            raise err("seed", "an integer in [0, 2^63)", seed)
+        link = link_from_dict(data.get("link", {}), path)
+        sensors = sensors_from_dict(data.get("sensors", {}), path, rate)
         return cls(
             name=name, description=description, duration=duration,
             mode=mode, rate_hz=rate, plant_step=plant_step,
@@ -296,7 +322,7 @@ class Scenario:
             eta0=eta0, nu0=nu0, setpoints=tuple(sps),
             attitude_tol_deg=num(crit, "attitude_deg", 0.5, "criteria.attitude_deg", 0.0, True),
             position_tol_m=num(crit, "position_m", 0.01, "criteria.position_m", 0.0, True),
-            wrench_timeout=wrench_timeout,
+            wrench_timeout=wrench_timeout, link=link, sensors=sensors, seed=seed,
             path=path,
         )  # fmt: skip
 

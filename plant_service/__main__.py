@@ -13,6 +13,7 @@ from interfaces import cli
 from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
 from interfaces.keys import Keys
+from interfaces.link import LinkSpec, SensorSpec
 from interfaces.scenario import Mode, load_scenario
 from interfaces.session import (
     add_zenoh_arguments,
@@ -91,6 +92,8 @@ def config_from_args(args: argparse.Namespace) -> PlantConfig:
         current=sc.current if sc else np.zeros(3), eta0=eta0,
         nu0=sc.nu0 if sc else np.zeros(6), steps=steps, wrench_timeout=timeout,
         keys=Keys(args.namespace), wait_for_controller=not args.no_wait,
+        link=sc.link if sc else LinkSpec(), sensors=sc.sensors if sc else SensorSpec(),
+        seed=sc.seed if sc else 0,
     )  # fmt: skip
 
 

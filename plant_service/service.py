@@ -14,6 +14,13 @@ there). Another source's wrenches are refused, counted under ``foreign_wrench_so
 logged (its first wrench, then at most a line per 10 s); the summary names the source followed
 and what was refused (``wrench_sources``). Its own states carry its source id, next to
 ``{ns}/alive/plant`` it declares ``{ns}/alive/plant/<zid>``.
+
+Sensors and link (``interfaces.link``, set by the scenario's ``[sensors]`` and ``[link]``): the
+state published is the measured, delayed one, stamped with the step it goes out at; a lost state
+is not published (in lockstep the plant then steps on at once, the vehicle holding its last
+command); each command reaches the vehicle through the wrench path. The true state then goes out
+too, on ``{ns}/plant/truth`` (every step, lost ones included).
+With ideal sensors and link (the default) nothing changes: no truth, the compiled lockstep step.
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ from interfaces.clock import Clock, MonotonicClock
 from interfaces.errors import EncodingError
 from interfaces.histogram import LatencyHistogram
 from interfaces.keys import Keys, Role
+from interfaces.link import LinkSpec, SensorSpec, channels
 from interfaces.messages import RejectCounter, pack_state, pack_wrench, unpack_wrench
 from interfaces.scenario import Mode
 from interfaces.sources import SourceFollower, sample_source, source_info
@@ -68,6 +76,7 @@ class PlantConfig:
         wait_for_controller: realtime: start the clock only once the controller is live
             (lockstep always waits).
         keys: the key expressions of this vehicle's namespace.
+        link, sensors, seed: between the vehicle and the controller (``interfaces.link``).
     """
 
     vehicle: VehicleParams
@@ -82,6 +91,9 @@ class PlantConfig:
     resend_after: float = 1.0
     wait_for_controller: bool = True
     keys: Keys = field(default_factory=Keys)
+    link: LinkSpec = field(default_factory=LinkSpec)
+    sensors: SensorSpec = field(default_factory=SensorSpec)
+    seed: int = 0
 
     @property
     def period_ns(self) -> int:
@@ -101,6 +113,7 @@ class PlantStats:
     latencies: LatencyHistogram = field(default_factory=LatencyHistogram)
     resends: int = 0
     overruns: int = 0
+    lost_states: int = 0
     wall_time_s: float = 0.0
 
     def as_dict(self, rejects: RejectCounter,
@@ -110,7 +123,8 @@ class PlantStats:
             "steps": self.steps, "wrenches": self.wrenches, "stale_wrenches": self.stale_wrenches,
             "late_periods": self.late_periods, "zero_thrust_periods": self.zero_thrust_periods,
             "latency_us_p50": pct(50), "latency_us_p99": pct(99), "latency_us_max": pct(100),
-            "resends": self.resends, "overruns": self.overruns, "wall_time_s": self.wall_time_s,
+            "resends": self.resends, "overruns": self.overruns, "lost_states": self.lost_states,
+            "wall_time_s": self.wall_time_s,
             "rate_hz": self.steps / self.wall_time_s if self.wall_time_s > 0 else None,
             "rejected_total": rejects.total,
             "rejected": dict(zip(*rejects.as_lists(), strict=True)),
@@ -154,12 +168,18 @@ class PlantService:
         self._wrench_rx_ns = 0
         self._pub_ns: dict[int, int] = {}  # state stamp -> publish time, for latency
         self._controller_alive = threading.Event()
+        self._state_ch, self._wrench_ch = channels(config.link, config.sensors, config.rate_hz,
+                                                   config.seed)  # fmt: skip
+        self._ideal = self._state_ch.ideal and self._wrench_ch.ideal
+        self._measured: tuple[int, Vec | None] = (-1, None)  # (k, what the sensors gave at k)
         keys = config.keys
         reliable = {"congestion_control": zenoh.CongestionControl.BLOCK,
                     "reliability": zenoh.Reliability.RELIABLE}  # fmt: skip
         self._pub = session.declare_publisher(keys.state, express=True, **reliable)
         self._state_source = source_info(self._pub)
         self._applied_pub = session.declare_publisher(keys.applied_wrench, **reliable)
+        self._truth_pub = (None if self._ideal
+                           else session.declare_publisher(keys.truth, **reliable))  # fmt: skip
         self._sub = session.declare_subscriber(keys.wrench, self._on_wrench)
         self._alive_sub = session.liveliness().declare_subscriber(
             keys.alive(Role.CONTROLLER), self._on_controller, history=True
@@ -243,7 +263,7 @@ class PlantService:
         """The usual lockstep step in one compiled call: ``data`` is the wrench for the last
         state. False, with nothing changed, when it is anything else (the general path then
         takes it); caller holds the lock."""
-        if self._done.is_set():
+        if self._done.is_set() or not self._ideal:
             return False
         period = self._period_ns
         stamp = self._k * period
@@ -277,10 +297,25 @@ class PlantService:
         self.stats.wrenches += 1
         self.stats.latencies.add(rx - pub)
 
-    def _publish(self, stamp_ns: int) -> None:
-        """Publish the current state with ``stamp_ns``; caller holds the lock."""
+    def _publish(self, stamp_ns: int) -> bool:
+        """Publish the current state with ``stamp_ns`` (what the sensors and the link give of it);
+        False when the link lost it. Caller holds the lock."""
         x = self._x[:13].tolist()
-        self._send(stamp_ns, pack_state(stamp_ns, x[:7], x[7:]))
+        if self._ideal:
+            self._send(stamp_ns, pack_state(stamp_ns, x[:7], x[7:]))
+            return True
+        k, y = self._measured
+        if k != self._k:  # a re-sent state is the same measurement
+            y = self._state_ch.measure(self._k, np.array(x))
+            self._measured = (self._k, y)
+            if self._truth_pub is not None:
+                self._truth_pub.put(pack_state(stamp_ns, x[:7], x[7:]))
+        if y is None:
+            self.stats.lost_states += 1
+            return False
+        m = y.tolist()
+        self._send(stamp_ns, pack_state(stamp_ns, m[:7], m[7:]))
+        return True
 
     def _send(self, stamp_ns: int, payload: bytes) -> None:
         """Put a state payload stamped ``stamp_ns`` and note when, for its answer's latency."""
@@ -295,6 +330,14 @@ class PlantService:
         """What the thrusters can give of ``tau``: each axis clipped to the vehicle's limits."""
         return tuple(map(min, map(max, tau, self._tau_min), self._tau_max))  # min(max(t, lo), hi)
 
+    def _deliver(self, command: tuple[float, ...] | None) -> tuple[float, ...]:
+        """The command that reaches the vehicle at this step (the wrench path of the link), given
+        the controller's for it (None: none came)."""
+        if self._ideal and command is not None:
+            return command
+        arrived = self._wrench_ch.deliver(self._k, None if command is None else np.array(command))
+        return tuple(arrived.tolist())
+
     def _advance(self, stamp: int, tau: tuple[float, ...]) -> None:
         """Realtime: publish the applied ``tau`` and apply it over one period from the state
         stamped ``stamp``; caller holds the lock."""
@@ -302,12 +345,18 @@ class PlantService:
         self._x = np.array(self._stepper.advance(self._x[:13], tau))
         self._k += 1
 
-    def _lockstep_step(self, stamp: int, command: tuple[float, ...]) -> None:
-        tau = self._apply(command)
-        self._x = np.array(self._stepper.advance(self._x[:13], tau))
-        self._k += 1
-        self._publish(self._k * self._period_ns)
-        self._stepped(stamp, tau if tau != command else None)
+    def _lockstep_step(self, stamp: int, command: tuple[float, ...] | None) -> None:
+        """Step from the state stamped ``stamp`` under the controller's ``command`` (None: none),
+        publish the next; while the link loses the next state, step on (no answer can come)."""
+        while True:
+            tau = self._apply(self._deliver(command))
+            self._x = np.array(self._stepper.advance(self._x[:13], tau))
+            self._k += 1
+            sent = self._publish(self._k * self._period_ns)
+            self._stepped(stamp, tau if tau != command else None)
+            if sent or self._done.is_set():
+                return
+            stamp, command = self._k * self._period_ns, None
 
     def run(self, stop: threading.Event) -> int:
         """Run the loop; returns a process exit code (0 on a clean end or stop)."""
@@ -334,9 +383,11 @@ class PlantService:
         """
         cfg = self.cfg
         with self._lock:
-            self._publish(0)
+            sent = self._publish(0)
             if cfg.steps == 0:
                 return
+            if not sent:
+                self._lockstep_step(0, None)
         k, quiet = self._k, 0.0
         while not self._done.wait(_POLL_S) and not stop.is_set():
             if self._k != k:
@@ -393,7 +444,8 @@ class PlantService:
                 elif zeroed:
                     log.info("wrench stream back: thrust resumed")
                     zeroed = False
-                self._advance(stamp, self._apply(w[1]) if (fresh and w is not None) else zero)
+                command = w[1] if (fresh and w is not None) else zero
+                self._advance(stamp, self._apply(self._deliver(command)))
 
     def write_summary(self, path: str | Path) -> None:
         """Write the run's figures as JSON (hil run reads it)."""

@@ -5,6 +5,7 @@
 | {ns}/state | /{ns}/state | nav_msgs/msg/Odometry |
 | {ns}/wrench | /{ns}/wrench | geometry_msgs/msg/WrenchStamped |
 | {ns}/plant/applied_wrench | /{ns}/plant/applied_wrench | geometry_msgs/msg/WrenchStamped |
+| {ns}/plant/truth | /{ns}/plant/truth | nav_msgs/msg/Odometry |
 | {ns}/setpoint | /{ns}/setpoint | geometry_msgs/msg/PoseStamped |
 | {ns}/controller/status | /{ns}/controller/status | dp_hil_msgs/msg/ControllerStatus |
 | {ns}/controller/input | /{ns}/controller/input | dp_hil_msgs/msg/ControllerInput |
@@ -109,6 +110,7 @@ def message_types(keys: Keys) -> dict[str, type[Message]]:
         keys.state: VehicleState,
         keys.wrench: Wrench,
         keys.applied_wrench: Wrench,
+        keys.truth: VehicleState,
         keys.setpoint: Setpoint,
         keys.controller_status: ControllerStatus,
         keys.controller_input: ControllerInput,

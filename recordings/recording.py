@@ -91,6 +91,8 @@ class Recording:
         eta: (N, 7) NED position m, body->NED quaternion [w, x, y, z]; nu: (N, 6) body m/s, rad/s.
         wrench_log_ns, wrench_stamp_ns, tau: the controller's wrenches, (M,), (M, 6) N, N m.
         applied_log_ns, applied_stamp_ns, tau_applied: what the plant applied (may be empty).
+        truth_stamp_ns, eta_true: the simulated plant's true state (``{ns}/plant/truth``; empty
+            unless its sensors or link were not ideal: then ``eta`` is what was measured).
         setpoint_log_ns, eta_d: operator setpoints received, (S,), (S, 7).
         reset_log_ns: (R,) log times of estimate resets.
         status: the controller status stream.
@@ -110,6 +112,8 @@ class Recording:
     applied_log_ns: I64
     applied_stamp_ns: I64
     tau_applied: F64
+    truth_stamp_ns: I64
+    eta_true: F64
     setpoint_log_ns: I64
     eta_d: F64
     reset_log_ns: I64
@@ -139,7 +143,7 @@ def load_recording(path: str | Path) -> Recording:
     """
     p = Path(path)
     raw: dict[str, list[tuple[int, bytes]]] = {
-        k: [] for k in ("state", "wrench", "applied", "setpoint", "status", "reset")
+        k: [] for k in ("state", "wrench", "applied", "setpoint", "status", "reset", "truth")
     }
     found: dict[str, Keys] = {}
 
@@ -156,7 +160,8 @@ def load_recording(path: str | Path) -> Recording:
             ns = contents.metadata.get(meta.RUN, {}).get("namespace")
             if ns:
                 found["keys"] = Keys(ns)
-            elif channel.schema is not None and channel.schema.name == VehicleState.ros_type:
+            elif (channel.schema is not None and channel.schema.name == VehicleState.ros_type
+                  and channel.topic.endswith("/state")):  # fmt: skip
                 found["keys"] = Keys(channel.topic.strip("/").removesuffix("/state"))
             else:
                 return None
@@ -168,6 +173,7 @@ def load_recording(path: str | Path) -> Recording:
             k.setpoint: "setpoint",
             k.controller_status: "status",
             k.reset: "reset",
+            k.truth: "truth",
         }
         kind = {topic_of_key(key): v for key, v in kinds.items()}.get(channel.topic)
         return sink_for(kind) if kind else None
@@ -196,6 +202,7 @@ def load_recording(path: str | Path) -> Recording:
     applied = decode("applied", Wrench, keys.applied_wrench)
     setpoints = decode("setpoint", Setpoint, keys.setpoint)
     statuses = decode("status", ControllerStatus, keys.controller_status)
+    truth = decode("truth", VehicleState, keys.truth)
 
     def times(items: list[tuple[int, object]]) -> I64:
         return np.array([t for t, _ in items], dtype=np.int64)
@@ -220,6 +227,8 @@ def load_recording(path: str | Path) -> Recording:
         applied_log_ns=times(applied),
         applied_stamp_ns=stamps(applied),
         tau_applied=rows(applied, "tau", 6),
+        truth_stamp_ns=stamps(truth),
+        eta_true=rows(truth, "eta", 7),
         setpoint_log_ns=times(setpoints),
         eta_d=rows(setpoints, "eta_d", 7),
         reset_log_ns=np.array([t for t, _ in raw["reset"]], dtype=np.int64),

@@ -363,15 +363,26 @@ def plot_report(rec: Recording, report: RunReport, png: Path) -> Path:
     fig.suptitle(f"{rec.path.name}: {report.scenario_name} ({report.mode})")
     colors = ("tab:blue", "tab:orange", "tab:green")
     a = ax[0, 0]
+    truth = len(rec.truth_stamp_ns) > 0
+    if truth:  # measured (solid) against true (dotted), errors of both from the same setpoints
+        tt = (rec.truth_stamp_ns - t0) / 1e9
+        eta_d_true = eta_d[np.clip(np.searchsorted(stamps, rec.truth_stamp_ns, side="right") - 1,
+                                   0, max(len(stamps) - 1, 0))] if len(stamps) else eta_d
+        _, angle_true = errors(rec.eta_true, eta_d_true)
     for i, name in enumerate(("x (north)", "y (east)", "z (down)")):
         a.plot(t, rec.eta[idx, i], color=colors[i], label=name)
         a.plot(t, eta_d[:, i], color=colors[i], ls="--", lw=1)
-    a.set(title="position (NED; dashed: setpoint)", ylabel="m", xlabel="t (s)")
+        if truth:
+            a.plot(tt, rec.eta_true[:, i], color=colors[i], ls=":", lw=1.5)
+    a.set(title="position (NED; dashed: setpoint" + ("; dotted: true)" if truth else ")"),
+          ylabel="m", xlabel="t (s)")  # fmt: skip
     a.legend(loc="best", fontsize=8)
     a = ax[0, 1]
     for i, name in enumerate(("roll", "pitch", "yaw")):
         a.plot(t, e[:, 3 + i], label=f"2 eps_e {name}")
-    a.plot(t, angle, color="k", lw=1, label="total angle")
+    a.plot(t, angle, color="k", lw=1, label="total angle" + (" (measured)" if truth else ""))
+    if truth:
+        a.plot(tt, angle_true, color="k", ls=":", lw=1.5, label="total angle (true)")
     a.set(title="attitude error", ylabel="deg", xlabel="t (s)")
     a.legend(loc="best", fontsize=8)
     tw = (rec.wrench_stamp_ns - t0) / 1e9

@@ -352,6 +352,8 @@ def test_policy_who_may_do_what() -> None:
     assert may("put", k.controller_status) == {"controller"}
     assert may("put", k.thrusters) == {"bridge"}
     assert may("put", k.applied_wrench) == {"plant"}
+    assert may("put", k.truth) == {"plant"}
+    assert {"recorder", "operator"} <= may("declare_subscriber", k.truth)
     assert may("put", f"{ns}/bridge/status") == {"bridge"}
     assert may("declare_queryable", k.reset) == {"controller"}
     assert may("reply", k.reset) == {"controller"}

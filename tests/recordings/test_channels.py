@@ -32,6 +32,7 @@ def test_every_key_of_the_contract_has_its_message_type() -> None:
         "a/b/state": VehicleState,
         "a/b/wrench": Wrench,
         "a/b/plant/applied_wrench": Wrench,
+        "a/b/plant/truth": VehicleState,
         "a/b/setpoint": Setpoint,
         "a/b/controller/status": ControllerStatus,
         "a/b/thrusters": ThrusterCommand,
