@@ -2,7 +2,8 @@
 
 This is the reference the separate-process run is checked against, and the fastest way to try
 gains. The plant holds each wrench over one control period (zero-order hold) and applies only what
-the thrusters can give (the vehicle's per-axis wrench limits). Between the two lie the scenario's
+the thrusters can give (``interfaces.actuation``: the vehicle's per-axis wrench limits, or thruster
+by thruster with a motor lag). Between the two lie the scenario's
 sensors and link (``interfaces.link``), the same objects plant-service uses: the controller sees
 the measured, delayed state, skips the steps whose state is lost, and its commands reach the
 vehicle through the wrench path.
@@ -19,6 +20,7 @@ import numpy.typing as npt
 from dp_service.configs import load_controller_config
 from dp_service.controller import ControllerConfig, Estimates, step
 from hil.metrics import RunMetrics
+from interfaces.actuation import Actuator
 from interfaces.link import channels
 from interfaces.scenario import Scenario
 from interfaces.vehicle import VehicleParams, load_vehicle
@@ -86,6 +88,7 @@ def simulate(
     state_ch, wrench_ch = channels(scenario.link, scenario.sensors, scenario.rate_hz,
                                    scenario.seed)  # fmt: skip
     period_ns = round(1e9 / scenario.rate_hz)
+    actuator = Actuator(scenario.actuation, veh, period_ns / 1e9)
     k_last = -1
     t0 = time.perf_counter()
     for k in range(n):
@@ -104,9 +107,9 @@ def simulate(
             singular[k] = diag.singular
             saturated[k] = bool(np.any(diag.saturated))
         tau_in = wrench_ch.deliver(k, tau_k)
-        tau_applied = np.clip(tau_in, veh.tau_min, veh.tau_max)
+        tau_applied, cut = actuator.apply(tau_in)
         tau[k] = tau_applied
-        saturated[k] |= not np.array_equal(tau_applied, tau_in)
+        saturated[k] |= cut
         if k + 1 < n:
             x = integrate(x, tau_applied, veh, scenario.current, dt, h=scenario.plant_step)
     return SimResult(

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from interfaces.actuation import ActuationSpec, actuation_from_dict
 from interfaces.arrays import Vec
 from interfaces.cli import MAX_DURATION_S, MAX_RATE_HZ, MAX_WAIT_S
 from interfaces.errors import ConfigError, load_toml
@@ -41,7 +42,8 @@ meaningless long before it overflows (1e308 deg is finite)."""
 
 _TOP_KEYS = frozenset({"name", "description", "duration", "mode", "rate_hz", "plant_step",
                        "vehicle", "controller", "current", "wrench_timeout", "initial",
-                       "setpoints", "criteria", "seed", "link", "sensors"})  # fmt: skip
+                       "setpoints", "criteria", "seed", "link", "sensors",
+                       "actuation"})  # fmt: skip
 _POSE_KEYS = frozenset({"position", "quaternion", "rpy_deg"})
 _CRITERIA_KEYS = frozenset({"attitude_deg", "position_m"})
 
@@ -91,6 +93,8 @@ class Scenario:
         wrench_timeout: realtime mode: a wrench older than this means zero thrust, s.
         link, sensors: delays, dropouts, sensor rates and noise between the vehicle and the
             controller (``interfaces.link``); the defaults are ideal: the exact state at once.
+        actuation: per-axis limits (the default) or thruster by thruster with a motor lag
+            (``interfaces.actuation``).
         seed: seeds every random draw of the run (noise, jitter, dropouts), an int >= 0.
         path: the file it came from ("" for one built in code).
     """
@@ -112,6 +116,7 @@ class Scenario:
     wrench_timeout: float = 0.1
     link: LinkSpec = field(default_factory=LinkSpec)
     sensors: SensorSpec = field(default_factory=SensorSpec)
+    actuation: ActuationSpec = field(default_factory=ActuationSpec)
     seed: int = 0
     path: str = ""
 
@@ -173,6 +178,9 @@ class Scenario:
                 if qs.rate_hz is not None:
                     lines += [f"rate_hz = {f(qs.rate_hz)}"]
                 lines += [f"noise = {f(qs.noise)}", f"bias_walk = {f(qs.bias_walk)}", ""]
+        if not self.actuation.per_axis:
+            lines += ["[actuation]", f"model = {q(self.actuation.model)}",
+                      f"motor_time_constant = {f(self.actuation.motor_time_constant)}", ""]
         return "\n".join(lines)
 
     @classmethod
@@ -313,6 +321,7 @@ class Scenario:
             raise err("seed", "an integer in [0, 2^63)", seed)
         link = link_from_dict(data.get("link", {}), path)
         sensors = sensors_from_dict(data.get("sensors", {}), path, rate)
+        actuation = actuation_from_dict(data.get("actuation", {}), path)
         return cls(
             name=name, description=description, duration=duration,
             mode=mode, rate_hz=rate, plant_step=plant_step,
@@ -323,6 +332,7 @@ class Scenario:
             attitude_tol_deg=num(crit, "attitude_deg", 0.5, "criteria.attitude_deg", 0.0, True),
             position_tol_m=num(crit, "position_m", 0.01, "criteria.position_m", 0.0, True),
             wrench_timeout=wrench_timeout, link=link, sensors=sensors, seed=seed,
+            actuation=actuation,
             path=path,
         )  # fmt: skip
 

@@ -10,6 +10,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from interfaces import cli
+from interfaces.actuation import ActuationSpec, Actuator
 from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
 from interfaces.keys import Keys
@@ -87,13 +88,15 @@ def config_from_args(args: argparse.Namespace) -> PlantConfig:
     timeout = (args.wrench_timeout if args.wrench_timeout is not None
                else (sc.wrench_timeout if sc else 0.1))  # fmt: skip
     eta0 = sc.eta0 if sc else np.array([0.0, 0, 0, 1, 0, 0, 0])
+    actuation = sc.actuation if sc else ActuationSpec()
+    Actuator(actuation, vehicle, 1.0 / rate)  # refused now (a vehicle without thrusters), not later
     return PlantConfig(
         vehicle=vehicle, mode=mode, rate_hz=rate, plant_step=h,
         current=sc.current if sc else np.zeros(3), eta0=eta0,
         nu0=sc.nu0 if sc else np.zeros(6), steps=steps, wrench_timeout=timeout,
         keys=Keys(args.namespace), wait_for_controller=not args.no_wait,
         link=sc.link if sc else LinkSpec(), sensors=sc.sensors if sc else SensorSpec(),
-        seed=sc.seed if sc else 0,
+        seed=sc.seed if sc else 0, actuation=actuation,
     )  # fmt: skip
 
 

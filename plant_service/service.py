@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from interfaces.actuation import ActuationSpec, Actuator
 from interfaces.arrays import Vec
 from interfaces.clock import Clock, MonotonicClock
 from interfaces.errors import EncodingError
@@ -77,6 +78,7 @@ class PlantConfig:
             (lockstep always waits).
         keys: the key expressions of this vehicle's namespace.
         link, sensors, seed: between the vehicle and the controller (``interfaces.link``).
+        actuation: what the thrusters give of a wrench (``interfaces.actuation``).
     """
 
     vehicle: VehicleParams
@@ -94,6 +96,7 @@ class PlantConfig:
     link: LinkSpec = field(default_factory=LinkSpec)
     sensors: SensorSpec = field(default_factory=SensorSpec)
     seed: int = 0
+    actuation: ActuationSpec = field(default_factory=ActuationSpec)
 
     @property
     def period_ns(self) -> int:
@@ -171,6 +174,8 @@ class PlantService:
         self._state_ch, self._wrench_ch = channels(config.link, config.sensors, config.rate_hz,
                                                    config.seed)  # fmt: skip
         self._ideal = self._state_ch.ideal and self._wrench_ch.ideal
+        self._actuator = Actuator(config.actuation, config.vehicle, config.period_ns / 1e9)
+        self._per_axis = config.actuation.per_axis
         self._measured: tuple[int, Vec | None] = (-1, None)  # (k, what the sensors gave at k)
         keys = config.keys
         reliable = {"congestion_control": zenoh.CongestionControl.BLOCK,
@@ -263,7 +268,7 @@ class PlantService:
         """The usual lockstep step in one compiled call: ``data`` is the wrench for the last
         state. False, with nothing changed, when it is anything else (the general path then
         takes it); caller holds the lock."""
-        if self._done.is_set() or not self._ideal:
+        if self._done.is_set() or not (self._ideal and self._per_axis):
             return False
         period = self._period_ns
         stamp = self._k * period
@@ -327,7 +332,10 @@ class PlantService:
                 del self._pub_ns[s]
 
     def _apply(self, tau: tuple[float, ...]) -> tuple[float, ...]:
-        """What the thrusters can give of ``tau``: each axis clipped to the vehicle's limits."""
+        """What the thrusters give of ``tau``: each axis clipped to the vehicle's limits, or
+        (``thrusters``) what the lagged, clipped thrusters give over this period."""
+        if not self._per_axis:
+            return tuple(self._actuator.apply(np.array(tau))[0].tolist())
         return tuple(map(min, map(max, tau, self._tau_min), self._tau_max))  # min(max(t, lo), hi)
 
     def _deliver(self, command: tuple[float, ...] | None) -> tuple[float, ...]:

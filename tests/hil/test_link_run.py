@@ -11,6 +11,7 @@ import pytest
 
 from hil.run import RunOptions, run_scenario
 from hil.sim import simulate
+from interfaces.actuation import ActuationSpec
 from interfaces.link import LinkSpec, PathSpec, QuantitySpec, SensorSpec
 from interfaces.scenario import load_scenario
 from recordings.recording import load_recording
@@ -18,7 +19,9 @@ from recordings.recording import load_recording
 pytestmark = pytest.mark.integration
 
 
-def test_a_noisy_delayed_lossy_lockstep_run_matches_the_in_process_loop(tmp_path: Path) -> None:
+def test_a_noisy_delayed_lossy_thruster_level_lockstep_run_matches_the_in_process_loop(
+    tmp_path: Path,
+) -> None:
     sc = dataclasses.replace(
         load_scenario("pitch90"), duration=3.0, seed=11,
         link=LinkSpec(state=PathSpec(delay=0.03, jitter=0.02, dropout=0.05),
@@ -26,6 +29,7 @@ def test_a_noisy_delayed_lossy_lockstep_run_matches_the_in_process_loop(tmp_path
         sensors=SensorSpec(position=QuantitySpec(rate_hz=10.0, noise=0.02, bias_walk=0.002),
                            attitude=QuantitySpec(noise=0.3), velocity=QuantitySpec(noise=0.01),
                            rate=QuantitySpec(noise=0.5, bias_walk=0.05)),
+        actuation=ActuationSpec("thrusters", motor_time_constant=0.05),
     )  # fmt: skip
     ref = simulate(sc)
     seen = ~np.isnan(ref.eta_meas[:, 0])
