@@ -20,6 +20,7 @@ from typing import Any, NoReturn
 import numpy as np
 import numpy.typing as npt
 
+from dp_service.predictor import MAX_PREDICTOR_DELAY_S
 from interfaces.arrays import Mat6, Vec, Vec6
 from interfaces.errors import ConfigError, load_toml
 from interfaces.vehicle import BUILTIN_VEHICLES, VehicleParams, load_vehicle, vehicle_path
@@ -46,12 +47,13 @@ _TOML_LABELS = {
     "tau_d_max": "[guards] tau_d_max",
     "freeze_on_saturation": "[guards] freeze_on_saturation",
     "eta_e_min": "[guards] eta_e_min",
+    "predictor_delay": "[guards] predictor_delay",
 }
 _TOP_KEYS = {"name", "description", "vehicle", "M", "gains", "guards", "setpoint_limits"}
 """``setpoint_limits`` belongs to dp-service (dp_service.loop.SetpointLimits), not to the law."""
 _GAIN_KEYS = {"K1", "K2", "gamma_theta", "gamma_d"}
 _GUARD_KEYS = {"tau_limits", "tau_min", "tau_max", "theta_min", "theta_max", "tau_d_max",
-               "freeze_on_saturation", "eta_e_min"}  # fmt: skip
+               "freeze_on_saturation", "eta_e_min", "predictor_delay"}  # fmt: skip
 
 
 @dataclass(frozen=True, eq=False, init=False, slots=True)
@@ -75,6 +77,9 @@ class ControllerConfig:
             saturates (needs tau limits).
         eta_e_min: 0 < eta_e_min < 1; J_e^-1 uses max(eta_e, eta_e_min) so the virtual control
             stays bounded near a 180 deg attitude error (det J_e = eta_e).
+        predictor_delay: the loop delay (state path plus wrench path), s, over which the delay
+            guard carries each measured state before the law sees it (``dp_service.predictor``);
+            0: off, the bare law.
         vehicle: the vehicle M was taken from ("" when M was given directly).
         source: the file the config was read from ("" when built from keyword arguments).
     """
@@ -91,6 +96,7 @@ class ControllerConfig:
     tau_d_max: Vec6 | None
     freeze_on_saturation: bool
     eta_e_min: float
+    predictor_delay: float
     vehicle: str
     source: str
     _kernel: tuple[Any, ...] = field(repr=False)
@@ -111,6 +117,7 @@ class ControllerConfig:
         tau_d_max: npt.ArrayLike | None = None,
         freeze_on_saturation: bool = False,
         eta_e_min: float = DEFAULT_ETA_E_MIN,
+        predictor_delay: float = 0.0,
         vehicle: str = "",
         source: str = "",
     ) -> None:
@@ -161,6 +168,10 @@ class ControllerConfig:
         if (isinstance(eta_e_min, bool) or not isinstance(eta_e_min, int | float)
                 or not 0.0 < float(eta_e_min) < 1.0):  # fmt: skip
             err.fail("eta_e_min", "a number with 0 < eta_e_min < 1", repr(eta_e_min))
+        if (isinstance(predictor_delay, bool) or not isinstance(predictor_delay, int | float)
+                or not 0.0 <= float(predictor_delay) <= MAX_PREDICTOR_DELAY_S):  # fmt: skip
+            err.fail("predictor_delay", f"a delay in [0, {MAX_PREDICTOR_DELAY_S:g}] s",
+                     repr(predictor_delay))  # fmt: skip
 
         for arr in (M_arr, K1_arr, K2_arr, gt_arr, gd_arr, tmin, tmax, th_min, th_max, td_max):
             if arr is not None:
@@ -186,7 +197,8 @@ class ControllerConfig:
             "M": M_arr, "K1": K1_arr, "K2": K2_arr, "gamma_theta": gt_arr, "gamma_d": gd_arr,
             "tau_min": tmin, "tau_max": tmax, "theta_min": th_min, "theta_max": th_max,
             "tau_d_max": td_max, "freeze_on_saturation": freeze, "eta_e_min": float(eta_e_min),
-            "vehicle": str(vehicle), "source": str(source), "_kernel": (P, off_arr),
+            "predictor_delay": float(predictor_delay), "vehicle": str(vehicle),
+            "source": str(source), "_kernel": (P, off_arr),
         }  # fmt: skip
         for k, v in values.items():
             object.__setattr__(self, k, v)
@@ -194,8 +206,8 @@ class ControllerConfig:
     def __reduce__(self) -> tuple[partial[ControllerConfig], tuple[()]]:
         """Pickle through the constructor, so a copy is validated and read-only too."""
         names = ("M", "K1", "K2", "gamma_theta", "gamma_d", "tau_min", "tau_max", "theta_min",
-                 "theta_max", "tau_d_max", "freeze_on_saturation", "eta_e_min", "vehicle",
-                 "source")  # fmt: skip
+                 "theta_max", "tau_d_max", "freeze_on_saturation", "eta_e_min",
+                 "predictor_delay", "vehicle", "source")  # fmt: skip
         return (partial(ControllerConfig, **{k: getattr(self, k) for k in names}), ())
 
     @property
@@ -272,6 +284,7 @@ class ControllerConfig:
             tau_d_max=guards.get("tau_d_max"),
             freeze_on_saturation=guards.get("freeze_on_saturation", False),
             eta_e_min=guards.get("eta_e_min", DEFAULT_ETA_E_MIN),
+            predictor_delay=guards.get("predictor_delay", 0.0),
             vehicle="" if "M" in data or params is None else (params.path or params.name),
             source=src,
         )

@@ -11,6 +11,7 @@ import logging
 import math
 import struct
 import tomllib
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,6 +20,7 @@ import numpy as np
 from dp_service import kernel
 from dp_service.controller import ControllerConfig, Diagnostics, Estimates, diagnostics, law_outputs
 from dp_service.controller import _normalised as normalised_pose
+from dp_service.predictor import predict, predictor_periods
 from interfaces.arrays import Vec
 from interfaces.errors import ConfigError, EncodingError
 from interfaces.messages import (
@@ -214,6 +216,8 @@ class ControllerLoop:
     _bridge_stamp_ns: int | None = None  # the last bridge status's stamp
     _source_live: bool = True  # does the state source have its liveliness token?
     _gap_ns: float = 0.0  # the gap bound: the longest step that continues the timeline, ns
+    _sent: deque[Vec] = field(default_factory=deque)  # the delay guard's last wrenches sent
+    _n_pred: int = 0  # the delay guard's horizon, periods (0: off)
 
     def __post_init__(self) -> None:
         kernel.warm()  # load the compiled law now, not on the first state
@@ -228,6 +232,8 @@ class ControllerLoop:
         S[_D + 7 : _D + 11] = (s.max_position_m**2, s.max_speed**2, s.max_rate**2,
                                QUAT_NORM_TOLERANCE)  # fmt: skip
         self._S = S
+        self._n_pred = predictor_periods(self.controller.predictor_delay, s.rate_hz)
+        self._sent = deque([np.zeros(6)] * self._n_pred, maxlen=self._n_pred or 1)
         if self.eta_d is not None:
             self._set_eta_d(self.eta_d)
 
@@ -369,7 +375,8 @@ class ControllerLoop:
         (``kernel.answer_odometry``); the rest through ``unpack_state`` and ``answer``.
         """
         last = self._last_stamp
-        if last is not None and len(data) == ODOMETRY_SIZE and not self._rejected_run:
+        if (last is not None and len(data) == ODOMETRY_SIZE and not self._rejected_run
+                and not self._n_pred):  # fmt: skip
             sec, nanosec = _SEC_NANOSEC(data, 4)
             stamp = sec * 1_000_000_000 + nanosec
             jump = stamp - last
@@ -444,13 +451,32 @@ class ControllerLoop:
             self._set_eta_d(hold)
             log.info("no setpoint: holding the current pose %s", [round(v, 4) for v in eta])
         S = self._S  # the law's inputs as kernel.answer_odometry builds them from the payload
+        if self._n_pred:
+            eta, nu = self._predicted(stamp, eta, nu)
         o = law_outputs(self.controller, S[kernel.ESTIMATES].tolist(), normalised_pose(eta), nu,
                         S[_D : _D + 7].tolist(), dt)  # fmt: skip
         S = np.concatenate([o, S[_D:]])
         tau: list[float] = S[kernel.TAU].tolist()
+        if self._n_pred:
+            self._sent.append(S[kernel.TAU].copy())
         self._stepped = True
         self._took_step(S, stamp, dt)
         return tau
+
+    def _predicted(self, stamp: int, eta: list[float],
+                   nu: list[float]) -> tuple[list[float], list[float]]:  # fmt: skip
+        """The delay guard (``dp_service.predictor``): the state ``predictor_delay`` after the
+        measured one under the wrenches already sent; the periods since the last state answered
+        that brought no state held the last wrench."""
+        period_ns = 1e9 / self.settings.rate_hz
+        if self._last_stamp is not None:
+            for _ in range(max(1, round((stamp - self._last_stamp) / period_ns)) - 1):
+                self._sent.append(self._sent[-1])
+        est = self._S[kernel.ESTIMATES]
+        x = predict(self.controller.M, est[:12], est[12:], np.array(eta + nu), self._sent,
+                    1.0 / self.settings.rate_hz)  # fmt: skip
+        out: list[float] = x.tolist()
+        return out[:7], out[7:]
 
     def _took_step(self, S: Vec, stamp: int, dt: float) -> None:
         """A new state answered by either path: its law outputs and the step's bookkeeping."""

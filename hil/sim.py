@@ -12,6 +12,7 @@ vehicle through the wrench path.
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +20,7 @@ import numpy.typing as npt
 
 from dp_service.configs import load_controller_config
 from dp_service.controller import ControllerConfig, Estimates, step
+from dp_service.predictor import predict, predictor_periods
 from hil.metrics import RunMetrics
 from interfaces.actuation import Actuator
 from interfaces.link import channels
@@ -90,6 +92,8 @@ def simulate(
     period_ns = round(1e9 / scenario.rate_hz)
     actuator = Actuator(scenario.actuation, veh, period_ns / 1e9)
     k_last = -1
+    n_pred = predictor_periods(cfg.predictor_delay, scenario.rate_hz)
+    sent: deque[npt.NDArray[np.float64]] = deque([np.zeros(6)] * n_pred, maxlen=n_pred or 1)
     t0 = time.perf_counter()
     for k in range(n):
         eta[k], nu[k] = x[:7], x[7:]
@@ -102,8 +106,14 @@ def simulate(
             # dt as dp-service takes it from the stamps (k periods), clamped to 5 periods
             gap = k - k_last
             dt_k = dt if k_last < 0 or gap == 1 else min(gap * period_ns / 1e9, 5 * dt)
+            if n_pred:  # the delay guard: the law sees the state its wrench will meet
+                for _ in range(gap - 1 if k_last >= 0 else 0):  # no state, no new command: held
+                    sent.append(sent[-1])
+                y = predict(cfg.M, est.theta_hat, est.tau_d_hat, y, sent, dt)
             k_last = k
             tau_k, est, diag = step(cfg, est, y[:7], y[7:], eta_d[k], dt_k)
+            if n_pred:
+                sent.append(tau_k)
             singular[k] = diag.singular
             saturated[k] = bool(np.any(diag.saturated))
         tau_in = wrench_ch.deliver(k, tau_k)

@@ -1,4 +1,5 @@
-"""Sensors and link across processes: plant-service and the in-process loop give the same run."""
+"""Sensors, link and thrusters across processes: plant-service and dp-service (with its delay guard
+and projection) give the run the in-process loop gives."""
 
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ def test_a_noisy_delayed_lossy_thruster_level_lockstep_run_matches_the_in_proces
     tmp_path: Path,
 ) -> None:
     sc = dataclasses.replace(
-        load_scenario("pitch90"), duration=3.0, seed=11,
+        load_scenario("pitch90"), duration=3.0, seed=11, controller="bluerov2_heavy_tether",
         link=LinkSpec(state=PathSpec(delay=0.03, jitter=0.02, dropout=0.05),
                       wrench=PathSpec(delay=0.02, jitter=0.01, dropout=0.05)),
         sensors=SensorSpec(position=QuantitySpec(rate_hz=10.0, noise=0.02, bias_walk=0.002),
