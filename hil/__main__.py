@@ -388,6 +388,13 @@ def build_parser() -> argparse.ArgumentParser:
     recover.add_arguments(rcv)
     rcv.set_defaults(func=cmd_recover)
 
+    mg = sub.add_parser("margin", help="the largest loop delay and the lowest state rate a "
+                        "scenario still settles with (bisection in process)")
+    from hil import margin
+
+    margin.add_arguments(mg)
+    mg.set_defaults(func=margin.run_args)
+
     s = sub.add_parser("sim", help="run a scenario in one process (no network)")
     s.add_argument("scenario", type=cli.nonempty,
                    help="built-in scenario name (e.g. pitch90) or path to a .toml")
