@@ -7,9 +7,9 @@ loops' delays and sensor holds are whole periods):
   still settles inside the scenario's bands. D is split between the two paths as the scenario's
   own delays are (all of it on the state path when it has none); jitter, dropouts, sensors and
   actuation stay as the scenario has them.
-- the rate margin: the lowest state rate, every sensed quantity sampled at it and held between
-  samples (a hold of n periods: rate_hz / n), at which the run still settles, with the
-  scenario's own delays.
+- the rate margin: the lowest state rate, every sensed quantity sampled at it (or slower, when
+  the scenario has it slower) and held between samples (a hold of n periods: rate_hz / n), at
+  which the run still settles, with the scenario's own delays.
 
 Bisection assumes that settling is monotone in the delay and in the hold (true of a loop that
 loses its margin once, as this one does; a run that settles again beyond its first failure is
@@ -31,7 +31,7 @@ from dp_service.configs import load_controller_config
 from dp_service.predictor import MAX_PREDICTOR_DELAY_S
 from hil.sim import simulate
 from interfaces import cli
-from interfaces.link import QUANTITIES, LinkSpec, PathSpec, QuantitySpec, SensorSpec
+from interfaces.link import QUANTITIES, LinkSpec, PathSpec, SensorSpec
 from interfaces.scenario import Scenario, load_scenario
 
 __all__ = ["Margin", "delay_margin", "find_margins", "rate_margin", "settles"]
@@ -70,13 +70,14 @@ def with_loop_delay(sc: Scenario, n: int) -> Scenario:
 
 
 def with_state_hold(sc: Scenario, n: int) -> Scenario:
-    """``sc`` with every sensed quantity sampled every n control periods."""
-    rate = sc.rate_hz / n
-    q = {name: dataclasses.replace(getattr(sc.sensors, name), rate_hz=rate) if n > 1
-         else getattr(sc.sensors, name) for name in QUANTITIES}  # fmt: skip
-    return dataclasses.replace(sc, sensors=SensorSpec(**{k: QuantitySpec(v.rate_hz, v.noise,
-                                                                       v.bias_walk)
-                                                       for k, v in q.items()}))  # fmt: skip
+    """``sc`` with every sensed quantity sampled at most every n control periods (one already
+    slower keeps its rate)."""
+    out = {}
+    for name in QUANTITIES:
+        q = getattr(sc.sensors, name)
+        own = sc.rate_hz if q.rate_hz is None else q.rate_hz
+        out[name] = q if n == 1 else dataclasses.replace(q, rate_hz=min(own, sc.rate_hz / n))
+    return dataclasses.replace(sc, sensors=SensorSpec(**out))
 
 
 def _largest(ok: Callable[[int], bool], lo: int, hi: int) -> int | None:
