@@ -88,10 +88,21 @@ class RunResult:
     recording: Path | None = None
     recorder_error: str | None = None
     """Why the recording is missing or incomplete (the recorder failed during the run), or None."""
+    truth_stamps_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    eta_true: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))
+    """The plant's true state (``{ns}/plant/truth``), empty unless its sensors or link are not
+    ideal: then ``eta`` is what the controller got."""
 
     def metrics(self) -> RunMetrics:
+        """Errors and settling of the true state when the plant sent it (its sensors or link
+        are not ideal), else of the states the controller got."""
         sc = self.scenario
-        return RunMetrics.compute(self.t, self.eta, self.eta_d, t_from=sc.setpoints[-1].t,
+        eta, t, eta_d = self.eta, self.t, self.eta_d
+        if len(self.truth_stamps_ns):
+            eta = self.eta_true
+            t = (self.truth_stamps_ns - self.truth_stamps_ns[0]) / 1e9
+            eta_d = np.array([sc.setpoint_at(float(tk)) for tk in t]).reshape(-1, 7)
+        return RunMetrics.compute(t, eta, eta_d, t_from=sc.setpoints[-1].t,
                                   position_tol=sc.position_tol_m,
                                   attitude_tol_deg=sc.attitude_tol_deg)  # fmt: skip
 
@@ -136,11 +147,13 @@ class _Watcher:
         self.states = np.zeros((n_expected + 16, 13))
         self.n = 0
         self.status: ControllerStatus | None = None
+        self.truth: dict[int, np.ndarray] = {}  # stamp -> the plant's true state, when it sends it
         self._lock = threading.Lock()
         self._subs = [
             session.liveliness().declare_subscriber(keys.alive_any, self._on_alive, history=True),
             session.declare_subscriber(keys.state, self._on_state),
             session.declare_subscriber(keys.controller_status, self._on_status,),
+            session.declare_subscriber(keys.truth, self._on_truth),
         ]
         self._zenoh = zenoh
 
@@ -168,6 +181,14 @@ class _Watcher:
             self.states[self.n, :7] = st.eta
             self.states[self.n, 7:] = st.nu
             self.n += 1
+
+    def _on_truth(self, sample: Any) -> None:
+        try:
+            st = VehicleState.from_bytes(bytes(sample.payload))
+        except EncodingError:
+            return
+        with self._lock:
+            self.truth[st.stamp_ns] = np.concatenate([st.eta, st.nu])
 
     def _on_status(self, sample: Any) -> None:
         try:
@@ -334,6 +355,8 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
             raise RunFailed(msg)
         stamps, states = watcher.snapshot()
         status = watcher.status
+        truth_stamps = np.array(sorted(watcher.truth), dtype=np.int64)
+        eta_true = np.array([watcher.truth[k][:7] for k in truth_stamps]).reshape(-1, 7)
     wall = time.monotonic() - t_wall
     plant_summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
     t0 = stamps[0] if len(stamps) else 0
@@ -344,7 +367,8 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
         eta_d=eta_d, plant_summary=plant_summary, controller_status=status,
         wall_time_s=wall, run_id=run_id,
         logs={c.name: c.log_path for c in [*children, *([recorder] if recorder else [])]},
-        recording=recording, recorder_error=recorder_error,
+        recording=recording, recorder_error=recorder_error, truth_stamps_ns=truth_stamps,
+        eta_true=eta_true,
     )  # fmt: skip
 
 
