@@ -29,7 +29,6 @@ from dataclasses import dataclass
 from dp_service.config import ControllerConfig
 from dp_service.configs import load_controller_config
 from dp_service.predictor import MAX_PREDICTOR_DELAY_S
-from hil.sim import simulate
 from interfaces import cli
 from interfaces.link import QUANTITIES, LinkSpec, PathSpec, SensorSpec
 from interfaces.scenario import Scenario, load_scenario
@@ -54,6 +53,8 @@ class Margin:
 
 def settles(sc: Scenario, cfg: ControllerConfig) -> bool:
     """The run ends finite and settled inside the scenario's bands (true state)."""
+    from hil.sim import simulate  # here: every `hil` command builds the parser that imports us
+
     m = simulate(sc, controller=cfg).metrics()
     return m.finite and m.position_settling_s is not None and m.attitude_settling_s is not None
 

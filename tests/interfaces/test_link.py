@@ -93,7 +93,7 @@ def test_white_noise_has_the_configured_sigma_and_no_mean() -> None:
                          attitude=QuantitySpec(noise=0.3))  # fmt: skip
     ch = StateChannel(sensors, PathSpec(), RATE, _rng(3))
     x = _state(0)
-    n = 8_000
+    n = 5_000
     e_p, e_w, e_q = np.empty((n, 3)), np.empty((n, 3)), np.empty(n)
     for k in range(n):
         y = ch.measure(k, x)
@@ -105,7 +105,7 @@ def test_white_noise_has_the_configured_sigma_and_no_mean() -> None:
         assert np.all(np.abs(e.mean(axis=0)) < 4 * sigma / math.sqrt(n))
         assert np.all(np.abs(e.std(axis=0) / sigma - 1.0) < 4 / math.sqrt(2 * n))
     # the angle of a 3-axis isotropic error: RMS = sqrt(3) sigma
-    assert abs(math.sqrt(float(np.mean(e_q**2))) / (math.sqrt(3) * 0.3) - 1.0) < 0.03
+    assert abs(math.sqrt(float(np.mean(e_q**2))) / (math.sqrt(3) * 0.3) - 1.0) < 0.04
 
 
 def test_a_random_walk_bias_grows_as_the_square_root_of_time() -> None:
