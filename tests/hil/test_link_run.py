@@ -49,6 +49,11 @@ def test_a_noisy_delayed_lossy_thruster_level_lockstep_run_matches_the_in_proces
     np.testing.assert_array_equal(rec.truth_stamp_ns, np.arange(sc.steps + 1) * period)
     np.testing.assert_allclose(rec.eta_true, ref.eta, rtol=0, atol=1e-12)
     assert not np.allclose(rec.eta_true[seen], rec.eta[: int(seen.sum())], atol=1e-3)
+    # hil report draws the true state against the measured one
+    from recordings.report import report_file
+
+    _, png = report_file(res.recording, tmp_path / "report.png")
+    assert png.stat().st_size > 10_000
     # hil run scores the true state, as the in-process loop does
     m, m_ref = res.metrics(), ref.metrics()
     assert m.max_position_error_m == pytest.approx(m_ref.max_position_error_m, abs=1e-12)
