@@ -56,17 +56,28 @@ def predict(M: Mat6, theta_hat: Vec, tau_d_hat: Vec, x: Vec, sent: Sequence[Vec]
     """The state (13,) = [p_n, q, nu] ``len(sent)`` periods of ``dt`` s after ``x``, under the
     wrenches ``sent`` (oldest first, each (6,), N and N m, held over one period), with the
     nominal inertia ``M`` (6, 6) and the estimates ``theta_hat`` (12,), ``tau_d_hat`` (6,).
-    A new array; ``x`` itself (a copy) when ``sent`` is empty."""
+    A new array; ``x`` itself (a copy) when ``sent`` is empty, or when the prediction leaves the
+    finite numbers (a diverging run: the law then gets the measured state, never a NaN)."""
     s = np.array(x, dtype=np.float64)
     if not sent:
         return s
     M_inv = np.asarray(np.linalg.inv(M), dtype=np.float64)
     h, hh = dt, 0.5 * dt
+    with np.errstate(over="ignore", invalid="ignore"):
+        s = _propagate(s, sent, M, M_inv, theta_hat, tau_d_hat, h, hh)
+    return s if bool(np.isfinite(s).all()) else np.array(x, dtype=np.float64)
+
+
+def _propagate(s: Vec, sent: Sequence[Vec], M: Mat6, M_inv: Mat6, theta_hat: Vec, tau_d_hat: Vec,
+               h: float, hh: float) -> Vec:  # fmt: skip
     for tau in sent:
         k1 = _derivative(s, tau, M, M_inv, theta_hat, tau_d_hat)
         k2 = _derivative(s + hh * k1, tau, M, M_inv, theta_hat, tau_d_hat)
         k3 = _derivative(s + hh * k2, tau, M, M_inv, theta_hat, tau_d_hat)
         k4 = _derivative(s + h * k3, tau, M, M_inv, theta_hat, tau_d_hat)
         s = s + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
-        s[3:7] = s[3:7] / math.sqrt(float(s[3:7] @ s[3:7]))
+        n = math.sqrt(float(s[3:7] @ s[3:7]))
+        if not math.isfinite(n) or n == 0.0:
+            return s
+        s[3:7] = s[3:7] / n
     return s

@@ -55,7 +55,10 @@ def settles(sc: Scenario, cfg: ControllerConfig) -> bool:
     """The run ends finite and settled inside the scenario's bands (true state)."""
     from hil.sim import simulate  # here: every `hil` command builds the parser that imports us
 
-    m = simulate(sc, controller=cfg).metrics()
+    try:
+        m = simulate(sc, controller=cfg).metrics()
+    except ValueError:  # the state left the finite numbers: the law refused it
+        return False
     return m.finite and m.position_settling_s is not None and m.attitude_settling_s is not None
 
 

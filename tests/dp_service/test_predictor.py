@@ -78,3 +78,10 @@ def test_a_bad_predictor_delay_is_refused_naming_the_field(bad: object, tmp_path
     p.write_text(text.replace('vehicle = "bluerov2_heavy"', 'vehicle = "bluerov2_heavy"', 1))
     with pytest.raises(ConfigError, match=r"\[guards\] predictor_delay: expected a delay in"):
         ControllerConfig.from_toml(p)
+
+
+def test_a_diverging_prediction_gives_the_measured_state_never_a_nan() -> None:
+    x = _rest()
+    x[7:13] = 1e150  # a run that has already diverged
+    out = predict(M, np.zeros(12), np.zeros(6), x, [np.full(6, 1e300)] * 5, DT)
+    assert np.array_equal(out, x)
