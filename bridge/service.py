@@ -53,7 +53,6 @@ from typing import Any, Final, Protocol
 
 import numpy as np
 
-from bridge.allocation import Allocator, allocate
 from bridge.ardusub import (
     FORWARD,
     LATERAL,
@@ -86,6 +85,7 @@ from bridge.vehicle_setup import (
     parameters_to_read,
     version_text,
 )
+from interfaces.allocation import Allocator, allocate
 from interfaces.arrays import Vec, Vec6, as_vector
 from interfaces.clock import Clock, MonotonicClock
 from interfaces.errors import EncodingError, RejectCounter

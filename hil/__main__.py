@@ -461,6 +461,13 @@ def build_parser() -> argparse.ArgumentParser:
     campaign_cli.add_arguments(cp)
     cp.set_defaults(func=campaign_cli.run_args)
 
+    mg = sub.add_parser("margin", help="the largest loop delay and the lowest state rate a "
+                        "scenario still settles with (bisection in process)")
+    from hil import margin
+
+    margin.add_arguments(mg)
+    mg.set_defaults(func=margin.run_args)
+
     s = sub.add_parser("sim", help="run a scenario in one process (no network)")
     s.add_argument("scenario", type=cli.nonempty,
                    help="built-in scenario name (e.g. pitch90) or path to a .toml")

@@ -2,12 +2,17 @@
 
 This is the reference the separate-process run is checked against, and the fastest way to try
 gains. The plant holds each wrench over one control period (zero-order hold) and applies only what
-the thrusters can give (the vehicle's per-axis wrench limits).
+the thrusters can give (``interfaces.actuation``: the vehicle's per-axis wrench limits, or thruster
+by thruster with a motor lag). Between the two lie the scenario's
+sensors and link (``interfaces.link``), the same objects plant-service uses: the controller sees
+the measured, delayed state, skips the steps whose state is lost, and its commands reach the
+vehicle through the wrench path.
 """
 
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,7 +20,10 @@ import numpy.typing as npt
 
 from dp_service.configs import load_controller_config
 from dp_service.controller import ControllerConfig, Estimates, step
+from dp_service.predictor import predict, predictor_periods
 from hil.metrics import RunMetrics
+from interfaces.actuation import Actuator
+from interfaces.link import channels
 from interfaces.scenario import Scenario
 from interfaces.vehicle import VehicleParams, load_vehicle
 from plant_service.integrate import integrate
@@ -25,10 +33,12 @@ __all__ = ["SimResult", "simulate"]
 
 @dataclass(frozen=True, slots=True)
 class SimResult:
-    """Time series of one run, sampled at the control rate (row k is the state the controller saw).
+    """Time series of one run, sampled at the control rate.
 
-    t (N,) s; eta (N, 7); nu (N, 6); eta_d (N, 7); tau (N, 6) applied body wrench N, N m;
-    theta_hat (N, 12); tau_d_hat (N, 6); singular (N,) bool; saturated (N,) bool (any axis).
+    t (N,) s; eta (N, 7), nu (N, 6): the true state; eta_meas, nu_meas: the state the controller
+    saw at step k (NaN where it was lost; the true state itself with ideal sensors and link);
+    eta_d (N, 7); tau (N, 6) applied body wrench N, N m; theta_hat (N, 12); tau_d_hat (N, 6);
+    singular (N,) bool; saturated (N,) bool (any axis).
     """
 
     scenario: Scenario
@@ -42,6 +52,8 @@ class SimResult:
     singular: npt.NDArray[np.bool_]
     saturated: npt.NDArray[np.bool_]
     wall_time_s: float
+    eta_meas: npt.NDArray[np.float64]
+    nu_meas: npt.NDArray[np.float64]
 
     def metrics(self) -> RunMetrics:
         """Errors and settling times after the last setpoint change."""
@@ -72,22 +84,46 @@ def simulate(
     tau_d_hat = np.empty((n, 6))
     singular = np.zeros(n, dtype=bool)
     saturated = np.zeros(n, dtype=bool)
+    x_meas = np.full((n, 13), np.nan)
     x = np.concatenate([scenario.eta0, scenario.nu0])
     est = Estimates.zero()
+    state_ch, wrench_ch = channels(scenario.link, scenario.sensors, scenario.rate_hz,
+                                   scenario.seed)  # fmt: skip
+    period_ns = round(1e9 / scenario.rate_hz)
+    actuator = Actuator(scenario.actuation, veh, period_ns / 1e9)
+    k_last = -1
+    n_pred = predictor_periods(cfg.predictor_delay, scenario.rate_hz)
+    sent: deque[npt.NDArray[np.float64]] = deque([np.zeros(6)] * n_pred, maxlen=n_pred or 1)
     t0 = time.perf_counter()
     for k in range(n):
         eta[k], nu[k] = x[:7], x[7:]
         eta_d[k] = scenario.setpoint_at(t[k])
         theta_hat[k], tau_d_hat[k] = est.theta_hat, est.tau_d_hat
-        tau_k, est, diag = step(cfg, est, x[:7], x[7:], eta_d[k], dt)
-        tau_applied = np.clip(tau_k, veh.tau_min, veh.tau_max)
+        y = state_ch.measure(k, x)
+        tau_k = None
+        if y is not None:
+            x_meas[k] = y
+            # dt as dp-service takes it from the stamps (k periods), clamped to 5 periods
+            gap = k - k_last
+            dt_k = dt if k_last < 0 or gap == 1 else min(gap * period_ns / 1e9, 5 * dt)
+            if n_pred:  # the delay guard: the law sees the state its wrench will meet
+                for _ in range(gap - 1 if k_last >= 0 else 0):  # no state, no new command: held
+                    sent.append(sent[-1])
+                y = predict(cfg.M, est.theta_hat, est.tau_d_hat, y, sent, dt)
+            k_last = k
+            tau_k, est, diag = step(cfg, est, y[:7], y[7:], eta_d[k], dt_k)
+            if n_pred:
+                sent.append(tau_k)
+            singular[k] = diag.singular
+            saturated[k] = bool(np.any(diag.saturated))
+        tau_in = wrench_ch.deliver(k, tau_k)
+        tau_applied, cut = actuator.apply(tau_in)
         tau[k] = tau_applied
-        singular[k] = diag.singular
-        saturated[k] = bool(np.any(diag.saturated)) or not np.array_equal(tau_applied, tau_k)
+        saturated[k] |= cut
         if k + 1 < n:
             x = integrate(x, tau_applied, veh, scenario.current, dt, h=scenario.plant_step)
     return SimResult(
         scenario=scenario, t=t, eta=eta, nu=nu, eta_d=eta_d, tau=tau, theta_hat=theta_hat,
         tau_d_hat=tau_d_hat, singular=singular, saturated=saturated,
-        wall_time_s=time.perf_counter() - t0,
+        wall_time_s=time.perf_counter() - t0, eta_meas=x_meas[:, :7], nu_meas=x_meas[:, 7:],
     )  # fmt: skip
