@@ -24,6 +24,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any, Final
 
@@ -37,6 +38,7 @@ from interfaces.messages import (
     BridgeStatus,
     ControllerInput,
     ControllerStatus,
+    Message,
     Setpoint,
     VehicleState,
     Wrench,
@@ -195,16 +197,8 @@ class DpService:
     def _collect_inputs(self) -> None:
         """Check what Zenoh queued since the last collection and add it to the pending inputs;
         caller holds the lock."""
-        rejects = self.loop.rejects
         p = self._pending
-        for sample in _drain(*self._setpoint_queues):
-            data = sample.payload.to_bytes()
-            try:
-                Setpoint.from_bytes(data)
-            except EncodingError as e:
-                rejects.add(e.reason)
-                self._reject_log.warning("rejected setpoint: %s", e)
-                continue
+        for data in self._valid(_drain(*self._setpoint_queues), Setpoint, "setpoint"):
             if p.setpoint is not None:
                 p.setpoints_superseded += 1
             p.setpoint = data
@@ -213,18 +207,23 @@ class DpService:
             if payload in RESET_PAYLOADS:
                 self._queue_reset(payload, f"put on {sample.key_expr}")
             else:
-                rejects.add("bad_reset")
+                self.loop.rejects.add("bad_reset")
                 self._reject_log.warning("rejected reset: payload must be empty or b'reset', "
                                          "got %d bytes", len(payload))  # fmt: skip
-        for sample in _drain(*self._bridge_queues):
+        p.bridge.extend(self._valid(_drain(*self._bridge_queues), BridgeStatus, "bridge status"))
+
+    def _valid(self, samples: list[Any], message: type[Message], what: str) -> Iterator[bytes]:
+        """The payloads of ``samples`` that decode as ``message``; the others rejected, counted
+        and logged; caller holds the lock."""
+        for sample in samples:
             data = sample.payload.to_bytes()
             try:
-                BridgeStatus.from_bytes(data)
+                message.from_bytes(data)
             except EncodingError as e:
-                rejects.add(e.reason)
-                self._reject_log.warning("rejected bridge status: %s", e)
+                self.loop.rejects.add(e.reason)
+                self._reject_log.warning("rejected %s: %s", what, e)
                 continue
-            p.bridge.append(data)
+            yield data
 
     def _on_peer(self, sample: Any) -> None:
         import zenoh
