@@ -58,15 +58,18 @@ def main() -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=15.0, help="length of each run, s")
     ap.add_argument("--rounds", type=int, default=3, help="quiet/flood pairs")
+    ap.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                    help="run both services with --rt-priority N (the flooder stays normal)")
     args = ap.parse_args()
+    rt = [] if args.rt_priority is None else ["--rt-priority", str(args.rt_priority)]
     steps = int(args.seconds * 100)
     flooder = [sys.executable, __file__, "--flood"]
     deltas: list[float] = []
     with tempfile.TemporaryDirectory(prefix="bench-flood-") as d:
         work = Path(d)
         for r in range(args.rounds):
-            quiet = hil_loop(steps, 100.0, "realtime", work)
-            loud = hil_loop(steps, 100.0, "realtime", work, beside=flooder)
+            quiet = hil_loop(steps, 100.0, "realtime", work, service_args=rt)
+            loud = hil_loop(steps, 100.0, "realtime", work, beside=flooder, service_args=rt)
             delta = loud["latency_us_p99"] - quiet["latency_us_p99"]
             deltas.append(delta)
             print(f"round {r + 1}: quiet p99 {quiet['latency_us_p99']:.0f} us, late "

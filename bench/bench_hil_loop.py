@@ -24,6 +24,7 @@ import sys
 import tempfile
 import time
 import uuid
+from collections.abc import Sequence
 from pathlib import Path
 
 from interfaces.messages import VehicleState, Wrench
@@ -127,11 +128,13 @@ def ping_pong(n: int, chained: bool = False) -> tuple[float, float, float]:
 
 
 def hil_loop(steps: int, rate_hz: float, mode: str, workdir: Path,
-             beside: list[str] | None = None) -> dict[str, float]:  # fmt: skip
+             beside: list[str] | None = None, service_args: Sequence[str] = ()
+             ) -> dict[str, float]:  # fmt: skip
     """Run plant-service + dp-service directly (no launcher) and return the plant's summary.
 
     ``beside``: a command started with the services, given ``--connect ENDPOINT --namespace NS``
-    of the run, and killed when the run ends (bench_flood's flooder)."""
+    of the run, and killed when the run ends (bench_flood's flooder). ``service_args``: more
+    flags for both services (e.g. ``--rt-priority``)."""
     import dataclasses
 
     sc = load_scenario("pitch90")
@@ -146,7 +149,7 @@ def hil_loop(steps: int, rate_hz: float, mode: str, workdir: Path,
     ns = f"bench/t{uuid.uuid4().hex[:8]}"
     summary = workdir / f"summary-{mode}-{rate_hz:g}.json"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    common = ["--scenario", str(scen), "--namespace", ns]
+    common = ["--scenario", str(scen), "--namespace", ns, *service_args]
     logs = [open(workdir / f"{m}.log", "w") for m in ("dp", "plant")]  # noqa: SIM115
     ctrl = subprocess.Popen([sys.executable, "-m", "dp_service", *common, "--listen",
                              f"tcp/127.0.0.1:{port}"],
