@@ -274,7 +274,7 @@ def run_relay(taus: np.ndarray, rate: float) -> list[float]:
     import zenoh
 
     port, udp = free_tcp_port(), free_udp_port()
-    keys = Keys(f"bench/{uuid.uuid4().hex[:8]}")
+    keys = Keys(f"bench/t{uuid.uuid4().hex[:8]}")
     ep = f"tcp/127.0.0.1:{port}"
     vehicle = Vehicle(udp)
     with zenoh.open(zenoh_config(SessionSettings(listen=(ep,)))) as session:

@@ -35,7 +35,7 @@ def test_a_noisy_delayed_lossy_thruster_level_lockstep_run_matches_the_in_proces
     ref = simulate(sc)
     seen = ~np.isnan(ref.eta_meas[:, 0])
     assert 0 < int((~seen).sum()) < 0.15 * len(seen)  # some states were lost
-    res = run_scenario(sc, RunOptions(port=0, namespace=f"test/{uuid.uuid4().hex[:10]}",
+    res = run_scenario(sc, RunOptions(port=0, namespace=f"test/t{uuid.uuid4().hex[:10]}",
                                       log_dir=tmp_path, recording=tmp_path))  # fmt: skip
     period = round(1e9 / sc.rate_hz)
     # the controller got exactly the measured states the in-process loop's controller got
