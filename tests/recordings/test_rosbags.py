@@ -27,7 +27,7 @@ JAZZY_PUBLISHED = {
     "geometry_msgs/msg/WrenchStamped":
         "RIHS01_8dc3deaf06b2ab281f9f9a742a8961c328ca7cec16e3fd6586d3a5c83fa78f77",
 }
-"""The public Jazzy hashes of the standard types (as issue 17 quotes them)."""
+"""The public Jazzy hashes of the standard types."""
 
 
 @pytest.mark.parametrize("name", sorted(SCHEMAS))
