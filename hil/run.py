@@ -1,7 +1,8 @@
 """``hil run``: a scenario as separate OS processes over Zenoh, watched from here.
 
 The launcher listens on one loopback port (the run's rendezvous); plant-service and dp-service
-connect to it and find each other by gossip. It waits for both liveliness tokens, shows progress
+connect to it, and dp-service also to plant-service's own listener, so that their link is
+redialled after a stall of either side. It waits for both liveliness tokens, shows progress
 from the state stream, stops everything cleanly, and prints a summary. A process that dies makes
 it stop the others and exit non-zero naming it.
 """
@@ -325,13 +326,17 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
                 # directly, and a session that connects waits for the subscriptions of its peer.
                 recorder, to_recorder = _start_recorder(recording, scenario, keys, port, run_id,
                                                         watcher, opts)  # fmt: skip
+            # dp-service also dials the plant's own listener: Zenoh redials a configured
+            # endpoint after a stall of either side, a link that gossip found it does not.
+            plant_endpoint = _endpoint(free_tcp_port(), opts.secure)
             ctrl = _Child("dp-service", _service_cmd("dp_service", scenario, keys, port,
-                          [*to_recorder, *opts.extra_args.get("controller", [])], opts.secure),
+                          ["--connect", plant_endpoint, *to_recorder,
+                           *opts.extra_args.get("controller", [])], opts.secure),
                           opts.log_dir / f"{run_id}-dp-service.log")  # fmt: skip
             children.append(ctrl)
             plant = _Child("plant-service", _service_cmd("plant_service", scenario, keys, port,
-                           ["--summary", str(summary_path), *to_recorder,
-                            *opts.extra_args.get("plant", [])], opts.secure),
+                           ["--listen", plant_endpoint, "--summary", str(summary_path),
+                            *to_recorder, *opts.extra_args.get("plant", [])], opts.secure),
                            opts.log_dir / f"{run_id}-plant-service.log")  # fmt: skip
             children.append(plant)
             watcher.wait_alive({Role.CONTROLLER.value, Role.PLANT.value}, opts.startup_timeout,

@@ -178,6 +178,7 @@ def zenoh_config(settings: SessionSettings) -> zenoh.Config:
                           json.dumps(settings.block_wait_us))  # fmt: skip
     if settings.secure is not None:
         _apply_secure(conf, settings.secure)
+    _init_zenoh_log()
     return conf
 
 
@@ -247,16 +248,16 @@ def _apply_secure(conf: zenoh.Config, secure: SecureSettings) -> None:
     check_cert_files(secure)
     for path, value in secure_profile(secure, mode).items():
         conf.insert_json5(path, json.dumps(value))
-    _log_tls_warnings()
     log.info("secure: mutual TLS as %r (%s, CA %s); access control on %s, default deny",
              secure.identity, secure.cert_path, secure.ca_path,
              secure.namespace or "any namespace")
 
 
 @functools.cache
-def _log_tls_warnings() -> None:
+def _init_zenoh_log() -> None:
     """Once per process: Zenoh's own log (stdout) at error level, TLS link warnings included, so a
-    refused handshake (unknown CA, plain TCP on a TLS port) shows in the process's log."""
+    refused handshake (unknown CA, plain TCP on a TLS port) shows in the process's log.
+    ``RUST_LOG`` (Zenoh's own variable, e.g. ``RUST_LOG=zenoh=debug``) overrides the level."""
     import zenoh
 
     if not sys.stdout.isatty():

@@ -10,11 +10,12 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from interfaces.keys import Keys
+from interfaces.session import free_tcp_port
 
 
 def _slack() -> float:
@@ -62,17 +63,32 @@ def within(what: str, measured: float, promise: float, headroom: float, unit: st
 
 @dataclass(frozen=True)
 class Net:
-    """One test's private Zenoh network: the rendezvous port and a unique namespace."""
+    """One test's private Zenoh network: the rendezvous port, a unique namespace, and the port
+    the vehicle side (plant-service or mavlink-bridge) listens on for the controller."""
 
     port: int
     keys: Keys
+    vehicle_port: int = field(default_factory=free_tcp_port)
 
     @property
     def endpoint(self) -> str:
         return f"tcp/127.0.0.1:{self.port}"
 
+    @property
+    def vehicle_endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.vehicle_port}"
+
     def service_args(self) -> list[str]:
         return ["--namespace", self.keys.namespace, "--connect", self.endpoint]
+
+    def vehicle_args(self) -> list[str]:
+        """A plant-service's or mavlink-bridge's flags, connected as ``hil run`` connects one."""
+        return [*self.service_args(), "--listen", self.vehicle_endpoint]
+
+    def controller_args(self) -> list[str]:
+        """dp-service's flags: the rendezvous, and a configured link to the vehicle side, which
+        Zenoh redials after a stall of either (a link that gossip found is not)."""
+        return [*self.service_args(), "--connect", self.vehicle_endpoint]
 
 
 class Service:
@@ -174,6 +190,6 @@ def start_sim_and_controller(spawn: Any, net: Any, alive: Any, monitor: Any, tmp
     sim = spawn("ardusub_sim", "--connection", f"udpout:127.0.0.1:{port}", "--scenario",
                 "pitch90", "--initial-mode", "0", "--monitor", monitor.address, "--summary",
                 str(tmp_path / "sim.json"), *sim_args)  # fmt: skip
-    dp = spawn("dp_service", *net.service_args(), "--scenario", "pitch90", "--rate", "50")
+    dp = spawn("dp_service", *net.controller_args(), "--scenario", "pitch90", "--rate", "50")
     alive.wait("controller")
     return sim, dp

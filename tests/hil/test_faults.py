@@ -31,8 +31,8 @@ def _busy(w: Wrench) -> bool:
 
 def _start_loop(spawn: Any, net: Any, session: Any, alive: Any, inbox: Any) -> tuple[Any, Any, Any]:
     applied = inbox(net.keys.applied_wrench, Wrench.from_bytes)
-    ctrl = spawn("dp_service", *net.service_args())
-    plant = spawn("plant_service", *net.service_args(), "--mode", "realtime", "--rate", "100",
+    ctrl = spawn("dp_service", *net.controller_args())
+    plant = spawn("plant_service", *net.vehicle_args(), "--mode", "realtime", "--rate", "100",
                   "--wrench-timeout", str(WRENCH_TIMEOUT), "-v")  # fmt: skip
     alive.wait("controller")
     alive.wait("plant")
@@ -70,7 +70,7 @@ def test_controller_fault_zero_thrust_then_rejoins(how: str, spawn: Any, net: An
     alive.wait("controller", present=False, timeout=10)
     gone_ms = (time.monotonic_ns() - t0) / 1e6
     if how == "kill":
-        ctrl = spawn("dp_service", *net.service_args())  # a new controller, same namespace
+        ctrl = spawn("dp_service", *net.controller_args())  # a new controller, same namespace
     else:
         ctrl.signal(signal.SIGCONT)
     alive.wait("controller", timeout=20)
@@ -102,7 +102,7 @@ def test_plant_fault_is_noticed_and_a_new_plant_is_followed(how: str, spawn: Any
     alive.wait("plant", present=False, timeout=10)
     gone_ms = (time.monotonic_ns() - t0) / 1e6
     if how == "kill":
-        plant = spawn("plant_service", *net.service_args(), "--mode", "realtime", "--rate", "100")
+        plant = spawn("plant_service", *net.vehicle_args(), "--mode", "realtime", "--rate", "100")
     else:
         plant.signal(signal.SIGCONT)
     alive.wait("plant", timeout=20)

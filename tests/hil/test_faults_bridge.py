@@ -56,7 +56,7 @@ class Rig:
         self.bridge = self.start_bridge()
 
     def start_bridge(self) -> Any:
-        return self.spawn("bridge", *self.net.service_args(), "--connection",
+        return self.spawn("bridge", *self.net.vehicle_args(), "--connection",
                           f"udpin:127.0.0.1:{self.port}", "--arm")  # fmt: skip
 
 

@@ -84,11 +84,10 @@ def _start_loop(spawn: Callable[..., Service], net: Net, session: Any, alive: Al
     states = inbox(net.keys.state, VehicleState.from_bytes)
     wrenches = inbox(net.keys.wrench, Wrench.from_bytes)
     applied = inbox(net.keys.applied_wrench, Wrench.from_bytes)
-    args = [*net.service_args(), "--connect", rec_endpoint]
     summary = tmp_path / "plant-summary.json"
-    ctrl = spawn("dp_service", *args)
-    plant = spawn("plant_service", *args, "--mode", "realtime", "--rate", str(RATE_HZ),
-                  "--summary", str(summary))  # fmt: skip
+    ctrl = spawn("dp_service", *net.controller_args(), "--connect", rec_endpoint)
+    plant = spawn("plant_service", *net.vehicle_args(), "--connect", rec_endpoint, "--mode",
+                  "realtime", "--rate", str(RATE_HZ), "--summary", str(summary))  # fmt: skip
     alive.wait("controller")
     alive.wait("plant")
     # 1 m deeper than the start: the heave thrusters stay busy while the loop is healthy

@@ -33,7 +33,7 @@ def _start(spawn: Any, net: Any, alive: Any, monitor: SimMonitor, tmp_path: Path
     """sim and dp-service first, then the bridge once the controller is up."""
     port = free_udp_port()
     sim, dp = start_sim_and_controller(spawn, net, alive, monitor, tmp_path, port, *sim_args)
-    bridge = spawn("bridge", *net.service_args(), "--connection", f"udpin:127.0.0.1:{port}",
+    bridge = spawn("bridge", *net.vehicle_args(), "--connection", f"udpin:127.0.0.1:{port}",
                    "--summary", str(tmp_path / "bridge.json"), *bridge_args)  # fmt: skip
     return sim, dp, bridge
 
