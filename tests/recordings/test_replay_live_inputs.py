@@ -116,7 +116,11 @@ def _steered_run(tmp_path: Path, seed: int) -> tuple[RunResult, dict[str, int]]:
     return res, sent
 
 
-@pytest.mark.parametrize("busy", [0, 2], ids=["idle", "two-busy-processes"])
+# The busy variant is a soak test: the suite's loaded check (the whole suite from a clean clone
+# beside two busy processes) runs the idle variant under the same load.
+@pytest.mark.parametrize("busy", [pytest.param(0, id="idle"),
+                                  pytest.param(2, id="two-busy-processes",
+                                               marks=pytest.mark.soak)])  # fmt: skip
 def test_a_realtime_run_steered_live_replays_bit_for_bit(tmp_path: Path, read_mcap: Any,
                                                          busy: int) -> None:  # fmt: skip
     with _busy(busy):
