@@ -5,7 +5,8 @@ In alternating rounds, the same realtime run (plant-service and dp-service as se
 setpoints and resets on the run's namespace as fast as Zenoh takes them. dp-service checks each
 as it arrives and applies only the newest per period, so the flood should cost its callbacks'
 CPU and nothing more. Printed: the state-to-wrench latency p99 (dp-service's answer as the plant
-measures it) and late periods of each round, and the p99 difference flood - quiet (median).
+measures it) and late periods of each round, and the p99 difference flood - quiet (median); the
+last stdout line is that figure as JSON (bench/run_all.py's format).
 
 Usage: ``.venv/bin/python bench/bench_flood.py [--seconds S] [--rounds R]``.
 """
@@ -13,6 +14,7 @@ Usage: ``.venv/bin/python bench/bench_flood.py [--seconds S] [--rounds R]``.
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import sys
 import tempfile
@@ -78,6 +80,10 @@ def main() -> int:
     med = statistics.median(deltas)
     print(f"p99 flood - quiet: median {med:+.0f} us over {args.rounds} rounds "
           f"(target <= {TARGET_US:.0f} us): {'met' if med <= TARGET_US else 'MISSED'}")
+    print(json.dumps({"rows": [{
+        "figure": "100 Hz realtime p99 under an input flood", "anchor": "the same run, quiet",
+        "value": f"median of {args.rounds} rounds", "ratio": f"{med:+.0f} us",
+        "target": f"<= +{TARGET_US:.0f} us", "pass": med <= TARGET_US}]}))
     return 0
 
 

@@ -1,232 +1,256 @@
-"""Zenoh overhead of the HIL loop, measured in one run.
+"""The HIL loop against raw Zenoh, every figure beside its anchor measured in the same run.
 
-(a) raw Zenoh ping-pong between two Python processes with the services' session settings (peer,
-    loopback TCP, multicast off, express, reliable, congestion control BLOCK): a payload of the
-    state's size out, one of the wrench's size back;
-(b) the lockstep HIL loop: plant-service and dp-service as separate processes (plant step +
-    controller step + both codecs + status), at 1 kHz state rate with a 1 ms RK4 step (one
-    plant step per message, so (b) and (a) do the same number of round trips), and the default
-    100 Hz with 10 RK4 steps per period for reference;
-(c) realtime at 500 Hz for --realtime-seconds (default 60): late periods, state-to-wrench latency.
+(a) lockstep: plant-service and dp-service as separate processes at 1 kHz with a 1 ms RK4 step
+    (one plant step per state, so the loop and its anchor make the same number of round trips)
+    against a raw Zenoh ping-pong (bench/raw_zenoh.py: two Python processes, the services'
+    session and put settings, a state-sized payload out and a wrench-sized one back), in
+    alternating rounds. Figures: the loop rate / the ping-pong's (median of the rounds' ratios;
+    target >= 0.9), and the CPU time (user + system of both processes, from /proc, over the
+    timed part only) per lockstep step / per round trip (median; target <= 1.25).
+(b) realtime at 500 Hz and 1 kHz against a raw paced loop at the same rate (a publisher on the
+    same monotonic-clock sleep as the plant's, a Python echo): late periods of each; target:
+    ours at most the raw loop's + 0.1 percentage points.
+(c) 1 kHz with two busy background processes (bounded, started and stopped here), the loop and
+    the raw loop each with and without ``--rt-priority N``; target with it: under 0.1 % late
+    and a state-to-wrench p99 under 1 ms.
 
-Prints both rates and the ratio (b)/(a), in alternating rounds (median reported); target >= 0.8.
-Usage: ``.venv/bin/python bench/bench_hil_loop.py [--steps N] [--rounds R] [--realtime-seconds S]``.
+The last stdout line is the figures as JSON (bench/run_all.py's format).
+Usage: ``.venv/bin/python bench/bench_hil_loop.py [--steps N] [--rounds R]
+[--realtime-seconds S] [--rt-priority N] [--threads]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
+import re
 import statistics
 import subprocess
 import sys
 import tempfile
-import time
+import threading
 import uuid
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any, TextIO
 
-from interfaces.messages import VehicleState, Wrench
-from interfaces.scenario import load_scenario
-from interfaces.session import SessionSettings, free_tcp_port, zenoh_config
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-STATE_BYTES = len(VehicleState(stamp_ns=0, eta=[0, 0, 0, 1, 0, 0, 0], nu=[0] * 6).to_bytes())
-WRENCH_BYTES = len(Wrench(stamp_ns=0, tau=[0] * 6).to_bytes())
+from bench import procstat
+from bench.raw_zenoh import STATE_BYTES, WRENCH_BYTES, ping_pong
+from interfaces.scenario import Mode, load_scenario
+from interfaces.session import free_tcp_port
 
-
-def _pong(port: int) -> None:
-    import threading
-
-    import zenoh
-
-    conf = zenoh_config(SessionSettings(listen=(f"tcp/127.0.0.1:{port}",)))
-    with zenoh.open(conf) as s:
-        kw = {"congestion_control": zenoh.CongestionControl.BLOCK,
-              "reliability": zenoh.Reliability.RELIABLE, "express": True}  # fmt: skip
-        pub = s.declare_publisher("bench/pong", **kw)
-        reply = bytes(WRENCH_BYTES)
-        done = threading.Event()
-
-        def on_ping(sample: zenoh.Sample) -> None:
-            if len(sample.payload) == 1:  # the end: no reply (the session is about to close)
-                done.set()
-                return
-            pub.put(reply)
-
-        _sub = s.declare_subscriber("bench/ping", on_ping)
-        _tok = s.liveliness().declare_token("bench/alive/pong")
-        done.wait(600)
+RAW = Path(__file__).resolve().parent / "raw_zenoh.py"
+LOOP_START = re.compile(r"controller joined")
+LOOP_END = re.compile(r"plant done:")
 
 
-def ping_pong(n: int, chained: bool = False) -> tuple[float, float, float]:
-    """Round trips per second, p50 and p99 round trip in us.
+class _Window:
+    """CPU of the services between the plant's 'controller joined' and 'plant done' log lines
+    (sampled from /proc as each line arrives), per process and per thread."""
 
-    Plain: the main thread puts a ping and waits on a queue the pong callback fills (the usual
-    Python pattern; ~0.2 ms RTT as design.md measured). Chained: the next ping is put from inside
-    the pong callback, with no thread hand-off: Zenoh's floor in Python, and the pattern
-    plant-service's lockstep loop uses. p50/p99 are per round trip in both.
-    """
-    import queue
+    def __init__(self, pids: dict[str, int]) -> None:
+        self.pids = pids
+        self.started = threading.Event()
+        self.ended = threading.Event()
+        self.cpu: dict[str, list[float]] = {n: [] for n in pids}
+        self.threads: dict[str, list[dict[int, procstat.ThreadCpu]]] = {n: [] for n in pids}
 
-    import zenoh
+    def sample(self) -> None:
+        for name, pid in self.pids.items():
+            try:
+                self.threads[name].append(procstat.threads(pid))
+                self.cpu[name].append(procstat.cpu_s(pid))
+            except (FileNotFoundError, ProcessLookupError):
+                pass
 
-    port = free_tcp_port()
-    child = subprocess.Popen([sys.executable, __file__, "--pong", str(port)])
-    try:
-        conf = zenoh_config(SessionSettings(connect=(f"tcp/127.0.0.1:{port}",), listen=()))
-        with zenoh.open(conf) as s:
-            kw = {"congestion_control": zenoh.CongestionControl.BLOCK,
-                  "reliability": zenoh.Reliability.RELIABLE, "express": True}  # fmt: skip
-            pub = s.declare_publisher("bench/ping", **kw)
-            q: queue.SimpleQueue[int] = queue.SimpleQueue()
-            _sub = s.declare_subscriber("bench/pong", lambda smp: q.put(1))
-            alive = queue.SimpleQueue()
-            _lv = s.liveliness().declare_subscriber("bench/alive/pong", lambda smp: alive.put(1),
-                                                    history=True)  # fmt: skip
-            alive.get(timeout=30)
-            payload = bytes(STATE_BYTES)
-            for _ in range(500):  # warm-up
-                pub.put(payload)
-                q.get(timeout=10)
-            rtt: list[int] = []
-            if chained:
-                import threading
+    def total(self) -> float | None:
+        if not all(len(c) == 2 for c in self.cpu.values()):
+            return None
+        return sum(c[1] - c[0] for c in self.cpu.values())
 
-                done = threading.Event()
-                last = [0]
-                _sub.undeclare()
 
-                def on_pong(smp: zenoh.Sample) -> None:
-                    now = time.perf_counter_ns()
-                    rtt.append(now - last[0])
-                    if len(rtt) >= n:
-                        done.set()
-                        return
-                    last[0] = time.perf_counter_ns()
-                    pub.put(payload)
-
-                _sub2 = s.declare_subscriber("bench/pong", on_pong)
-                t0 = time.perf_counter()
-                last[0] = time.perf_counter_ns()
-                pub.put(payload)
-                done.wait(600)
-                wall = time.perf_counter() - t0
-            else:
-                t0 = time.perf_counter()
-                for _ in range(n):
-                    a = time.perf_counter_ns()
-                    pub.put(payload)
-                    q.get(timeout=10)
-                    rtt.append(time.perf_counter_ns() - a)
-                wall = time.perf_counter() - t0
-            pub.put(b"x")
-    finally:
-        child.wait(30)
-    rtt.sort()
-    return n / wall, rtt[len(rtt) // 2] / 1e3, rtt[int(len(rtt) * 0.99)] / 1e3
+def _pump(stream: TextIO, log: TextIO, window: _Window | None) -> None:
+    for line in stream:
+        log.write(line)
+        if window is None:
+            continue
+        if not window.started.is_set() and LOOP_START.search(line):
+            window.sample()
+            window.started.set()
+        elif window.started.is_set() and not window.ended.is_set() and LOOP_END.search(line):
+            window.sample()
+            window.ended.set()
+    log.close()
 
 
 def hil_loop(steps: int, rate_hz: float, mode: str, workdir: Path,
-             beside: list[str] | None = None, service_args: Sequence[str] = ()
-             ) -> dict[str, float]:  # fmt: skip
-    """Run plant-service + dp-service directly (no launcher) and return the plant's summary.
+             beside: list[str] | None = None, service_args: Sequence[str] = (),
+             env_extra: dict[str, str] | None = None) -> dict[str, Any]:  # fmt: skip
+    """Run plant-service + dp-service directly (no launcher) and return the plant's summary,
+    with ``cpu_s`` (both services, user + system, over the loop) and ``threads`` (each
+    service's threads: name, policy, CPU over the loop, busiest first).
 
     ``beside``: a command started with the services, given ``--connect ENDPOINT --namespace NS``
     of the run, and killed when the run ends (bench_flood's flooder). ``service_args``: more
     flags for both services (e.g. ``--rt-priority``)."""
-    import dataclasses
-
     sc = load_scenario("pitch90")
-    duration = steps / rate_hz
-    sc = dataclasses.replace(sc, duration=duration, rate_hz=rate_hz, path="")
-    from interfaces.scenario import Mode
-
-    sc = dataclasses.replace(sc, mode=Mode(mode))
+    sc = dataclasses.replace(sc, duration=steps / rate_hz, rate_hz=rate_hz, path="",
+                             mode=Mode(mode))  # fmt: skip
     scen = workdir / f"bench-{mode}-{rate_hz:g}.toml"
     scen.write_text(sc.to_toml())
     port = free_tcp_port()
     ns = f"bench/t{uuid.uuid4().hex[:8]}"
     summary = workdir / f"summary-{mode}-{rate_hz:g}.json"
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **(env_extra or {}))
     common = ["--scenario", str(scen), "--namespace", ns, *service_args]
-    logs = [open(workdir / f"{m}.log", "w") for m in ("dp", "plant")]  # noqa: SIM115
+    pipe = {"stdout": subprocess.PIPE, "stderr": subprocess.STDOUT, "text": True, "env": env}
     ctrl = subprocess.Popen([sys.executable, "-m", "dp_service", *common, "--listen",
-                             f"tcp/127.0.0.1:{port}"],
-                            stdout=logs[0], stderr=logs[0], env=env)  # fmt: skip
+                             f"tcp/127.0.0.1:{port}"], **pipe)  # type: ignore[call-overload]
     plant = subprocess.Popen([sys.executable, "-m", "plant_service", *common, "--connect",
                               f"tcp/127.0.0.1:{port}", "--summary", str(summary)],
-                             stdout=logs[1], stderr=logs[1], env=env)  # fmt: skip
+                             **pipe)  # type: ignore[call-overload]  # fmt: skip
+    window = _Window({"plant": plant.pid, "dp": ctrl.pid})
+    pumps = [threading.Thread(target=_pump, args=(p.stdout, open(workdir / f"{n}.log", "w"), w))  # noqa: SIM115
+             for p, n, w in ((ctrl, "dp", None), (plant, "plant", window))]  # fmt: skip
+    for t in pumps:
+        t.start()
     side = None
     if beside is not None:
         side = subprocess.Popen([*beside, "--connect", f"tcp/127.0.0.1:{port}", "--namespace", ns],
                                 env=env)  # fmt: skip
     try:
-        code = plant.wait(duration * 5 + 120)
+        code = plant.wait(sc.duration * 5 + 120)
     finally:
         if side is not None:
             side.kill()
             side.wait(30)
         ctrl.send_signal(2)
         ctrl.wait(30)
-        for f in logs:
-            f.close()
+        for t in pumps:
+            t.join(30)
     if code != 0:
         msg = f"plant-service exited {code}; see {workdir}"
         raise RuntimeError(msg)
-    return json.loads(summary.read_text())
+    out: dict[str, Any] = json.loads(summary.read_text())
+    out["cpu_s"] = window.total()
+    out["threads"] = {n: procstat.thread_deltas(*s) for n, s in window.threads.items()
+                      if len(s) == 2}  # fmt: skip
+    return out
+
+
+def raw_paced(rate_hz: float, seconds: float, priority: int | None) -> dict[str, float]:
+    """The raw paced loop (bench/raw_zenoh.py) in its own processes."""
+    args = [sys.executable, str(RAW), "--paced", str(rate_hz), str(seconds)]
+    if priority is not None:
+        args.append(str(priority))
+    out = subprocess.run(args, check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])  # type: ignore[no-any-return]
+
+
+def _late(s: dict[str, Any]) -> float:
+    return 100.0 * s["late_periods"] / s["steps"]
+
+
+def _rt_line(label: str, s: dict[str, Any]) -> str:
+    return (f"{label}: {s['steps']} periods, late {s['late_periods']} ({_late(s):.3f} %), "
+            f"latency p50 {s['latency_us_p50']:.0f} us, p99 {s['latency_us_p99']:.0f} us")
+
+
+def _print_threads(label: str, s: dict[str, Any]) -> None:
+    for name, rows in s.get("threads", {}).items():
+        busy = ", ".join(f"{t.name}[{t.tid}]{' FIFO' if t.policy == 1 else ''} {d:.2f}s"
+                         for t, d in rows[:5])  # fmt: skip
+        print(f"    {label} {name} threads (CPU over the loop): {busy}")
+
+
+def row(figure: str, anchor: str, value: str, ratio: float | str, target: str,
+        ok: bool) -> dict[str, Any]:  # fmt: skip
+    """One figure in bench/run_all.py's format."""
+    return {"figure": figure, "anchor": anchor, "value": value, "ratio": ratio,
+            "target": target, "pass": ok}  # fmt: skip
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=20_000,
-                    help="round trips in (a) and states in (b)")
-    ap.add_argument("--rounds", type=int, default=5,
-                    help="alternating (a), (b) rounds; the ratio is their median")
-    ap.add_argument("--realtime-seconds", type=float, default=60.0,
-                    help="length of (c); 0 skips it")
-    ap.add_argument("--pong", type=int, help=argparse.SUPPRESS)
+                    help="round trips and lockstep states per round of (a)")
+    ap.add_argument("--rounds", type=int, default=5, help="alternating rounds of (a)")
+    ap.add_argument("--realtime-seconds", type=float, default=20.0,
+                    help="length of each realtime run of (b) and (c); 0 skips them")
+    ap.add_argument("--rt-priority", type=int, default=20, metavar="N",
+                    help="the SCHED_FIFO priority of (c) (default 20)")
+    ap.add_argument("--threads", action="store_true",
+                    help="print the busiest threads of each service and run")
+    ap.add_argument("--only", choices=("a", "b", "c"), action="append",
+                    help="run only these parts (repeatable)")
     args = ap.parse_args()
-    if args.pong:
-        _pong(args.pong)
-        return 0
+    parts = set(args.only or ("a", "b", "c"))
     work = Path(tempfile.mkdtemp(prefix="dp-hil-bench-"))
     print(f"state payload {STATE_BYTES} B, wrench payload {WRENCH_BYTES} B; {os.cpu_count()} cores")
-    # (a) and (b) alternate, round by round: on a shared 2-core machine both drift with the
-    # load, and a ratio of two runs taken minutes apart would mostly measure the drift.
-    ratios, rates_a, rates_b = [], [], []
-    for r in range(1, args.rounds + 1):
-        rate_a, p50, p99 = ping_pong(args.steps)
-        print(f"round {r}: (a) raw Zenoh ping-pong, main thread waits: {rate_a:8.0f} "
-              f"round trips/s  (RTT p50 {p50:.0f} us, p99 {p99:.0f} us)")  # fmt: skip
-        b = hil_loop(args.steps, 1000.0, "lockstep", work)
-        print(f"round {r}: (b) lockstep HIL loop, 1 kHz, 1 RK4 step per state: "
-              f"{b['rate_hz']:8.0f} steps/s  (state->wrench p50 {b['latency_us_p50']:.0f} us, "
-              f"p99 {b['latency_us_p99']:.0f} us); "
-              f"(b)/(a) = {b['rate_hz'] / rate_a:.3f}")  # fmt: skip
-        ratios.append(b["rate_hz"] / rate_a)
-        rates_a.append(rate_a)
-        rates_b.append(b["rate_hz"])
-    print(f"(a) median {statistics.median(rates_a):.0f} round trips/s, (b) median "
-          f"{statistics.median(rates_b):.0f} steps/s over {args.rounds} rounds")
-    print(f"    ratio (b)/(a): median {statistics.median(ratios):.3f}, per round "
-          f"{', '.join(f'{x:.3f}' for x in ratios)} (target >= 0.8)")
-    rate_a2, p50, p99 = ping_pong(args.steps, chained=True)
-    print(f"(a') raw Zenoh ping-pong, chained callbacks: {rate_a2:8.0f} round trips/s  "
-          f"(RTT p50 {p50:.0f} us, p99 {p99:.0f} us)")
-    b2 = hil_loop(min(args.steps, 5000), 100.0, "lockstep", work)
-    print(f"    for reference, the default 100 Hz with 10 RK4 steps per state: "
-          f"{b2['rate_hz']:.0f} steps/s")
-    if args.realtime_seconds > 0:
-        steps = int(args.realtime_seconds * 500)
-        c = hil_loop(steps, 500.0, "realtime", work)
-        late = c["late_periods"] / c["steps"]
-        print(f"(c) realtime 500 Hz for {args.realtime_seconds:g} s: {c['steps']} periods, late "
-              f"{c['late_periods']} ({late * 100:.3f} %; target < 0.5 %), state->wrench latency "
-              f"p50 {c['latency_us_p50']:.0f} us, p99 {c['latency_us_p99']:.0f} us "
-              f"(target p99 < 1000 us), "
-              f"zero-thrust periods {c['zero_thrust_periods']}")  # fmt: skip
+    rows: list[dict[str, Any]] = []
+    if "a" in parts:
+        ratios, cpu_ratios = [], []
+        for r in range(1, args.rounds + 1):
+            a = ping_pong(args.steps)
+            b = hil_loop(args.steps, 1000.0, "lockstep", work)
+            cpu_b = b["cpu_s"] / b["steps"] * 1e6 if b["cpu_s"] is not None else float("nan")
+            ratios.append(b["rate_hz"] / a["rate_hz"])
+            cpu_ratios.append(cpu_b / a["cpu_us_per_step"])
+            print(f"round {r}: raw ping-pong {a['rate_hz']:6.0f} round trips/s, "
+                  f"{a['cpu_us_per_step']:5.0f} us CPU each (RTT p50 {a['rtt_us_p50']:.0f} us); "
+                  f"lockstep loop {b['rate_hz']:6.0f} steps/s, {cpu_b:5.0f} us CPU each "
+                  f"(state->wrench p50 {b['latency_us_p50']:.0f} us); rate ratio "
+                  f"{ratios[-1]:.3f}, CPU ratio {cpu_ratios[-1]:.3f}", flush=True)  # fmt: skip
+            if args.threads:
+                _print_threads("lockstep", b)
+        rr, cr = statistics.median(ratios), statistics.median(cpu_ratios)
+        print(f"(a) lockstep / raw ping-pong, median of {args.rounds}: rate {rr:.3f} "
+              f"(target >= 0.9), CPU per step {cr:.3f} (target <= 1.25)")
+        rows.append(row("lockstep loop rate (1 kHz, 1 RK4 step)", "raw Zenoh ping-pong",
+                        f"median of {args.rounds} rounds", rr, ">= 0.9", rr >= 0.9))
+        rows.append(row("lockstep CPU per step (both services)", "raw ping-pong CPU per RTT",
+                        f"median of {args.rounds} rounds", cr, "<= 1.25", cr <= 1.25))
+    secs = args.realtime_seconds
+    if secs > 0 and "b" in parts:
+        for rate in (500.0, 1000.0):
+            raw = raw_paced(rate, secs, None)
+            ours = hil_loop(int(secs * rate), rate, "realtime", work)
+            print(_rt_line(f"(b) raw paced loop {rate:g} Hz", raw))
+            print(_rt_line(f"(b) realtime loop  {rate:g} Hz", ours), flush=True)
+            if args.threads:
+                _print_threads(f"realtime {rate:g} Hz", ours)
+            d = _late(ours) - _late(raw)
+            rows.append(row(f"realtime {rate:g} Hz late periods", f"raw paced {_late(raw):.3f} %",
+                            f"{_late(ours):.3f} %", f"{d:+.3f} pp", "<= raw + 0.1 pp", d <= 0.1))
+    if secs > 0 and "c" in parts:
+        rt = ["--rt-priority", str(args.rt_priority)]
+        got: dict[str, dict[str, Any]] = {}
+        for label, prio in (("normal", None), (f"FIFO {args.rt_priority}", args.rt_priority)):
+            with procstat.BusyLoad(2, 2 * secs + 60):
+                got[f"raw {label}"] = raw_paced(1000.0, secs, prio)
+                got[label] = hil_loop(int(secs * 1000), 1000.0, "realtime", work,
+                                      service_args=rt if prio else ())  # fmt: skip
+            print(_rt_line(f"(c) 2 busy processes, raw paced loop 1 kHz, {label}",
+                           got[f"raw {label}"]))
+            print(_rt_line(f"(c) 2 busy processes, realtime loop  1 kHz, {label}", got[label]),
+                  flush=True)  # fmt: skip
+            if args.threads:
+                _print_threads(f"loaded {label}", got[label])
+        ours, raw = got[f"FIFO {args.rt_priority}"], got[f"raw FIFO {args.rt_priority}"]
+        rows.append(row("1 kHz, 2 busy processes, --rt-priority: late periods",
+                        f"raw paced (FIFO) {_late(raw):.3f} %", f"{_late(ours):.3f} %",
+                        f"{_late(ours) - _late(raw):+.3f} pp", "< 0.1 %", _late(ours) < 0.1))
+        rows.append(row("1 kHz, 2 busy processes, --rt-priority: latency p99",
+                        f"raw paced (FIFO) {raw['latency_us_p99']:.0f} us",
+                        f"{ours['latency_us_p99']:.0f} us",
+                        ours["latency_us_p99"] / max(raw["latency_us_p99"], 1.0), "< 1000 us",
+                        ours["latency_us_p99"] < 1000))  # fmt: skip
+    print(json.dumps({"rows": rows}))
     return 0
 
 

@@ -3,7 +3,9 @@
 Runs the same lockstep scenario through ``hil.run.run_scenario`` (plant-service and dp-service
 as separate processes over loopback Zenoh) alternately without and with the recorder attached,
 R times each, and prints the plant's loop rate (states/s over the run, from its summary) for
-both, their medians and the ratio with/without. Target: ratio >= 0.9.
+both, their medians and the ratio with/without (the median of the rounds' ratios: each round
+runs the two side by side). Target: ratio >= 0.95. The last stdout line is that figure as JSON
+(bench/run_all.py's format).
 The default, pitch90 at 1 kHz with a 1 ms RK4 step (one plant step per message), is the
 services benchmark's heaviest message load (bench/bench_hil_loop.py (b)); ``--rate 100`` gives
 the default 100 Hz scenario. The recorder runs as ``hil run`` starts it (``--receive-nice``
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import statistics
 import sys
 import tempfile
@@ -57,6 +60,7 @@ def main() -> int:
     rec_args = [] if args.receive_nice is None else ["--receive-nice", str(args.receive_nice)]
     without: list[float] = []
     with_rec: list[float] = []
+    ratios: list[float] = []
     with tempfile.TemporaryDirectory(prefix="dp-hil-bench-recorder-") as d:
         tmp = Path(d)
         _rate(None, tmp, 1.0, args.rate, rec_args)  # warm-up (imports, page cache)
@@ -65,6 +69,7 @@ def main() -> int:
             r1, _ = _rate(tmp / f"run{i}.mcap", tmp, args.duration, args.rate, rec_args)
             without.append(r0)
             with_rec.append(r1)
+            ratios.append(r1 / r0)
             size = (tmp / f"run{i}.mcap").stat().st_size / 1e6
             print(
                 f"run {i + 1}: {n} states; without recorder {r0:7.0f} states/s, "
@@ -72,15 +77,21 @@ def main() -> int:
                 flush=True,
             )
     m0, m1 = statistics.median(without), statistics.median(with_rec)
+    ratio = statistics.median(ratios)
     from recordings.recorder import LOCKSTEP_RECEIVE_NICE
 
     nice = LOCKSTEP_RECEIVE_NICE if args.receive_nice is None else args.receive_nice
     print(
         f"lockstep loop at {args.rate:g} Hz, recorder --receive-nice {nice}, median of "
         f"{args.runs}: without recorder "
-        f"{m0:.0f} states/s, with recorder {m1:.0f} states/s; ratio {m1 / m0:.3f} "
-        "(target >= 0.9)"
+        f"{m0:.0f} states/s, with recorder {m1:.0f} states/s; ratio (median of the rounds') "
+        f"{ratio:.3f} (target >= 0.95)"
     )
+    print(json.dumps({"rows": [{
+        "figure": f"lockstep {args.rate:g} Hz loop rate with the recorder",
+        "anchor": f"without it, alternating ({m0:.0f} states/s)",
+        "value": f"{m1:.0f} states/s", "ratio": ratio, "target": ">= 0.95",
+        "pass": ratio >= 0.95}]}))
     return 0
 
 
