@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from typing import Protocol
 
 __all__ = ["Clock", "ManualClock", "MonotonicClock"]
+
+_REALTIME = frozenset({os.SCHED_FIFO, os.SCHED_RR})
 
 
 class Clock(Protocol):
@@ -28,7 +31,11 @@ class MonotonicClock:
         return time.monotonic_ns()
 
     def sleep_until(self, t_ns: int, stop: threading.Event) -> bool:
-        # Event.wait sleeps coarsely; finish the last ~0.2 ms with a short spin so the period holds.
+        # Event.wait wakes some 50-100 us late under the normal scheduler (timer slack, the
+        # wake-up), so the last ~0.2 ms is a spin. A thread in a real-time class has no timer
+        # slack and wakes within some 30 us: it sleeps until 50 us before and spins only those,
+        # for a spin there holds a CPU at real-time priority, ahead of the loop's other threads.
+        realtime = os.sched_getscheduler(0) in _REALTIME
         while True:
             remaining = t_ns - time.monotonic_ns()
             if stop.is_set():
@@ -37,6 +44,8 @@ class MonotonicClock:
                 return False
             if remaining > 300_000:
                 stop.wait((remaining - 200_000) / 1e9)
+            elif realtime and remaining > 80_000:
+                time.sleep((remaining - 50_000) / 1e9)
             elif remaining > 50_000:
                 time.sleep(0)
 

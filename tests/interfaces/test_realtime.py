@@ -107,3 +107,28 @@ def test_without_the_privilege_it_says_so_once_and_runs_as_usual(ps: Procs) -> N
         assert os.sched_getscheduler(tid) == os.SCHED_OTHER
     svc.signal(signal.SIGINT)
     assert svc.proc.wait(10) == 0
+
+
+@pytest.mark.skipif(not _fifo_permitted(), reason="SCHED_FIFO is not permitted on this machine")
+def test_the_clock_sleeps_to_the_deadline_in_sched_fifo_too() -> None:
+    import threading
+    import time
+
+    from interfaces.clock import MonotonicClock
+
+    got: list[int] = []
+
+    def in_fifo() -> None:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        clock, stop = MonotonicClock(), threading.Event()
+        for dt_ns in (1_000_000, 250_000, 60_000):
+            t = time.monotonic_ns() + dt_ns
+            assert not clock.sleep_until(t, stop)
+            got.append(time.monotonic_ns() - t)
+        stop.set()
+        got.append(int(clock.sleep_until(time.monotonic_ns() + 10**9, stop)))
+
+    t = threading.Thread(target=in_fifo)
+    t.start()
+    t.join(30)
+    assert len(got) == 4 and min(got[:3]) >= 0 and got[3] == 1
