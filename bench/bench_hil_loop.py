@@ -44,6 +44,7 @@ from interfaces.scenario import Mode, load_scenario
 from interfaces.session import free_tcp_port
 
 RAW = Path(__file__).resolve().parent / "raw_zenoh.py"
+PROFILER = Path(__file__).resolve().parent / "profile_service.py"
 LOOP_START = re.compile(r"controller joined")
 LOOP_END = re.compile(r"plant done:")
 
@@ -89,14 +90,15 @@ def _pump(stream: TextIO, log: TextIO, window: _Window | None) -> None:
 
 def hil_loop(steps: int, rate_hz: float, mode: str, workdir: Path,
              beside: list[str] | None = None, service_args: Sequence[str] = (),
-             env_extra: dict[str, str] | None = None) -> dict[str, Any]:  # fmt: skip
+             profile: Path | None = None) -> dict[str, Any]:  # fmt: skip
     """Run plant-service + dp-service directly (no launcher) and return the plant's summary,
     with ``cpu_s`` (both services, user + system, over the loop) and ``threads`` (each
     service's threads: name, policy, CPU over the loop, busiest first).
 
     ``beside``: a command started with the services, given ``--connect ENDPOINT --namespace NS``
     of the run, and killed when the run ends (bench_flood's flooder). ``service_args``: more
-    flags for both services (e.g. ``--rt-priority``)."""
+    flags for both services (e.g. ``--rt-priority``). ``profile``: a folder where each service
+    writes the cProfile stats of its loop callbacks (bench/profile_service.py)."""
     sc = load_scenario("pitch90")
     sc = dataclasses.replace(sc, duration=steps / rate_hz, rate_hz=rate_hz, path="",
                              mode=Mode(mode))  # fmt: skip
@@ -105,12 +107,18 @@ def hil_loop(steps: int, rate_hz: float, mode: str, workdir: Path,
     port = free_tcp_port()
     ns = f"bench/t{uuid.uuid4().hex[:8]}"
     summary = workdir / f"summary-{mode}-{rate_hz:g}.json"
-    env = dict(os.environ, PYTHONUNBUFFERED="1", **(env_extra or {}))
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+
+    def cmd(module: str) -> list[str]:
+        if profile is None:
+            return [sys.executable, "-m", module]
+        return [sys.executable, str(PROFILER), str(profile / f"{module}.prof"), module]
+
     common = ["--scenario", str(scen), "--namespace", ns, *service_args]
     pipe = {"stdout": subprocess.PIPE, "stderr": subprocess.STDOUT, "text": True, "env": env}
-    ctrl = subprocess.Popen([sys.executable, "-m", "dp_service", *common, "--listen",
+    ctrl = subprocess.Popen([*cmd("dp_service"), *common, "--listen",
                              f"tcp/127.0.0.1:{port}"], **pipe)  # type: ignore[call-overload]
-    plant = subprocess.Popen([sys.executable, "-m", "plant_service", *common, "--connect",
+    plant = subprocess.Popen([*cmd("plant_service"), *common, "--connect",
                               f"tcp/127.0.0.1:{port}", "--summary", str(summary)],
                              **pipe)  # type: ignore[call-overload]  # fmt: skip
     window = _Window({"plant": plant.pid, "dp": ctrl.pid})
@@ -167,6 +175,19 @@ def _print_threads(label: str, s: dict[str, Any]) -> None:
         print(f"    {label} {name} threads (CPU over the loop): {busy}")
 
 
+def _profile(steps: int) -> int:
+    import pstats
+
+    work = Path(tempfile.mkdtemp(prefix="dp-hil-profile-"))
+    b = hil_loop(steps, 1000.0, "lockstep", work, profile=work)
+    print(f"lockstep 1 kHz, {b['steps']} steps at {b['rate_hz']:.0f} steps/s under the profiler; "
+          f"stats in {work}")
+    for module in ("plant_service", "dp_service"):
+        print(f"--- {module}: the loop callback's calls, by own time")
+        pstats.Stats(str(work / f"{module}.prof")).sort_stats("tottime").print_stats(18)
+    return 0
+
+
 def row(figure: str, anchor: str, value: str, ratio: float | str, target: str,
         ok: bool) -> dict[str, Any]:  # fmt: skip
     """One figure in bench/run_all.py's format."""
@@ -188,7 +209,12 @@ def main() -> int:
                     help="print the busiest threads of each service and run")
     ap.add_argument("--only", choices=("a", "b", "c"), action="append",
                     help="run only these parts (repeatable)")
+    ap.add_argument("--profile", type=int, metavar="STEPS",
+                    help="only profile: one lockstep run of STEPS with both services' loop "
+                         "callbacks under cProfile; print their top lines")
     args = ap.parse_args()
+    if args.profile:
+        return _profile(args.profile)
     parts = set(args.only or ("a", "b", "c"))
     work = Path(tempfile.mkdtemp(prefix="dp-hil-bench-"))
     print(f"state payload {STATE_BYTES} B, wrench payload {WRENCH_BYTES} B; {os.cpu_count()} cores")

@@ -104,6 +104,7 @@ class SourceFollower:
     refused: int = 0
     refused_sources: set[str] = field(default_factory=set)
     _tokens: set[tuple[str, str]] = field(default_factory=set)  # (role, zid) present now
+    _live: dict[str, int] = field(default_factory=dict)  # zid -> its tokens in _tokens
     _events: deque[tuple[tuple[str, str], bool]] = field(default_factory=deque)
 
     def on_token(self, key: str, present: bool) -> tuple[str, str] | None:
@@ -119,10 +120,16 @@ class SourceFollower:
         events = self._events
         while events:
             token, present = events.popleft()
-            if present:
+            zid = token[1]
+            if present and token not in self._tokens:
                 self._tokens.add(token)
-            else:
+                self._live[zid] = self._live.get(zid, 0) + 1
+            elif not present and token in self._tokens:
                 self._tokens.discard(token)
+                if self._live[zid] == 1:
+                    del self._live[zid]
+                else:
+                    self._live[zid] -= 1
 
     @property
     def followed_live(self) -> bool:
@@ -132,7 +139,7 @@ class SourceFollower:
     def is_live(self, source: str) -> bool:
         """Whether ``source`` has a token of an accepted role now."""
         self._take_events()
-        return any(zid == source for _, zid in self._tokens)
+        return source in self._live
 
     def admit(self, source: str) -> Admission:
         """Take or refuse one sample of ``source`` (a zid, or ANONYMOUS); refusals are counted."""

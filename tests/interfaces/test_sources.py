@@ -66,3 +66,16 @@ def test_tokens_of_other_keys_are_ignored() -> None:
     assert f.on_token(K.alive(Role.PLANT), True) is None
     assert f.on_token("lab/rov/alive/recorder/a1", True) is None
     assert f.on_token(K.alive_source(Role.PLANT, A), True) == ("plant", A)
+
+
+def test_a_session_is_live_while_any_of_its_tokens_is() -> None:
+    f = _follower()
+    f.on_token(K.alive_source(Role.PLANT, A), True)
+    f.on_token(K.alive_source(Role.PLANT, A), True)  # the same token twice counts once
+    f.on_token(K.alive_source(Role.BRIDGE, A), True)
+    f.on_token(K.alive_source(Role.PLANT, A), False)
+    assert f.is_live(A)
+    f.on_token(K.alive_source(Role.BRIDGE, A), False)
+    assert not f.is_live(A)
+    f.on_token(K.alive_source(Role.BRIDGE, A), False)  # gone already: nothing changes
+    assert not f.is_live(A) and not f.is_live(B)
