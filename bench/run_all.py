@@ -40,7 +40,7 @@ ANCHORED = ["hil_loop", "recorder", "flood", "replay", "bridge"]
 """The scripts that report rows for the table (in its order)."""
 
 QUICK = {
-    "hil_loop": ["--steps", "5000", "--rounds", "1", "--realtime-seconds", "5"],
+    "hil_loop": ["--steps", "5000", "--rounds", "3", "--realtime-seconds", "5"],
     "plant": ["--repeats", "1"],
     "flood": ["--seconds", "5", "--rounds", "1"],
     "campaign": ["--runs", "4", "--duration", "5", "--short-runs", "40"],
