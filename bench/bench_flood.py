@@ -67,6 +67,7 @@ def main() -> int:
     steps = int(args.seconds * 100)
     flooder = [sys.executable, __file__, "--flood"]
     deltas: list[float] = []
+    quiet_p99: list[float] = []
     with tempfile.TemporaryDirectory(prefix="bench-flood-") as d:
         work = Path(d)
         for r in range(args.rounds):
@@ -74,6 +75,7 @@ def main() -> int:
             loud = hil_loop(steps, 100.0, "realtime", work, beside=flooder, service_args=rt)
             delta = loud["latency_us_p99"] - quiet["latency_us_p99"]
             deltas.append(delta)
+            quiet_p99.append(quiet["latency_us_p99"])
             print(f"round {r + 1}: quiet p99 {quiet['latency_us_p99']:.0f} us, late "
                   f"{quiet['late_periods']}; flood p99 {loud['latency_us_p99']:.0f} us, late "
                   f"{loud['late_periods']}; difference {delta:+.0f} us", flush=True)
@@ -81,8 +83,9 @@ def main() -> int:
     print(f"p99 flood - quiet: median {med:+.0f} us over {args.rounds} rounds "
           f"(target <= {TARGET_US:.0f} us): {'met' if med <= TARGET_US else 'MISSED'}")
     print(json.dumps({"rows": [{
-        "figure": "100 Hz realtime p99 under an input flood", "anchor": "the same run, quiet",
-        "value": f"median of {args.rounds} rounds", "ratio": f"{med:+.0f} us",
+        "figure": f"100 Hz realtime p99 under an input flood (median of {args.rounds})",
+        "anchor": f"quiet, alternating (p99 {statistics.median(quiet_p99):.0f} us)",
+        "value": f"{statistics.median(quiet_p99) + med:.0f} us", "ratio": f"{med:+.0f} us",
         "target": f"<= +{TARGET_US:.0f} us", "pass": med <= TARGET_US}]}))
     return 0
 

@@ -220,11 +220,15 @@ def main() -> int:
     print(f"state payload {STATE_BYTES} B, wrench payload {WRENCH_BYTES} B; {os.cpu_count()} cores")
     rows: list[dict[str, Any]] = []
     if "a" in parts:
-        ratios, cpu_ratios = [], []
+        ratios, cpu_ratios, rates, raw_rates, cpus, raw_cpus = [], [], [], [], [], []
         for r in range(1, args.rounds + 1):
             a = ping_pong(args.steps)
             b = hil_loop(args.steps, 1000.0, "lockstep", work)
             cpu_b = b["cpu_s"] / b["steps"] * 1e6 if b["cpu_s"] is not None else float("nan")
+            rates.append(b["rate_hz"])
+            raw_rates.append(a["rate_hz"])
+            cpus.append(cpu_b)
+            raw_cpus.append(a["cpu_us_per_step"])
             ratios.append(b["rate_hz"] / a["rate_hz"])
             cpu_ratios.append(cpu_b / a["cpu_us_per_step"])
             print(f"round {r}: raw ping-pong {a['rate_hz']:6.0f} round trips/s, "
@@ -237,10 +241,13 @@ def main() -> int:
         rr, cr = statistics.median(ratios), statistics.median(cpu_ratios)
         print(f"(a) lockstep / raw ping-pong, median of {args.rounds}: rate {rr:.3f} "
               f"(target >= 0.9), CPU per step {cr:.3f} (target <= 1.25)")
-        rows.append(row("lockstep loop rate (1 kHz, 1 RK4 step)", "raw Zenoh ping-pong",
-                        f"median of {args.rounds} rounds", rr, ">= 0.9", rr >= 0.9))
-        rows.append(row("lockstep CPU per step (both services)", "raw ping-pong CPU per RTT",
-                        f"median of {args.rounds} rounds", cr, "<= 1.25", cr <= 1.25))
+        med = statistics.median
+        rows.append(row(f"lockstep 1 kHz loop rate (ratio: median of {args.rounds} rounds)",
+                        f"raw Zenoh ping-pong {med(raw_rates):.0f}/s",
+                        f"{med(rates):.0f} steps/s", rr, ">= 0.9", rr >= 0.9))
+        rows.append(row("lockstep CPU per step, both services",
+                        f"raw ping-pong {med(raw_cpus):.0f} us per RTT",
+                        f"{med(cpus):.0f} us", cr, "<= 1.25", cr <= 1.25))
     secs = args.realtime_seconds
     if secs > 0 and "b" in parts:
         for rate in (500.0, 1000.0):

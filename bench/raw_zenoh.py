@@ -9,7 +9,8 @@ impose on a loop before any of the project's code runs.
 - ``paced``: the realtime anchor: a publisher on the monotonic clock (the plant's own
   ``MonotonicClock.sleep_until``) puts one state-sized payload per period, an echo answers each
   with a wrench-sized one; a period is late when the answer to its payload is not in when the
-  next period starts, as in plant-service.
+  next period starts, and a schedule more than ``MAX_BEHIND`` periods behind moves on, as in
+  plant-service.
 
 Run as a script it is one side of them (the benches start it): ``--pong PORT``, ``--echo PORT``.
 """
@@ -34,6 +35,9 @@ from bench.procstat import cpu_s  # noqa: E402
 from interfaces.messages import VehicleState, Wrench  # noqa: E402
 from interfaces.session import SessionSettings, free_tcp_port, zenoh_config  # noqa: E402
 
+MAX_BEHIND = 5
+"""As plant-service's realtime loop: more periods behind than this (the process was starved) and
+the schedule moves on instead of a burst of periods that could not be answered."""
 STATE_BYTES = len(VehicleState(stamp_ns=0, eta=[0, 0, 0, 1, 0, 0, 0], nu=[0] * 6).to_bytes())
 WRENCH_BYTES = len(Wrench(stamp_ns=0, tau=[0] * 6).to_bytes())
 
@@ -172,6 +176,9 @@ def paced(rate_hz: float, seconds: float, priority: int | None = None) -> dict[s
                         del sent[s]
             far.pub.put(struct.pack("<q", stamp) + tail)
             clock.sleep_until(start + (k + 1) * period, stop)
+            behind = (clock.now_ns() - start) // period - (k + 1)
+            if behind > MAX_BEHIND:
+                start += behind * period
             with lock:
                 if newest[0] < stamp:
                     late += 1
