@@ -8,7 +8,8 @@ them. dp-service keeps the newest 8 samples of each input key and applies only t
 period, so the flood should cost no more than the CPU it takes from the loop. Printed: the
 state-to-wrench latency p99 (dp-service's answer as the plant measures it) and late periods of
 each round; the p99 differences flood - busy (the figure against the target) and flood - quiet
-(medians). On a 2-core machine flood - quiet is mostly the CPU the flooder itself takes.
+(medians). On a 2-core machine flood - quiet is mostly the CPU the flooder itself takes. The
+last stdout line is the figure as JSON (bench/run_all.py's format).
 
 Usage: ``.venv/bin/python bench/bench_flood.py [--seconds S] [--rounds R]``.
 """

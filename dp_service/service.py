@@ -98,9 +98,9 @@ class _Pending:
 class DpService:
     """Zenoh callbacks in, wrench and status out. All work happens on Zenoh's callback thread.
 
-    Setpoints, reset puts and bridge statuses wait in Zenoh's queues (``INPUT_QUEUE``), are
-    collected and checked after each answer and again just before the next one, and applied just
-    before it (a flood costs one application per period, the newest setpoint winning). Each
+    Setpoints, reset puts and bridge statuses wait in Zenoh's queues (``INPUT_QUEUE``, the newest
+    of each key), and are collected, checked and applied when the next state arrives, just before
+    it is answered (a flood costs one application per period, the newest setpoint winning). Each
     applied input is published on ``{ns}/controller/input`` with the step it applied at, so a
     recording tells ``hil replay`` exactly where each one took effect.
     """
