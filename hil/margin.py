@@ -86,18 +86,30 @@ def with_state_hold(sc: Scenario, n: int) -> Scenario:
 
 def _largest(ok: Callable[[int], bool], lo: int, hi: int) -> int | None:
     """The largest n in [lo, hi] with ok(n), assuming ok is true up to some n and false after;
-    None when ok(lo) is false."""
+    None when ok(lo) is false.
+
+    It gallops up from lo (lo + 1, lo + 2, lo + 4, ...) to the first failure, then bisects
+    between the last success and it: 2 log2(n - lo) runs or so, few when the answer is near lo,
+    as it is here (a scenario's own link is seldom far inside its margin), where bisecting all of
+    [lo, hi] would spend its first runs far beyond the margin."""
     if not ok(lo):
         return None
-    if ok(hi):
-        return hi
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
+    good, step = lo, 1
+    while True:
+        n = min(lo + step, hi)
+        if n == good:
+            return good
+        if not ok(n):
+            bad = n
+            break
+        good, step = n, 2 * step
+    while bad - good > 1:
+        mid = (good + bad) // 2
         if ok(mid):
-            lo = mid
+            good = mid
         else:
-            hi = mid
-    return lo
+            bad = mid
+    return good
 
 
 def delay_margin(sc: Scenario, cfg: ControllerConfig, count: list[int]) -> float | None:
@@ -121,10 +133,14 @@ def delay_margin(sc: Scenario, cfg: ControllerConfig, count: list[int]) -> float
     return None if n is None else n / sc.rate_hz
 
 
-def rate_margin(sc: Scenario, cfg: ControllerConfig, count: list[int]) -> float | None:
-    """The lowest state rate (Hz) at which ``sc`` settles; ``count`` counts the runs."""
+def rate_margin(sc: Scenario, cfg: ControllerConfig, count: list[int],
+                as_is: bool | None = None) -> float | None:  # fmt: skip
+    """The lowest state rate (Hz) at which ``sc`` settles; ``count`` counts the runs;
+    ``as_is``: whether ``sc`` itself settles, when already known (None: run it)."""
 
     def ok(n: int) -> bool:
+        if n == 1 and as_is is not None:
+            return as_is
         count[0] += 1
         return settles(with_state_hold(sc, n), cfg)
 
@@ -137,7 +153,14 @@ def find_margins(sc: Scenario, cfg: ControllerConfig) -> Margin:
     t0 = time.perf_counter()
     count = [0]
     d = delay_margin(sc, cfg, count)
-    r = rate_margin(sc, cfg, count)
+    own = round((sc.link.state.delay + sc.link.wrench.delay) * sc.rate_hz)
+    # The rate search starts from the scenario as it is, which the delay search began with
+    # (its own delay, the guard told that delay) unless the scenario has no delay of its own
+    # and the guard is on: the delay search's zero then turned the guard off.
+    as_is = None
+    if own > 0 or not cfg.predictor_delay:
+        as_is = d is not None and round(d * sc.rate_hz) >= own
+    r = rate_margin(sc, cfg, count, as_is=as_is)
     return Margin(delay_s=d, min_rate_hz=r, runs=count[0], wall_time_s=time.perf_counter() - t0)
 
 

@@ -2,25 +2,33 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
+from dp_service.configs import load_controller_config
 from hil.__main__ import main
 from hil.margin import _largest, with_loop_delay, with_state_hold
 from interfaces.scenario import load_scenario
 
 
-@pytest.mark.parametrize(("edge", "expected"), [(37, 37), (0, 0), (100, 100), (-1, None)])
-def test_bisection_finds_the_last_n_that_settles_in_log_steps(edge: int,
-                                                              expected: int | None) -> None:
+@pytest.mark.parametrize(("lo", "edge", "expected"),
+                         [(0, 37, 37), (0, 0, 0), (0, 100, 100), (0, -1, None), (5, 6, 6),
+                          (5, 5, 5), (5, 49, 49)])  # fmt: skip
+def test_the_search_finds_the_last_n_that_settles_in_log_steps_of_its_distance(
+        lo: int, edge: int, expected: int | None) -> None:  # fmt: skip
     tried: list[int] = []
 
     def ok(n: int) -> bool:
         tried.append(n)
         return n <= edge
 
-    assert _largest(ok, 0, 100) == expected
-    assert len(tried) <= 9  # lo, hi, then at most ceil(log2(100)) = 7
+    assert _largest(ok, lo, 100) == expected
     assert len(set(tried)) == len(tried)
+    # galloping from lo, then bisecting: about 2 log2 of the distance from lo
+    assert len(tried) <= 2 * math.ceil(math.log2(max(edge, lo) - lo + 2)) + 1
+    if (lo, edge) == (5, 6):  # a margin next to the start: three runs (bisection: seven)
+        assert tried == [5, 6, 7]
 
 
 def test_the_loop_delay_is_split_as_the_scenarios_own_and_all_on_the_state_without() -> None:
@@ -49,3 +57,28 @@ def test_a_bad_scenario_or_config_is_exit_2_naming_it(tmp_path, capsys) -> None:
     assert "none.toml" in capsys.readouterr().err
     assert main(["margin", "pitch90", "--config", str(tmp_path / "c.toml")]) == 2
     assert "c.toml" in capsys.readouterr().err
+
+
+def test_both_searches_together_never_make_the_same_run_twice(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    from hil import margin
+    from interfaces.scenario import Scenario
+
+    sc = Scenario.from_dict({
+        "name": "t", "duration": 3.0, "rate_hz": 50.0,
+        "initial": {"position": [0.2, 0.0, 0.0], "rpy_deg": [0.0, 0.0, 10.0]},
+        "setpoints": [{"t": 0.0, "position": [0.0, 0.0, 0.0], "rpy_deg": [0.0, 0.0, 0.0]}],
+        "criteria": {"position_m": 0.1, "attitude_deg": 5.0},
+    })  # fmt: skip
+    runs: list[str] = []
+    real = margin.settles
+
+    def counted(s: Scenario, c: margin.ControllerConfig) -> bool:
+        runs.append(s.to_toml() + repr(c.predictor_delay))
+        return real(s, c)
+
+    monkeypatch.setattr(margin, "settles", counted)
+    m = margin.find_margins(sc, load_controller_config(sc.controller))
+    assert m.delay_s is not None and m.min_rate_hz is not None
+    assert m.runs == len(runs) == len(set(runs))
+    # the rate search's first step, the scenario as it is, was the delay search's first run
+    assert runs[0] == sc.to_toml() + repr(0.0)
