@@ -91,8 +91,9 @@ class Recording:
         eta: (N, 7) NED position m, body->NED quaternion [w, x, y, z]; nu: (N, 6) body m/s, rad/s.
         wrench_log_ns, wrench_stamp_ns, tau: the controller's wrenches, (M,), (M, 6) N, N m.
         applied_log_ns, applied_stamp_ns, tau_applied: what the plant applied (may be empty).
-        truth_stamp_ns, eta_true: the simulated plant's true state (``{ns}/plant/truth``; empty
-            unless its sensors or link were not ideal: then ``eta`` is what was measured).
+        truth_stamp_ns, eta_true, nu_true: the simulated plant's true state
+            (``{ns}/plant/truth``; empty unless its sensors or link were not ideal: then ``eta``
+            and ``nu`` are what was measured).
         setpoint_log_ns, eta_d: operator setpoints received, (S,), (S, 7).
         reset_log_ns: (R,) log times of estimate resets.
         status: the controller status stream.
@@ -114,6 +115,7 @@ class Recording:
     tau_applied: F64
     truth_stamp_ns: I64
     eta_true: F64
+    nu_true: F64
     setpoint_log_ns: I64
     eta_d: F64
     reset_log_ns: I64
@@ -232,6 +234,7 @@ def load_recording(path: str | Path) -> Recording:
         tau_applied=rows(applied, "tau", 6),
         truth_stamp_ns=stamps(truth),
         eta_true=rows(truth, "eta", 7),
+        nu_true=rows(truth, "nu", 6),
         setpoint_log_ns=times(setpoints),
         eta_d=rows(setpoints, "eta_d", 7),
         reset_log_ns=np.array([t for t, _ in raw["reset"]], dtype=np.int64),

@@ -17,6 +17,15 @@ percentage of it), RMS error over the run and the final error. Also: time with a
 saturated (from the controller status), first/last/min/max of every adaptive estimate,
 state-to-wrench latency (log time of a wrench minus that of the state with its stamp, both as
 the recorder received them), message counts per topic and rejections.
+
+When the recording carries the plant's true state (``{ns}/plant/truth``: a run with sensors or a
+link that are not ideal), also (``TruthMetrics``): the same per-axis errors of the true state
+against the same setpoints (what the vehicle did, rather than what the controller saw), and the
+measurement error, what the controller saw minus what the vehicle was at the same stamp (noise,
+bias, the hold between sensor samples and the state path's delay together), per component:
+position (m, NED), attitude (the rotation vector of q_true* (x) q_meas, deg, body), velocity
+(m/s, body) and rates (deg/s, body): its mean, RMS and largest magnitude; and how many true
+states reached the controller as no state at all (lost on the link).
 """
 
 from __future__ import annotations
@@ -45,6 +54,7 @@ __all__ = [
     "ERROR_AXES",
     "AxisMetrics",
     "RunReport",
+    "TruthMetrics",
     "add_arguments",
     "compute_report",
     "default_png_path",
@@ -54,10 +64,13 @@ __all__ = [
     "report_file",
     "run_args",
     "setpoint_track",
+    "truth_metrics",
 ]
 
 ERROR_AXES: Final = ("x", "y", "z", "roll", "pitch", "yaw")
 _ERROR_UNITS: Final = ("m", "m", "m", "deg", "deg", "deg")
+MEASURED_COMPONENTS: Final = ("x", "y", "z", "roll", "pitch", "yaw", "u", "v", "w", "p", "q", "r")
+_MEASURED_UNITS: Final = ("m",) * 3 + ("deg",) * 3 + ("m/s",) * 3 + ("deg/s",) * 3
 _THETA_NAMES: Final = tuple(f"{kind}_{i}" for i in range(1, 7) for kind in ("d_lin", "d_quad"))
 F64 = npt.NDArray[np.float64]
 
@@ -79,6 +92,27 @@ class AxisMetrics:
     rms: float
     final: float
     max_abs: float
+
+
+@dataclass(frozen=True, slots=True)
+class TruthMetrics:
+    """The true state's figures (module docstring).
+
+    Attributes:
+        axes: per error axis (``ERROR_AXES``), the true state's errors against the setpoints.
+        final_attitude_deg: the true state's last total attitude error, deg.
+        measured: per component (``MEASURED_COMPONENTS``), (mean, RMS, max |.|) of the measured
+            minus the true state at the same stamp, in m, deg, m/s or deg/s.
+        compared: states compared (measured ones with a true state at their stamp).
+        true_states: true states recorded; lost: those with no measured state at their stamp.
+    """
+
+    axes: dict[str, AxisMetrics]
+    final_attitude_deg: float
+    measured: dict[str, tuple[float, float, float]]
+    compared: int
+    true_states: int
+    lost: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,6 +139,7 @@ class RunReport:
     rejected_total: int
     rejected: dict[str, int]
     undecodable: dict[str, int]
+    truth: TruthMetrics | None = None
 
 
 def _scenario(rec: Recording) -> Scenario | None:
@@ -208,6 +243,42 @@ def _axis(t: F64, err: F64, band: float, t_from: float) -> AxisMetrics:
     )
 
 
+def truth_metrics(rec: Recording, schedule: Sequence[SetpointStep], pos_band: float,
+                  att_band: float) -> TruthMetrics | None:  # fmt: skip
+    """The true state's figures (``TruthMetrics``); None without a true state."""
+    if not len(rec.truth_stamp_ns):
+        return None
+    stamps, idx = _unique_states(rec)
+    eta_d, t_from = setpoint_track(rec, schedule, idx)
+    t0 = int(stamps[0])
+    tt = (rec.truth_stamp_ns - t0) / 1e9
+    held = np.clip(np.searchsorted(stamps, rec.truth_stamp_ns, side="right") - 1, 0, None)
+    e, angle = errors(rec.eta_true, eta_d[held])
+    axes = {
+        ax: _axis(tt, e[:, i], pos_band if i < 3 else att_band, t_from)
+        for i, ax in enumerate(ERROR_AXES)
+    }
+    at = np.searchsorted(rec.truth_stamp_ns, stamps)
+    ok = at < len(rec.truth_stamp_ns)
+    ok[ok] = rec.truth_stamp_ns[at[ok]] == stamps[ok]
+    meas, true = idx[ok], at[ok]
+    d = np.empty((len(meas), 12))
+    d[:, :3] = rec.eta[meas, :3] - rec.eta_true[true, :3]
+    d[:, 3:6] = errors(rec.eta[meas], rec.eta_true[true])[0][:, 3:]
+    d[:, 6:9] = rec.nu[meas, :3] - rec.nu_true[true, :3]
+    d[:, 9:] = np.degrees(rec.nu[meas, 3:] - rec.nu_true[true, 3:])
+    measured = {
+        c: ((float(d[:, i].mean()), float(np.sqrt(np.mean(d[:, i] ** 2))),
+             float(np.abs(d[:, i]).max())) if len(d) else (math.nan,) * 3)
+        for i, c in enumerate(MEASURED_COMPONENTS)
+    }  # fmt: skip
+    seen = np.isin(rec.truth_stamp_ns, stamps)
+    return TruthMetrics(
+        axes=axes, final_attitude_deg=float(angle[-1]), measured=measured,
+        compared=len(meas), true_states=len(tt), lost=int((~seen).sum()),
+    )  # fmt: skip
+
+
 def _latency(rec: Recording) -> tuple[F64, F64]:
     """(t of the state s, latency us) for each wrench whose state was recorded."""
     first_state: dict[int, int] = {}
@@ -296,6 +367,7 @@ def compute_report(rec: Recording) -> RunReport:
         rejected_total=last.rejected_total if last else 0,
         rejected=rejected,
         undecodable=dict(rec.undecodable),
+        truth=truth_metrics(rec, sc.setpoints if sc else (), pos_band, att_band),
     )
 
 
@@ -320,6 +392,8 @@ def format_report(r: RunReport) -> str:
             f"{m.rms:9.4f} {unit:3s}  {m.final:+10.5f} {unit}"
         )
     lines.append(f"  final attitude error {r.final_attitude_deg:.4f} deg (total angle)")
+    if r.truth is not None:
+        lines += _format_truth(r.truth)
     sat = ", ".join(f"{k} {v:.1f} %" for k, v in r.saturated_axis_pct.items() if v > 0) or "none"
     lines.append(f"  saturated (any axis) {r.saturated_s:.2f} s; per axis: {sat}")
     if r.latency_us is not None:
@@ -339,6 +413,26 @@ def format_report(r: RunReport) -> str:
             "  undecodable in the file: " + ", ".join(f"{t} {n}" for t, n in r.undecodable.items())
         )
     return "\n".join(lines)
+
+
+def _format_truth(tm: TruthMetrics) -> list[str]:
+    lines = ["  the true state ({ns}/plant/truth); errors against the same setpoints:",
+             "  axis     settling    overshoot            RMS error     final error"]  # fmt: skip
+    for ax, unit in zip(ERROR_AXES, _ERROR_UNITS, strict=True):
+        m = tm.axes[ax]
+        pct = f" ({m.overshoot_pct:5.1f} %)" if m.overshoot_pct is not None else "          "
+        lines.append(
+            f"  {ax:6s} {_fmt(m.settling_s):>10s}  {m.overshoot:9.4f} {unit:3s}{pct} "
+            f"{m.rms:9.4f} {unit:3s}  {m.final:+10.5f} {unit}"
+        )
+    lines.append(f"  final true attitude error {tm.final_attitude_deg:.4f} deg (total angle)")
+    lines.append(f"  measured minus true at the same stamp ({tm.compared} states; "
+                 f"{tm.lost} of {tm.true_states} true states not seen by the controller):")
+    lines.append("  component        mean          RMS          max")
+    for c, unit in zip(MEASURED_COMPONENTS, _MEASURED_UNITS, strict=True):
+        mean, rms, mx = tm.measured[c]
+        lines.append(f"  {c:6s} {mean:+12.5f} {rms:12.5f} {mx:12.5f} {unit}")
+    return lines
 
 
 def default_png_path(recording: Path) -> Path:
@@ -454,7 +548,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 DESCRIPTION: Final = (
     "Print the metrics of a recorded run (per-axis settling time, overshoot, RMS and final "
     "errors; saturation time; adaptive estimates; state-to-wrench latency p50/p99; message "
-    "counts and rejections) and draw a PNG figure: position, attitude error, wrench, estimates "
+    "counts and rejections; with the plant's true state, its errors and the measured-minus-true "
+    "errors per component) and draw a PNG figure: position, attitude error, wrench, estimates "
     "and latency."
 )
 

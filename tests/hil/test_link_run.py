@@ -49,11 +49,35 @@ def test_a_noisy_delayed_lossy_thruster_level_lockstep_run_matches_the_in_proces
     np.testing.assert_array_equal(rec.truth_stamp_ns, np.arange(sc.steps + 1) * period)
     np.testing.assert_allclose(rec.eta_true, ref.eta, rtol=0, atol=1e-12)
     assert not np.allclose(rec.eta_true[seen], rec.eta[: int(seen.sum())], atol=1e-3)
-    # hil report draws the true state against the measured one
-    from recordings.report import report_file
+    # hil report draws the true state against the measured one, and scores both
+    from recordings.report import errors, format_report, report_file
 
-    _, png = report_file(res.recording, tmp_path / "report.png")
+    rpt, png = report_file(res.recording, tmp_path / "report.png")
     assert png.stat().st_size > 10_000
+    tm = rpt.truth
+    assert tm is not None and tm.true_states == sc.steps + 1 and tm.lost == int((~seen).sum())
+    assert tm.compared == int(seen.sum())
+    e_true, angle_true = errors(ref.eta, ref.eta_d)
+    for i, ax in enumerate(("x", "y", "z", "roll", "pitch", "yaw")):
+        assert tm.axes[ax].rms == pytest.approx(np.sqrt(np.mean(e_true[:, i] ** 2)), rel=1e-9)
+        assert tm.axes[ax].final == pytest.approx(e_true[-1, i], rel=1e-9, abs=1e-12)
+    assert tm.final_attitude_deg == pytest.approx(angle_true[-1], rel=1e-9)
+    d_p = ref.eta_meas[seen, :3] - ref.eta[seen, :3]
+    d_v = ref.nu_meas[seen] - ref.nu[seen]
+    d_q, _ = errors(ref.eta_meas[seen], ref.eta[seen])
+    for i, c in enumerate(("x", "y", "z")):
+        mean, rms, mx = tm.measured[c]
+        assert mean == pytest.approx(d_p[:, i].mean(), rel=1e-9, abs=1e-12)
+        assert rms == pytest.approx(np.sqrt(np.mean(d_p[:, i] ** 2)), rel=1e-9)
+        assert mx == pytest.approx(np.abs(d_p[:, i]).max(), rel=1e-9)
+    for i, c in enumerate(("roll", "pitch", "yaw")):
+        assert tm.measured[c][1] == pytest.approx(np.sqrt(np.mean(d_q[:, 3 + i] ** 2)), rel=1e-9)
+    for i, c in enumerate(("u", "v", "w", "p", "q", "r")):
+        want = np.sqrt(np.mean(d_v[:, i] ** 2)) * (1.0 if i < 3 else 180.0 / np.pi)
+        assert tm.measured[c][1] == pytest.approx(want, rel=1e-9)
+    assert 0.005 < tm.measured["x"][1] < 0.2  # the 2 cm noise, the hold and the delay
+    text = format_report(rpt)
+    assert "measured minus true at the same stamp" in text and "(true)" not in text
     # hil run scores the true state, as the in-process loop does
     m, m_ref = res.metrics(), ref.metrics()
     assert m.max_position_error_m == pytest.approx(m_ref.max_position_error_m, abs=1e-12)

@@ -129,3 +129,11 @@ def test_the_figure_is_written(
     rec = load_recording(path)
     assert plot_report(rec, compute_report(rec), tmp_path / "b" / "x.png").is_file()
     assert hil_main(["report", str(tmp_path / "missing.mcap")]) == 2
+
+
+def test_a_recording_without_the_true_state_has_no_truth_metrics(
+    reference_files: list[Path],
+) -> None:
+    # an ideal plant publishes no {ns}/plant/truth: the measured state is the true one
+    r = compute_report(load_recording(next(p for p in reference_files if p.stem == "pitch90")))
+    assert r.truth is None and "true state" not in format_report(r)
