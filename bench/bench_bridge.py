@@ -19,7 +19,10 @@ Zenoh subscriber that sends one MANUAL_CONTROL per wrench with no mapping (x, y 
 wrench's stamp). Target: bridge p99 <= 1.5 x relay p99, and the mapping alone p50 < 100 us.
 
 Also printed: the bridge's own figure (wrench receipt -> last send returned, from its --summary)
-and the mapping alone in process (``mapper.command``).
+and the mapping alone in process (``mapper.command``). The last line is JSON for ``make bench``:
+``{"rows": [{"figure", "anchor", "value", "ratio", "target", "pass"}, ...]}`` (the mapping's
+p50 against 100 us and the large wrenches' p99 against one 50 Hz period, both anchored
+"absolute"; the bridge's end-to-end p99 over the relay's against 1.5).
 
 Run: .venv/bin/python bench/bench_bridge.py [--count N] [--rate HZ]
 """
@@ -336,8 +339,10 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"received")
     print(f"  end to end       p50 {pct(anchor, 50):7.0f} us  p99 {relay_p99:7.0f} us  "
           f"max {max(anchor):7.0f} us")  # fmt: skip
+    results = []
     for name, mode_args, taus in cases:
         r = run_case(name, mode_args, taus, args.rate)
+        results.append(r)
         lat = r["lat"]
         print(f"{r['name']}: {r['matched']}/{r['sent']} matched, "
               f"{100 * r['saturated']:.0f} % saturated")
@@ -352,7 +357,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         if lat:
             print(f"  bridge p99 / relay p99 = {pct(lat, 99) / relay_p99:.2f} (target <= 1.5); "
                   f"mapping p50 {r['compute_p50']:.0f} us (target < 100)")  # fmt: skip
+    typical, large = results
+    rows = [_row("mapping alone p50, typical wrenches, us", "absolute", typical["compute_p50"],
+                 None, 100.0, typical["compute_p50"] < 100.0),
+            _row("mapping alone p99, large wrenches, us (one 50 Hz period)", "absolute",
+                 large["compute_p99"], None, 20_000.0, large["compute_p99"] < 20_000.0)]
+    if typical["lat"]:
+        p99 = pct(typical["lat"], 99)
+        rows.append(_row("bridge end-to-end p99, typical wrenches, us", "raw relay p99", p99,
+                         p99 / relay_p99, 1.5, p99 / relay_p99 <= 1.5))  # fmt: skip
+    print(json.dumps({"rows": rows}))
     return 0
+
+
+def _row(figure: str, anchor: str, value: float, ratio: float | None, target: float,
+         ok: bool) -> dict[str, Any]:  # fmt: skip
+    return {"figure": figure, "anchor": anchor, "value": round(value, 1),
+            "ratio": None if ratio is None else round(ratio, 3), "target": target,
+            "pass": bool(ok)}
 
 
 if __name__ == "__main__":

@@ -53,7 +53,7 @@ import itertools
 import math
 from bisect import bisect_left, bisect_right
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -429,9 +429,9 @@ class PilotInverse:
             space of B (shifting along it would change the wrench).
     """
 
-    __slots__ = ("_B", "_cand", "_curve", "_db", "_f_range", "_fac", "_fac_pinv", "_groups",
-                 "_idle_cache", "_left_null", "_mixer", "_n", "_neg", "_pos", "_pwm_neg",
-                 "_pwm_pos", "_sense", "_t_range")  # fmt: skip
+    __slots__ = ("_B", "_cand", "_curve", "_db", "_db_slope", "_f_range", "_fac", "_fac_pinv",
+                 "_groups", "_idle_cache", "_left_null", "_mixer", "_n", "_neg", "_pos",
+                 "_pwm_neg", "_pwm_pos", "_sense", "_t_range", "_table")  # fmt: skip
 
     def __init__(self, curve: T200Curve, B: npt.ArrayLike, *, mixer: Mixer | None = None) -> None:
         m = mixer if mixer is not None else _DEFAULT_MIXER
@@ -481,6 +481,9 @@ class PilotInverse:
         self._idle_cache: dict[tuple[bool, ...], tuple[npt.NDArray[np.bool_],
                                                         npt.NDArray[np.float64],
                                                         npt.NDArray[np.float64]]] = {}
+        self._table = table
+        slopes = np.diff(table.t) / np.diff(table.o)
+        self._db_slope = float(slopes[slopes > 0].min())  # the weight of a motor asked for 0 N
 
     @property
     def mixer(self) -> Mixer:
@@ -544,14 +547,7 @@ class PilotInverse:
         if any(idle):
             # A motor asked for 0 N may sit anywhere in the dead band: the outputs nearest 1500
             # that put o in the mixer's range (left null space N: N^T o = 0), if inside it.
-            key = tuple(idle)
-            maps = self._idle_cache.get(key)
-            if maps is None:
-                mask = np.array(idle)
-                N = self._left_null
-                maps = self._idle_cache[key] = (mask, np.linalg.pinv(N[mask].T),
-                                                N[~mask].T.copy())  # fmt: skip
-            mask, P, N_busy = maps
+            mask, P, N_busy = self._idle_maps(tuple(idle))
             ov[mask] = P @ -(N_busy @ ov[~mask])
             lo, hi = self._db
             oi = ov[mask]
@@ -569,6 +565,89 @@ class PilotInverse:
         if u is None:
             u = pilot_inputs_for_thrusts(f, self._curve, mixer=self._mixer).inputs
         return u
+
+    def nearest_inputs(self, f: npt.ArrayLike) -> Vec6:
+        """Pilot inputs (6,) whose thrusts are near forces ``f`` (n,) the mixer cannot make
+        exactly: a bounded local least squares (no global search).
+
+        Per group with a missing pattern n, Gauss-Newton on the cost of
+        ``pilot_inputs_for_thrusts``, sum_i (T200(o_i) - w_i)^2 over n . o = 0, |o_i| <= 1
+        (w_i = sense_i f_i): each step linearises the curve at the current outputs,
+        T(o) ~ T(o_k) + beta_i (o - o_k), and solves
+
+            o = argmin sum_i beta_i^2 dist(o_i, [a_i, b_i])^2  s.t.  n . o = 0,  |o_i| <= 1
+
+        ([a_i, b_i] the outputs the linearisation says give w_i; the first step starts from
+        those that give each w_i on its own, T200^-1(w_i), clipped to the curve's range), a
+        projection with one multiplier found by bisection; a step is kept only while it lowers
+        the cost, at most 1 + ``pilot_kernel.GAUSS_NEWTON`` of them
+        (``bridge.pilot_kernel.nearest_outputs``). Then u = factors+ o on the group's inputs,
+        within [-1, 1]. Unlike ``pilot_inputs_for_thrusts`` (the global minimum of the
+        non-convex cost by a grid search, 2 to 20 ms) it takes some 20 us, and finds a local
+        minimum: on the saturated wrenches of ``bench/bench_bridge.py`` its wrench misses the
+        allocation's by about as much (its note gives the figures).
+
+        Raises:
+            ValueError: f is not n finite numbers.
+        """
+        from bridge import pilot_kernel  # the kernel module imports nothing of this one
+
+        fv = as_vector(f, self._n, "f")
+        table = self._table
+        u = np.zeros(6)
+        for grp in self._mixer._groups:
+            w = self._mixer.sense[grp.motors] * fv[grp.motors]
+            a, b = table.target(w)
+            if grp.normal is None:
+                o = np.clip(0.5 * (a + b), -1.0, 1.0)
+            else:
+                o = np.empty(w.size)
+                pilot_kernel.nearest_outputs(np.clip(w, table.t[0], table.t[-1]), grp.normal,
+                                             a, b, table.o, table.t, self._db[0], self._db[1],
+                                             self._db_slope, o)  # fmt: skip
+            u[grp.inputs] = np.clip(grp.F_pinv @ o, -1.0, 1.0)
+        u.setflags(write=False)
+        return u
+
+    def kernel_arguments(self) -> tuple[Any, ...] | None:
+        """The precomputed tables of ``bridge.pilot_kernel.realize_inputs`` (after f and before
+        its two output buffers), or None when the groups' shifted motors differ in number."""
+        act = [[(i, ni, di) for i, ni, di in zip(g.motors, g.normal, g.d, strict=True)
+                if ni != 0.0] for g in self._groups]  # fmt: skip
+        if len({len(a) for a in act}) > 1:
+            return None
+
+        def c(x: Any, dtype: Any = np.float64) -> Any:
+            return np.ascontiguousarray(np.array(x, dtype=dtype))
+
+        def tab(p: _Piecewise) -> tuple[Any, Any, Any]:
+            return (c(p._xp), c(p._fp), c(p._slope))
+
+        m = len(act[0]) if act else 0
+        groups = c([[i for i, _, _ in a] for a in act], np.int64).reshape(len(act), m)
+        normal = c([[ni for _, ni, _ in a] for a in act]).reshape(len(act), m)
+        d = c([[di for _, _, di in a] for a in act]).reshape(len(act), m)
+        scalars = c([*self._db, *self._t_range, *self._f_range])
+        N = self._left_null
+        q = N.shape[1]
+        maps = np.zeros((1 << self._n, self._n, q))
+        for key in range(1, 1 << self._n):
+            mask = np.array([bool(key >> i & 1) for i in range(self._n)])
+            maps[key, : int(mask.sum())] = self._idle_maps(tuple(mask.tolist()))[1]
+        return (groups, normal, d, tab(self._neg), tab(self._pos), tab(self._pwm_neg),
+                tab(self._pwm_pos), scalars, c(self._cand), c(self._sense), c(self._fac),
+                c(self._fac_pinv), c(N), maps)  # fmt: skip
+
+    def _idle_maps(self, key: tuple[bool, ...]) -> tuple[npt.NDArray[np.bool_],
+                                                         npt.NDArray[np.float64],
+                                                         npt.NDArray[np.float64]]:
+        """For the motors ``key`` asked for 0 N: their mask, pinv(N[idle].T) and N[busy].T."""
+        maps = self._idle_cache.get(key)
+        if maps is None:
+            mask = np.array(key)
+            N = self._left_null
+            maps = self._idle_cache[key] = (mask, np.linalg.pinv(N[mask].T), N[~mask].T.copy())
+        return maps
 
     def _g(self, z: float, w: list[float], n: tuple[float, ...]) -> tuple[float, float]:
         """Left and right limits of g(z) = n . o(w + z n) (o the outputs giving each thrust)."""

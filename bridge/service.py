@@ -37,7 +37,6 @@ it declares ``{ns}/alive/bridge/<zid>`` next to ``{ns}/alive/bridge``.
 
 from __future__ import annotations
 
-import bisect
 import copy
 import json
 import logging
@@ -53,6 +52,7 @@ from typing import Any, Final, Protocol
 
 import numpy as np
 
+from bridge import pilot_kernel
 from bridge.ardusub import (
     FORWARD,
     LATERAL,
@@ -307,41 +307,25 @@ def _reach(target: float, scale: float, base: float, lo: float, hi: float) -> fl
     return v
 
 
+_realize_inputs: Callable[..., int] = pilot_kernel.realize_inputs
+_kernel_forward: Callable[..., None] = pilot_kernel.forward
+
+
 class _Forward:
-    """ArduSub's mixer, PWM and the T200 curve forwards, in plain floats (the per-wrench record:
-    numpy's per-call overhead on 8-element arrays would be most of its cost)."""
+    """ArduSub's mixer, PWM and the T200 curve forwards (``bridge.pilot_kernel.forward``): what
+    the vehicle does with the inputs it was sent, the per-wrench record."""
 
     def __init__(self, mixer: Mixer, curve: T200Curve, B: np.ndarray) -> None:
-        self.vertical = [tuple(r) for r in mixer.factors[:, [ROLL, PITCH, THROTTLE]].tolist()]
-        self.horizontal = [tuple(r) for r in mixer.factors[:, [YAW, FORWARD, LATERAL]].tolist()]
-        self.sense: list[float] = mixer.sense.tolist()
-        self.pwm_table: list[float] = curve.pwm.tolist()
-        self.force_table: list[float] = curve.force.tolist()
-        self.B = [tuple(r) for r in B.tolist()]
+        f = mixer.factors
+        self._args = tuple(np.ascontiguousarray(a, dtype=np.float64) for a in (
+            f[:, [ROLL, PITCH, THROTTLE]], f[:, [YAW, FORWARD, LATERAL]], mixer.sense,
+            curve.pwm, curve.force, B))  # fmt: skip
+        self._n = int(f.shape[0])
 
-    def thrust(self, pwm: float) -> float:
-        """np.interp of the curve at ``pwm`` (clamped at the ends)."""
-        xs, ys = self.pwm_table, self.force_table
-        if pwm <= xs[0]:
-            return ys[0]
-        if pwm >= xs[-1]:
-            return ys[-1]
-        k = bisect.bisect_right(xs, pwm) - 1
-        x0, x1 = xs[k], xs[k + 1]
-        return ys[k] + (ys[k + 1] - ys[k]) * (pwm - x0) / (x1 - x0)
-
-    def __call__(self, u: list[float]) -> tuple[list[float], list[float], list[float]]:
+    def __call__(self, u: list[float]) -> tuple[Vec, Vec, Vec6]:
         """PWM (whole us), force along each e_i (N) and wrench of pilot inputs ``u``."""
-        roll, pitch, yaw, throttle, forward, lateral = u
-        rpt = [a * roll + b * pitch + c * throttle for a, b, c in self.vertical]
-        yfl = [a * yaw + b * forward + c * lateral for a, b, c in self.horizontal]
-        rpt_max = max(1.0, max(abs(v) for v in rpt))
-        yfl_max = max(1.0, max(abs(v) for v in yfl))
-        pwm = [float(math.floor(PWM_NEUTRAL + PWM_RANGE * min(max(a / rpt_max + b / yfl_max,
-                                                                  -1.0), 1.0)))
-               for a, b in zip(rpt, yfl, strict=True)]  # fmt: skip
-        force = [s * self.thrust(p) for s, p in zip(self.sense, pwm, strict=True)]
-        tau = [sum(b * f for b, f in zip(row, force, strict=True)) for row in self.B]
+        pwm, force, tau = np.empty(self._n), np.empty(self._n), np.empty(6)
+        _kernel_forward(np.array(u, dtype=np.float64), *self._args, pwm, force, tau)
         return pwm, force, tau
 
 
@@ -371,13 +355,15 @@ class PilotMapper(_Mapper):
     tau -> ``allocate`` (limits as reached through ArduSub, ``Mixer.force_limits``) ->
     ``PilotInverse.realizable_forces`` (same wrench, forces the 6-input mixer can make) -> the
     pilot inputs: ``PilotInverse.exact_inputs`` (the exact inverse, when the thrusts are
-    reachable) or else ``pilot_inputs_for_thrusts`` (least squares through the mixer and T200
-    curve) -> the messages of the transport. The command's force, pwm and tau_achieved are
-    recomputed from the values actually sent (integer message fields, joystick gain, ArduSub's
-    truncations) through ArduSub's mixer and the T200 curve: the record is what the vehicle
-    will do. Everything that does not depend on tau is computed at construction (the
-    ``PilotInverse``); the per-wrench path is plain floats where numpy's per-call overhead
-    would dominate (about 0.1 ms a wrench when the thrusts are reachable).
+    reachable) or else ``PilotInverse.nearest_inputs`` (a bounded least squares through the
+    mixer and T200 curve) -> the messages of the transport. The command's force, pwm and
+    tau_achieved are recomputed from the values actually sent (integer message fields, joystick
+    gain, ArduSub's truncations) through ArduSub's mixer and the T200 curve: the record is what
+    the vehicle will do. Everything that does not depend on tau is computed at construction (the
+    ``PilotInverse`` and its kernel tables); the per-wrench arithmetic of the inverse and of the
+    record is compiled (``bridge.pilot_kernel``): some 30 us a wrench on a quiet core when the
+    thrusts are reachable; a saturated wrench adds ``allocate``'s prioritised solve (at most
+    64 active-set iterations per level) and ``nearest_inputs`` (at most 7 projections).
     """
 
     def __init__(self, vehicle: VehicleParams, output: OutputSettings,
@@ -393,8 +379,12 @@ class PilotMapper(_Mapper):
             self._mixer = Mixer.vectored_6dof(self._B)
         f_min, f_max = self._mixer.force_limits(self._curve)
         self._alloc = Allocator.from_vehicle(vehicle, f_min=f_min, f_max=f_max)
+        self._f_lo = self._alloc.f_min + self._alloc._sat_tol  # allocate's saturation test
+        self._f_hi = self._alloc.f_max - self._alloc._sat_tol
         self._inverse = PilotInverse(self._curve, self._B, mixer=self._mixer)
+        pilot_kernel.warm()  # compiled or loaded now, not on the first wrench
         self._forward = _Forward(self._mixer, self._curve, self._B)
+        self._kernel = self._inverse.kernel_arguments()
         self._transport = output.pilot.transport
         self.setup = setup
         self._gain = setup.gain if setup is not None else output.pilot.joystick_gain
@@ -430,9 +420,30 @@ class PilotMapper(_Mapper):
 
     def command(self, tau: Vec6) -> ActuatorCommand:
         t = as_vector(tau, 6, "tau")
-        res = allocate(t, self._alloc)
-        u = self._inverse.pilot_inputs(self._inverse.realizable_forces(res.forces))
-        return self._build(u, t, tuple(res.saturated.tolist()))
+        a = self._alloc
+        f = a.B_pinv @ t  # allocate's fast path, without its result's arrays
+        if ((f >= a.f_min) & (f <= a.f_max)).all():
+            saturated = tuple(((f >= self._f_hi) | (f <= self._f_lo)).tolist())
+        else:
+            res = allocate(t, a)
+            f, saturated = res.forces, tuple(res.saturated.tolist())
+        return self._build(self._inputs(f), t, saturated)
+
+    def _inputs(self, f: Vec) -> Vec6:
+        """The pilot inputs for allocated forces ``f``: ``realizable_forces``, then the exact
+        inverse (compiled, ``bridge.pilot_kernel``, where it applies), else the bounded least
+        squares of ``PilotInverse.nearest_inputs``."""
+        k = self._kernel
+        if k is not None:
+            fr, u_k = np.empty(self._B.shape[1]), np.empty(6)
+            status = _realize_inputs(np.array(f), *k, fr, u_k)
+            if status == pilot_kernel.EXACT:
+                return u_k
+            if status == pilot_kernel.NOT_EXACT:
+                return self._inverse.nearest_inputs(fr)
+        fr = self._inverse.realizable_forces(f)
+        u = self._inverse.exact_inputs(fr)
+        return u if u is not None else self._inverse.nearest_inputs(fr)
 
     def reachable_inputs(self, f: Vec) -> Vec6 | None:
         """The pilot inputs giving forces ``f`` (8,) exactly, when the mixer can, else None
@@ -495,8 +506,7 @@ class PilotMapper(_Mapper):
                neutral: bool = False) -> ActuatorCommand:  # fmt: skip
         msgs, sent = self._encode([min(max(v, -1.0), 1.0) for v in u.tolist()])
         check_actuator_messages(msgs)
-        pwm_l, force_l, tau_l = self._forward(sent)
-        pwm, force, tau_achieved = np.array(pwm_l), np.array(force_l), np.array(tau_l)
+        pwm, force, tau_achieved = self._forward(sent)
         tau_req = np.array(tau, dtype=np.float64)
         _read_only(pwm, force, tau_achieved, tau_req)
         return ActuatorCommand(messages=msgs, force=force, pwm=pwm, tau_requested=tau_req,

@@ -243,14 +243,17 @@ def _port_free(port: int) -> bool:
 
 
 def warm_kernels() -> float:
-    """Compile, or load from their on-disk cache, the numba kernels of the controller and the
-    plant; returns the seconds it took (a few after an install or a change, then well under 1)."""
+    """Compile, or load from their on-disk cache, the numba kernels of the controller, the
+    plant and the bridge's pilot mapping; returns the seconds it took (a few after an install
+    or a change, then well under 1)."""
+    from bridge import pilot_kernel
     from dp_service import kernel as controller_kernel
     from plant_service import kernel as plant_kernel
 
     t0 = time.perf_counter()
     controller_kernel.warm()
     plant_kernel.warm()
+    pilot_kernel.warm()
     return time.perf_counter() - t0
 
 

@@ -287,23 +287,33 @@ def test_pilot_commands_match_the_former_pipeline(transport: PilotTransport, gai
     ref = ReferencePilot(cfg.vehicle.B_config, t200_curve(16.0), m.allocator,
                          transport=transport.value, gain=gain)  # fmt: skip
     exact = 0
+    misses: list[tuple[float, float]] = []
     for tau in _wrenches(2, 200):
         t0 = tau.copy()
         cmd = m.command(tau)
         msgs, pwm, force, tau_achieved = ref.command(tau)
         np.testing.assert_array_equal(tau, t0)
+        f, _ = ref.inputs(tau)
+        res = allocate(tau, m.allocator)
+        u = m.reachable_inputs(m.inverse.realizable_forces(res.forces))
+        u_old = ref.reachable_inputs(f)
+        assert (u is None) == (u_old is None)
+        if u is None or u_old is None:
+            # not exactly reachable: the bounded least squares (``nearest_inputs``) against
+            # the former global search, on how far each lands from the allocated wrench
+            misses.append((float(np.linalg.norm(cmd.tau_achieved - res.tau_achieved)),
+                           float(np.linalg.norm(tau_achieved - res.tau_achieved))))
+            continue
         assert _fields(cmd.messages) == _fields(msgs)
         np.testing.assert_array_equal(cmd.pwm, pwm)
         np.testing.assert_allclose(cmd.force, force, rtol=0, atol=1e-9)
         np.testing.assert_allclose(cmd.tau_achieved, tau_achieved, rtol=0, atol=1e-9)
-        f, _ = ref.inputs(tau)
-        u = m.reachable_inputs(m.inverse.realizable_forces(allocate(tau, m.allocator).forces))
-        u_old = ref.reachable_inputs(f)
-        assert (u is None) == (u_old is None)
-        if u is not None and u_old is not None:
-            np.testing.assert_allclose(u, u_old, rtol=0, atol=1e-9)
-            exact += 1
+        np.testing.assert_allclose(u, u_old, rtol=0, atol=1e-9)
+        exact += 1
     assert exact >= 110  # most went the exact way (the large ones saturate)
+    new, old = np.array(misses).T
+    assert len(misses) >= 30
+    assert new.mean() <= 1.1 * old.mean() + 0.5  # N and N m: about as close as the search
 
 
 def _fields(messages: Any) -> list[tuple[int, ...]]:
