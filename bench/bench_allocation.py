@@ -22,13 +22,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout, no install
 
-from bridge.ardusub import (
-    Mixer,
-    mix,
-    pilot_inputs_for_thrusts,
-    rc_override_from_inputs,
-    realizable_forces,
-)
+from bridge.ardusub import Mixer, mix
+from bridge.joystick import rc_override_from_inputs
+from bridge.pilot_inverse import pilot_inputs_for_thrusts, realizable_forces
 from interfaces.allocation import Allocator, allocate
 from interfaces.t200 import t200_curve
 from interfaces.vehicle import load_vehicle

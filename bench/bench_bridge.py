@@ -52,12 +52,8 @@ sys.path.insert(0, str(ROOT))  # run from a checkout, no install
 
 from ardusub_sim import firmware as fw  # noqa: E402
 from bridge.config import load_bridge_config  # noqa: E402
-from bridge.service import (  # noqa: E402
-    ManualControlOut,
-    RcOverrideOut,
-    make_mapper,
-    mavutil_v2,
-)
+from bridge.link import mavutil_v2  # noqa: E402
+from bridge.mappers import ManualControlOut, RcOverrideOut, make_mapper  # noqa: E402
 from bridge.vehicle_setup import assess  # noqa: E402
 from interfaces.clock import MonotonicClock  # noqa: E402
 from interfaces.keys import Keys, Role  # noqa: E402

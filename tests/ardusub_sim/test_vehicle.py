@@ -28,7 +28,8 @@ from ardusub_sim.vehicle import (
     thruster_wrench,
 )
 from bridge.config import config_from_dict
-from bridge.service import ManualControlOut, PilotMapper, RcOverrideOut, make_mapper, mavutil_v2
+from bridge.link import mavutil_v2
+from bridge.mappers import ManualControlOut, PilotMapper, RcOverrideOut, make_mapper
 from interfaces.t200 import t200_curve
 from interfaces.vehicle import load_vehicle
 

@@ -23,19 +23,20 @@ from bridge.ardusub import (
     VECTORED_6DOF_FACTORS,
     VERTICAL,
     YAW,
-    ManualControl,
     Mixer,
     ardusub_sense,
-    inputs_from_manual_control,
-    inputs_from_rc_override,
-    manual_control_from_inputs,
     mix,
     motor_forces,
     motor_pwm,
-    pilot_inputs_for_thrusts,
-    rc_override_from_inputs,
-    realizable_forces,
 )
+from bridge.joystick import (
+    ManualControl,
+    inputs_from_manual_control,
+    inputs_from_rc_override,
+    manual_control_from_inputs,
+    rc_override_from_inputs,
+)
+from bridge.pilot_inverse import pilot_inputs_for_thrusts, realizable_forces
 from interfaces.allocation import Allocator, allocate
 from interfaces.errors import ConfigError
 from interfaces.t200 import KGF, T200Curve, t200_curve

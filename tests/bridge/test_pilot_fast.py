@@ -24,13 +24,10 @@ from bridge.ardusub import (
     VERTICAL,
     YAW,
     Mixer,
-    PilotInverse,
     motor_pwm,
-    pilot_inputs_for_thrusts,
-    realizable_forces,
 )
 from bridge.config import BridgeConfig, PilotTransport, config_from_dict
-from bridge.service import (
+from bridge.mappers import (
     ManualControlOut,
     PilotMapper,
     RcOverrideOut,
@@ -38,6 +35,7 @@ from bridge.service import (
     check_actuator_messages,
     make_mapper,
 )
+from bridge.pilot_inverse import PilotInverse, pilot_inputs_for_thrusts, realizable_forces
 from interfaces.allocation import Allocator, allocate
 from interfaces.arrays import Vec, Vec6, as_matrix, as_vector
 from interfaces.t200 import PWM_NEUTRAL, T200Curve, t200_curve

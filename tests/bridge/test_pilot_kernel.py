@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from bridge import pilot_kernel
-from bridge.ardusub import Mixer, PilotInverse, mix, motor_pwm, pilot_inputs_for_thrusts
+from bridge.ardusub import Mixer, mix, motor_pwm
 from bridge.config import BridgeConfig, config_from_dict
+from bridge.pilot_inverse import PilotInverse, pilot_inputs_for_thrusts
 from interfaces.allocation import Allocator, allocate
 from interfaces.t200 import t200_curve
 

@@ -19,40 +19,34 @@ from hypothesis import strategies as st
 from support import deadline
 
 from ardusub_sim import firmware as fw
-from bridge.ardusub import (
-    Mixer,
+from bridge.ardusub import Mixer, mix, motor_pwm
+from bridge.config import BridgeConfig, PilotTransport, PositionSource, config_from_dict
+from bridge.core import BridgeCore, LinkState, OutputState, Reason, VehicleHeartbeat
+from bridge.joystick import (
     inputs_from_rc_override,
     manual_control_from_inputs,
-    mix,
-    motor_pwm,
-    pilot_inputs_for_thrusts,
     rc_override_from_inputs,
-    realizable_forces,
 )
-from bridge.config import BridgeConfig, PilotTransport, PositionSource, config_from_dict
-from bridge.service import (
-    RC_IGNORE,
+from bridge.link import mavutil_v2
+from bridge.mappers import (
     ActuatorCommand,
-    Attitude,
-    BridgeCore,
-    BridgeService,
-    LinkState,
-    LocalPosition,
     ManualControlOut,
-    OdometryFix,
-    OutputState,
     PilotMapper,
     RcOverrideOut,
-    Reason,
-    TelemetryError,
-    TelemetryFusion,
     ThrusterMapper,
-    VehicleHeartbeat,
     check_actuator_messages,
     make_mapper,
-    mavutil_v2,
+)
+from bridge.mavlink_ids import RC_IGNORE
+from bridge.pilot_inverse import pilot_inputs_for_thrusts, realizable_forces
+from bridge.service import BridgeService, status_key
+from bridge.telemetry import (
+    Attitude,
+    LocalPosition,
+    OdometryFix,
+    TelemetryError,
+    TelemetryFusion,
     odometry_of,
-    status_key,
 )
 from interfaces.allocation import allocate
 from interfaces.keys import Keys, Role
@@ -612,7 +606,7 @@ def test_a_wrench_for_an_old_state_is_dropped(cfg: BridgeConfig, pilot: PilotMap
 
 def test_the_link_drops_what_queued_while_the_process_stalled(cfg: BridgeConfig) -> None:
     from ardusub_sim.vehicle import free_udp_port
-    from bridge.service import STALL_S, MavlinkLink
+    from bridge.link import STALL_S, MavlinkLink
     from interfaces.clock import ManualClock
 
     port = free_udp_port()

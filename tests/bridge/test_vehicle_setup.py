@@ -11,8 +11,9 @@ import pytest
 from ardusub_sim import firmware as fw
 from ardusub_sim.vehicle import motor_sense, thruster_wrench
 from bridge.config import BridgeConfig, OutputMode, PilotTransport, config_from_dict
-from bridge.service import BridgeCore, ManualControlOut, PilotMapper, RcOverrideOut, Reason
-from bridge.service import VehicleHeartbeat as Hb
+from bridge.core import BridgeCore, Reason
+from bridge.core import VehicleHeartbeat as Hb
+from bridge.mappers import ManualControlOut, PilotMapper, RcOverrideOut
 from bridge.vehicle_setup import Preflight, assess
 from interfaces.t200 import t200_curve
 
