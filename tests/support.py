@@ -9,11 +9,14 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import pytest
+
+from ardusub_sim.vehicle import SimMonitor
 from interfaces.keys import Keys
 
 
@@ -177,3 +180,20 @@ def start_sim_and_controller(spawn: Any, net: Any, alive: Any, monitor: Any, tmp
     dp = spawn("dp_service", *net.service_args(), "--scenario", "pitch90", "--rate", "50")
     alive.wait("controller")
     return sim, dp
+
+
+class SimVehicleMonitor(SimMonitor):
+    """The simulated ArduSub's event monitor (``ardusub_sim.vehicle.SimMonitor``), its waits
+    scaled by the suite's slack (``SLACK``)."""
+
+    def wait(self, pred: Callable[[dict[str, Any]], bool], timeout: float = 20.0) -> dict[str, Any]:
+        return super().wait(pred, deadline(timeout))
+
+
+@pytest.fixture
+def monitor() -> Iterator[SimMonitor]:
+    """A monitor for the simulated vehicles a test starts (``--monitor monitor.address``); the
+    conftest of each directory whose tests run the sim imports it."""
+    m = SimVehicleMonitor()
+    yield m
+    m.close()

@@ -1,23 +1,5 @@
-"""The simulated ArduSub's event monitor, its waits scaled by the suite's slack."""
+"""The simulated ArduSub's event monitor (the suite's rig, ``support.monitor``)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
-from typing import Any
-
-import pytest
-from support import deadline
-
-from ardusub_sim.vehicle import SimMonitor
-
-
-class Monitor(SimMonitor):
-    def wait(self, pred: Callable[[dict[str, Any]], bool], timeout: float = 20.0) -> dict[str, Any]:
-        return super().wait(pred, deadline(timeout))
-
-
-@pytest.fixture
-def monitor() -> Iterator[SimMonitor]:
-    m = Monitor()
-    yield m
-    m.close()
+from support import monitor  # noqa: F401 (the fixture, found by its name)
