@@ -8,6 +8,7 @@ from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
+from numba import njit
 
 from bridge.ardusub import (
     FORWARD,
@@ -22,14 +23,16 @@ from bridge.ardusub import (
     YAW,
     _check_inputs,
 )
-from interfaces.arrays import Vec6, as_vector
+from interfaces.arrays import Vec, Vec6, as_vector
 from interfaces.t200 import PWM_NEUTRAL
 
 __all__ = [
     "ManualControl",
+    "channel_offsets",
     "inputs_from_manual_control",
     "inputs_from_rc_override",
     "joystick_channel",
+    "manual_control_fields",
     "manual_control_from_inputs",
     "rc_override_from_inputs",
     "reach_channel",
@@ -110,14 +113,50 @@ def inputs_from_rc_override(channels: npt.ArrayLike) -> Vec6:
     return u
 
 
+@njit(cache=True)
 def joystick_channel(v: float, scale: float, base: float) -> float:
     """ArduSub's channel (us) for a joystick value v: int(v scale + base) within 1100..1900."""
     return min(max(float(math.trunc(v * scale + base)), 1100.0), 1900.0)
 
 
+@njit(cache=True)
 def reach_channel(target: float, scale: float, base: float, lo: float, hi: float) -> float:
     """The smallest integer v in [lo, hi] with int(v scale + base) >= target (us)."""
     v = min(max(float(math.ceil((target - base) / scale - 1e-9)), lo), hi)
     if joystick_channel(v, scale, base) < target and v < hi:  # float rounding at a step
         v += 1.0
     return v
+
+
+@njit(cache=True)
+def channel_offsets(u: Vec6, yaw_scale: float, d: Vec6) -> None:
+    """Channel - 1500 (us) per pilot input u (6, in [-1, 1]) into ``d``: rint(400 u), yaw
+    divided by MANUAL's ACRO_YAW_P / 4.5 (``yaw_scale``), within -400..400."""
+    for a in range(6):
+        v = u[a] / yaw_scale if a == YAW else u[a]
+        d[a] = min(max(float(np.rint(PWM_RANGE * v)), -PWM_RANGE), PWM_RANGE)
+
+
+@njit(cache=True)
+def manual_control_fields(d: Vec6, gain: float, throttle_gain: float, out: Vec) -> None:
+    """MANUAL_CONTROL x, y, z, r that land ArduSub's channels on 1500 + ``d`` (us, input order),
+    and the channels they give (joystick.cpp), into ``out`` (10,): x, y, z, r, then the six
+    channels in input order (pitch and roll as asked: they do not ride on x, y, z, r).
+
+    ArduSub: channel = int(1500 + 0.4 g v) for v = x, y, r and int(0.8 g j z + int(1500 - 400 g j))
+    for the throttle (g the joystick gain, j JS_THR_GAIN), truncated to whole us; the smallest v
+    that truncates onto the target is sent.
+    """
+    s = 0.4 * gain
+    out[0] = reach_channel(d[FORWARD] + PWM_NEUTRAL, s, PWM_NEUTRAL, -1000.0, 1000.0)
+    out[1] = reach_channel(d[LATERAL] + PWM_NEUTRAL, s, PWM_NEUTRAL, -1000.0, 1000.0)
+    out[3] = reach_channel(d[YAW] + PWM_NEUTRAL, s, PWM_NEUTRAL, -1000.0, 1000.0)
+    ts = 0.8 * gain * throttle_gain  # throttleScale
+    base = float(int(PWM_NEUTRAL - 500.0 * ts))  # throttleBase, an int16 in ArduSub
+    out[2] = reach_channel(d[THROTTLE] + PWM_NEUTRAL, ts, base, 0.0, 1000.0)
+    out[4 + FORWARD] = joystick_channel(out[0], s, PWM_NEUTRAL)
+    out[4 + LATERAL] = joystick_channel(out[1], s, PWM_NEUTRAL)
+    out[4 + YAW] = joystick_channel(out[3], s, PWM_NEUTRAL)
+    out[4 + THROTTLE] = joystick_channel(out[2], ts, base)
+    out[4 + PITCH] = d[PITCH] + PWM_NEUTRAL
+    out[4 + ROLL] = d[ROLL] + PWM_NEUTRAL

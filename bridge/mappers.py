@@ -34,8 +34,8 @@ from bridge.config import (
     PilotTransport,
 )
 from bridge.joystick import (
-    joystick_channel,
-    reach_channel,
+    channel_offsets,
+    manual_control_fields,
 )
 from bridge.mavlink_ids import (
     MANUAL_CONTROL_LIMITS,
@@ -187,6 +187,8 @@ _RC_AXES: Final = list(RC_CHANNEL_AXES)
 
 
 _realize_inputs: Callable[..., int] = pilot_kernel.realize_inputs
+_channel_offsets: Callable[..., None] = channel_offsets
+_manual_control_fields: Callable[..., None] = manual_control_fields
 _kernel_forward: Callable[..., None] = pilot_kernel.forward
 
 
@@ -330,17 +332,14 @@ class PilotMapper(_Mapper):
         return self._inverse.exact_inputs(f)
 
     # Both transports aim at the RC channels ``rc_override_from_inputs`` gives, 1500 + rint(400 u)
-    # within 1100..1900 (round(1500 + a) = 1500 + rint(a): both round half to even), in plain
-    # floats (the scalar helpers cost ~0.15 ms per command, on the wrench-to-MAVLink latency path).
-    # MANUAL_CONTROL reaches a channel through ArduSub's joystick arithmetic (joystick.cpp):
-    # channel = int(1500 + 0.4 g v) for v = x, y, r and int(0.8 g z + int(1500 - 400 g)) for the
-    # throttle, truncated to whole us; the smallest v that truncates onto the target is sent, and
-    # "sent" is what ArduSub then feeds its mixer: (channel - 1500) / 400.
-    def _offsets(self, u: list[float]) -> list[float]:
+    # within 1100..1900 (``channel_offsets``); MANUAL_CONTROL reaches them through ArduSub's
+    # joystick arithmetic (``manual_control_fields``); "sent" is what ArduSub then feeds its
+    # mixer: (channel - 1500) / 400, yaw times ACRO_YAW_P / 4.5.
+    def _offsets(self, u: list[float]) -> Vec6:
         """Channel - 1500 (us) per input; yaw divided by MANUAL's ACRO_YAW_P / 4.5."""
-        k = self._yaw_scale
-        return [min(max(float(round(PWM_RANGE * (v / k if a == YAW else v))), -PWM_RANGE),
-                    PWM_RANGE) for a, v in enumerate(u)]  # fmt: skip
+        d = np.empty(6)
+        _channel_offsets(np.array(u), self._yaw_scale, d)
+        return d
 
     def _sent(self, ch: list[float]) -> list[float]:
         """The inputs MANUAL mode makes of channels ``ch`` (input order, us)."""
@@ -349,21 +348,10 @@ class PilotMapper(_Mapper):
         return sent
 
     def _manual_control(self, u: list[float]) -> tuple[tuple[ActuatorMessage, ...], list[float]]:
-        g = self._gain
         d = self._offsets(u)
-        s = 0.4 * g
-        x, y, r = (reach_channel(d[a] + PWM_NEUTRAL, s, PWM_NEUTRAL, -1000.0, 1000.0)
-                   for a in _MC_AXES)  # fmt: skip
-        ts = 0.8 * g * self._thr_gain  # throttleScale
-        base = float(int(PWM_NEUTRAL - 500.0 * ts))  # throttleBase, an int16 in ArduSub
-        z = reach_channel(d[THROTTLE] + PWM_NEUTRAL, ts, base, 0.0, 1000.0)
-        ch = [0.0] * 6
-        ch[FORWARD] = joystick_channel(x, s, PWM_NEUTRAL)
-        ch[LATERAL] = joystick_channel(y, s, PWM_NEUTRAL)
-        ch[YAW] = joystick_channel(r, s, PWM_NEUTRAL)
-        ch[THROTTLE] = joystick_channel(z, ts, base)
-        ch[PITCH] = d[PITCH] + PWM_NEUTRAL
-        ch[ROLL] = d[ROLL] + PWM_NEUTRAL
+        out = np.empty(10)
+        _manual_control_fields(d, self._gain, self._thr_gain, out)
+        x, y, z, r, *ch = out.tolist()
         msgs: tuple[ActuatorMessage, ...]
         if self._st:
             # s and t are added to 1500 in us, without the gain
@@ -377,8 +365,7 @@ class PilotMapper(_Mapper):
         return msgs, self._sent(ch)
 
     def _rc_override(self, u: list[float]) -> tuple[tuple[ActuatorMessage, ...], list[float]]:
-        d = self._offsets(u)
-        ch = [PWM_NEUTRAL + v for v in d]
+        ch = (self._offsets(u) + PWM_NEUTRAL).tolist()
         channels = {c: int(ch[a]) for c, a in enumerate(_RC_AXES, start=1)}
         return (_rc(channels),), self._sent(ch)
 

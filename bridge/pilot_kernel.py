@@ -255,7 +255,12 @@ def forward(sent: F64, vertical: F64, horizontal: F64, sense: F64, pwm_tab: F64,
 
 
 def warm() -> None:
-    """Compile (or load from the on-disk cache) both kernels now rather than on first use."""
+    """Compile (or load from the on-disk cache) the kernels now rather than on first use (and
+    ``bridge.joystick``'s, which the pilot mapper calls beside them)."""
+    from bridge import joystick
+
+    joystick.channel_offsets(np.zeros(6), 1.0, np.zeros(6))
+    joystick.manual_control_fields(np.zeros(6), 1.0, 1.0, np.zeros(10))
     n = 8
     tab = (np.array([-1.0, 0.0, 1.0]), np.array([-1.0, 0.0, 1.0]), np.array([1.0, 1.0]))
     realize_inputs(np.zeros(n), np.zeros((1, 4), dtype=np.int64), np.ones((1, 4)),
