@@ -198,7 +198,7 @@ class _Forward:
 
     def __init__(self, mixer: Mixer, curve: T200Curve, B: np.ndarray) -> None:
         f = mixer.factors
-        self._args = tuple(np.ascontiguousarray(a, dtype=np.float64) for a in (
+        self._args = tuple(np.array(a, dtype=np.float64) for a in (  # writable: one signature
             f[:, [ROLL, PITCH, THROTTLE]], f[:, [YAW, FORWARD, LATERAL]], mixer.sense,
             curve.pwm, curve.force, B))  # fmt: skip
         self._n = int(f.shape[0])
