@@ -119,7 +119,12 @@ def test_dp_service_holds_pitch90_through_the_bridge_and_disarms_on_exit(
     print(f"  SIGINT -> neutral after {(neutral['t_ns'] - t_int) / 1e6:.1f} ms, disarmed after "
           f"{(disarmed['t_ns'] - t_int) / 1e6:.1f} ms")  # fmt: skip
     fig, b = _stop(bridge, sim, tmp_path)
-    assert fig["failsafes"] == 0 and fig["armed"] is False
+    # No failsafe while the bridge flew it. The sim runs on after the bridge has disarmed and
+    # exited, and ArduSub (ArduSub/failsafe.cpp, failsafe_pilot_input_check) counts a
+    # pilot-input failsafe 3 s after the last input armed or not: a slow exit may add one then.
+    assert not [e for e in monitor.events
+                if e["event"] == "failsafe" and e["t_ns"] <= disarmed["t_ns"]]  # fmt: skip
+    assert fig["armed"] is False
     assert fig["ignored_inputs"] == 0 and fig["mavlink1_frames"] == 0  # all MAVLink 2
     # ours, at 1 Hz (a bridge starved on a busy machine sends a few fewer)
     assert fig["gcs_heartbeats"] <= b["wall_time_s"] + 2.0, (fig["gcs_heartbeats"], b)
