@@ -6,7 +6,7 @@ the vehicle description (``interfaces.vehicle``), so the plant and the controlle
 of truth, unless the file overrides it.
 
 Every guard is off unless configured; with none configured ``dp_service.controller.step`` is the
-bare control law of the seed.
+bare control law of docs/control-law.md.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from typing import Any, NoReturn
 import numpy as np
 import numpy.typing as npt
 
+from dp_service.kernel import PARAMETERS
 from dp_service.predictor import MAX_PREDICTOR_DELAY_S
 from interfaces.arrays import Mat6, Vec, Vec6
 from interfaces.errors import ConfigError, load_toml
@@ -62,7 +63,7 @@ class ControllerConfig:
 
     Attributes:
         M: 6x6 inertia matrix M = M_rb + M_a the law assumes (kg, kg m, kg m^2), symmetric
-            positive definite (seed A.2; Fossen 2021 Eq. 3.44 plus added mass).
+            positive definite (docs/control-law.md A.2; Fossen 2021 Eq. 3.44 plus added mass).
         K1: (6,) diagonal of K1 > 0, 1/s: bandwidth of the kinematic loop (alpha = -J_e^-1 K1 z1).
         K2: (6,) diagonal of K2 > 0, N s/m (surge, sway, heave) and N m s/rad (roll, pitch, yaw):
             damping injected on the velocity error z2.
@@ -176,20 +177,25 @@ class ControllerConfig:
         for arr in (M_arr, K1_arr, K2_arr, gt_arr, gd_arr, tmin, tmax, th_min, th_max, td_max):
             if arr is not None:
                 arr.setflags(write=False)
-        # The compiled law's parameters (dp_service.kernel: the layout): M as its diagonal plus
-        # its off-diagonal nonzeros (i, j, M_ij), then the gains, limits and flags.
+        # The compiled law's parameters (dp_service.kernel.PARAMETERS): M as its diagonal, the
+        # gains, limits and flags, then M's off-diagonal nonzeros (i, j, M_ij).
         off = [(int(i), int(j)) for i, j in zip(*np.nonzero(M_arr), strict=True) if i != j]
         none6, inf12 = np.zeros(6), np.full(12, math.inf)
-        P = np.concatenate([
-            np.diag(M_arr), K1_arr, K2_arr, gt_arr, gd_arr,
-            none6 if tmin is None else tmin, none6 if tmax is None else tmax,
-            -inf12 if th_min is None else th_min, inf12 if th_max is None else th_max,
-            none6 if td_max is None else td_max,
-            [float(eta_e_min), float(tmin is not None),
-             float(th_min is not None or th_max is not None), float(td_max is not None),
-             float(freeze)],
-            [float(M_arr[i, j]) for i, j in off],
-        ]).astype(np.float64)  # fmt: skip
+        parameters = {
+            "M_diag": np.diag(M_arr), "K1": K1_arr, "K2": K2_arr, "Gamma_theta": gt_arr,
+            "Gamma_d": gd_arr, "tau_min": none6 if tmin is None else tmin,
+            "tau_max": none6 if tmax is None else tmax,
+            "theta_min": -inf12 if th_min is None else th_min,
+            "theta_max": inf12 if th_max is None else th_max,
+            "tau_d_max": none6 if td_max is None else td_max, "eta_e_min": float(eta_e_min),
+            "limit_tau": float(tmin is not None),
+            "limit_estimates": float(th_min is not None or th_max is not None),
+            "limit_tau_d": float(td_max is not None), "freeze": float(freeze),
+        }  # fmt: skip
+        P = np.empty(PARAMETERS.size + len(off))
+        for name in PARAMETERS.names():
+            P[PARAMETERS[name]] = parameters[name]
+        P[PARAMETERS.size :] = [float(M_arr[i, j]) for i, j in off]
         off_arr = np.array(off, dtype=np.int64).reshape(-1, 2)
         for a in (P, off_arr):
             a.setflags(write=False)

@@ -44,7 +44,7 @@ __all__ = ["ControllerLoop", "LoopSettings", "SetpointLimits", "StepOutput"]
 log = logging.getLogger("dp-service")
 
 _SEC_NANOSEC = struct.Struct("<iI").unpack_from  # header.stamp, after the CDR header
-_D = kernel.N_OUT  # where the constants start in the loop's state array
+_N_OUT = kernel.N_OUT  # the loop's state: the law's outputs, then its constants (kernel.LOOP)
 
 
 @dataclass(frozen=True, slots=True)
@@ -228,9 +228,11 @@ class ControllerLoop:
         self._max_jump_ns = s.max_stamp_jump_s * 1e9
         self._gap_ns = min(s.max_gap_periods * nominal * 1e9, self._max_jump_ns)
         S = np.zeros(kernel.LOOP_SIZE)
-        S[_D + 3] = 1.0  # eta_d, until there is one: only ever read once there is
-        S[_D + 7 : _D + 11] = (s.max_position_m**2, s.max_speed**2, s.max_rate**2,
-                               QUAT_NORM_TOLERANCE)  # fmt: skip
+        S[kernel.ETA_D.start + 3] = 1.0  # eta_d's qw, until there is one (read only once there is)
+        S[kernel.MAX_POSITION_SQ] = s.max_position_m**2
+        S[kernel.MAX_SPEED_SQ] = s.max_speed**2
+        S[kernel.MAX_RATE_SQ] = s.max_rate**2
+        S[kernel.QUAT_TOLERANCE] = QUAT_NORM_TOLERANCE
         self._S = S
         self._n_pred = predictor_periods(self.controller.predictor_delay, s.rate_hz)
         self._sent = deque([np.zeros(6)] * self._n_pred, maxlen=self._n_pred or 1)
@@ -280,7 +282,7 @@ class ControllerLoop:
 
         The vehicle is driven when the bridge's output is active, the vehicle armed and the
         bridge not in a dry run. While it is not, no wrench acts on it, so Theta_hat and tau_d_hat
-        (seed, adaptation laws) integrate errors that no thrust can remove and would kick the
+        (docs/control-law.md, the adaptive extension) integrate errors that no thrust can remove and would kick the
         vehicle the moment it is driven again. So when it is driven again after at least
         ``settings.resume_reset_after_s`` (by the statuses' stamps) the estimates are zeroed; a
         shorter gap (a late wrench) keeps what was learnt. Returns why they were reset, or None.
@@ -317,7 +319,7 @@ class ControllerLoop:
 
     def _set_eta_d(self, eta_d: Vec) -> None:
         S = self._S.copy()
-        S[_D : _D + 7] = normalised_pose(eta_d.tolist())  # as step_values normalises it
+        S[kernel.ETA_D] = normalised_pose(eta_d.tolist())  # as step_values normalises it
         self.eta_d, self._S = eta_d, S
 
     def on_setpoint(self, sp: Setpoint) -> str | None:
@@ -454,8 +456,8 @@ class ControllerLoop:
         if self._n_pred:
             eta, nu = self._predicted(stamp, eta, nu)
         o = law_outputs(self.controller, S[kernel.ESTIMATES].tolist(), normalised_pose(eta), nu,
-                        S[_D : _D + 7].tolist(), dt)  # fmt: skip
-        S = np.concatenate([o, S[_D:]])
+                        S[kernel.ETA_D].tolist(), dt)  # fmt: skip
+        S = np.concatenate([o, S[_N_OUT:]])
         tau: list[float] = S[kernel.TAU].tolist()
         if self._n_pred:
             self._sent.append(S[kernel.TAU].copy())
@@ -493,7 +495,8 @@ class ControllerLoop:
             msg = "no step yet: diagnostics exist after the first answered state"
             raise RuntimeError(msg)
         c = self.controller
-        return diagnostics((self._S[:_D].tolist(), c.tau_min is not None, c.freeze_on_saturation))
+        o = self._S[:_N_OUT].tolist()
+        return diagnostics((o, c.tau_min is not None, c.freeze_on_saturation))
 
     def _reject(self, reason: str, detail: str) -> None:
         """Count a rejected state and remember why (the service logs it)."""
@@ -540,7 +543,7 @@ class ControllerLoop:
             msg = "no step yet: a status exists after the first answered state"
             raise RuntimeError(msg)
         k = kernel
-        o = self._S[:_D].tolist()
+        o = self._S[:_N_OUT].tolist()
         c = self.controller
         sat = [v != 0.0 for v in o[k.SATURATED]] if c.tau_min is not None else [False] * 6
         frozen = [v != 0.0 for v in o[k.FROZEN]] if c.freeze_on_saturation else [False] * 6

@@ -50,6 +50,7 @@ from interfaces.cdr import (
     encode_string,
 )
 from interfaces.errors import EncodingError, RejectCounter, RejectReason
+from interfaces.layouts import BODY_FRAME, ODOMETRY, WORLD_FRAME, WRENCH
 from interfaces.quaternion import QUAT_NORM_TOLERANCE
 
 __all__ = [
@@ -91,10 +92,6 @@ __all__ = [
     "unpack_wrench",
 ]
 
-WORLD_FRAME: Final = "ned"
-"""frame_id of the NED world frame."""
-BODY_FRAME: Final = "base_link_frd"
-"""frame_id of the body frame (x forward, y starboard, z down) at the CO."""
 
 # --- schema text -------------------------------------------------------------------------------
 
@@ -381,21 +378,16 @@ def _indexed(name: str, n: int) -> tuple[str, ...]:
     return tuple(f"{name}[{i}]" for i in range(n))
 
 
-_ODOMETRY_CODEC: Final = FlatCodec(
-    "nav_msgs/msg/Odometry",
-    ("header.frame_id", "child_frame_id"),
-    _float_names("pose.pose.position", "x y z")
-    + _float_names("pose.pose.orientation", "x y z w")
-    + _indexed("pose.covariance", 36)
-    + _float_names("twist.twist.linear", "x y z")
-    + _float_names("twist.twist.angular", "x y z")
-    + _indexed("twist.covariance", 36),
-)
-_WRENCH_CODEC: Final = FlatCodec(
-    "geometry_msgs/msg/WrenchStamped",
-    ("header.frame_id",),
-    _float_names("wrench.force", "x y z") + _float_names("wrench.torque", "x y z"),
-)
+_ODOMETRY_CODEC: Final = FlatCodec(ODOMETRY.type_name, ODOMETRY.strings,
+                                   ODOMETRY.floats.wire_names())  # fmt: skip
+_WRENCH_CODEC: Final = FlatCodec(WRENCH.type_name, WRENCH.strings, WRENCH.floats.wire_names())
+# Where VehicleState finds its fields among the Odometry float64 values (interfaces.layouts).
+_POSITION: Final = ODOMETRY.floats.at("pose.pose.position")
+_ORIENTATION: Final = ODOMETRY.floats.at("pose.pose.orientation")
+_POSE_COV: Final = ODOMETRY.floats["pose.covariance"]
+_TWIST: Final = slice(ODOMETRY.floats.at("twist.twist.linear"),
+                      ODOMETRY.floats["twist.twist.angular"].stop)  # fmt: skip
+_TWIST_COV: Final = ODOMETRY.floats["twist.covariance"]
 _POSE_CODEC: Final = FlatCodec(
     "geometry_msgs/msg/PoseStamped",
     ("header.frame_id",),
@@ -556,15 +548,17 @@ class VehicleState(Message):
     @classmethod
     def _decode(cls, data: bytes) -> Self:
         stamp_ns, (frame_id, child_frame_id), v = _ODOMETRY_CODEC.decode(data)
-        w, x, y, z = _wire_quaternion(v[3], v[4], v[5], v[6], cls.ros_type, "pose.pose.orientation")
+        p, o = _POSITION, _ORIENTATION
+        w, x, y, z = _wire_quaternion(v[o], v[o + 1], v[o + 2], v[o + 3], cls.ros_type,
+                                      "pose.pose.orientation")  # fmt: skip
         return cls._trusted(
             stamp_ns,
-            _array((v[0], v[1], v[2], w, x, y, z)),  # eta
-            _array(v[43:49]),  # nu
+            _array((v[p], v[p + 1], v[p + 2], w, x, y, z)),  # eta
+            _array(v[_TWIST]),  # nu
             frame_id,
             child_frame_id,
-            _covariance(v[7:43]),
-            _covariance(v[49:85]),
+            _covariance(v[_POSE_COV]),
+            _covariance(v[_TWIST_COV]),
         )
 
 
@@ -602,9 +596,9 @@ class Wrench(Message):
 
 # --- the services' hot path: plain values in and out, no message object -------------------------
 
-_ODOMETRY_FIXED: Final = _ODOMETRY_CODEC.fixed((_raw(WORLD_FRAME), _raw(BODY_FRAME)),
-                                              zeros=((7, 36), (49, 36)))  # the covariances
-_WRENCH_FIXED: Final = _WRENCH_CODEC.fixed((_raw(BODY_FRAME),))
+_ODOMETRY_FIXED: Final = _ODOMETRY_CODEC.fixed(ODOMETRY.default_strings,
+                                              zeros=ODOMETRY.zero_index_runs())  # fmt: skip
+_WRENCH_FIXED: Final = _WRENCH_CODEC.fixed(WRENCH.default_strings)
 
 
 def pack_state(stamp_ns: int, eta: Sequence[float], nu: Sequence[float]) -> bytes:

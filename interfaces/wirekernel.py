@@ -15,18 +15,21 @@ what is valid and names what is not; a writer answers "cannot" where ``pack_stat
 ``pack_wrench`` would leave their one-call path. So the compiled path never decides a rejection
 and never writes bytes the Python codecs would not.
 
-The layouts are literals here, not computed from ``interfaces.messages``: numba freezes global
-arrays into its on-disk cache, and a literal changes this file, which is what invalidates the
-cache. ``warm()``, which every service calls before its first message, checks that they and the
-constants match ``interfaces.messages``' own. numba's cache notices a change only in a
-function's own file, so the compiled calls elsewhere that use these functions check themselves
-against the Python codecs when they are loaded (``refresh``) and are recompiled if they differ.
+The byte offsets are literals here, written from the declarations of ``interfaces.layouts``
+(``python -m interfaces.layouts``; a test checks they are current): numba freezes global values
+into its on-disk cache, and a literal changes this file, which is what invalidates the cache.
+``warm()``, which every service calls before its first message, checks them against the
+declarations and the constants against ``interfaces.messages``' own. numba's cache notices a
+change only in a function's own file, so the compiled calls elsewhere that use these functions
+check themselves against the Python codecs when they are loaded (``refresh``) and are recompiled
+if they differ.
 """
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -48,19 +51,24 @@ MAX_STAMP_NS = (2**31 - 1) * NS_PER_S + NS_PER_S - 1
 UNIT_EPS = 4e-15
 """|q|^2 within this of 1: taken as unit without normalising (``interfaces.messages``)."""
 
-# nav_msgs/msg/Odometry: header (stamp, "ned"), child "base_link_frd", pose (x y z, qx qy qz qw),
-# covariance 36, twist (u v w, p q r), covariance 36.
+# The default-frame layouts (interfaces.layouts): the offsets of the pose, the first covariance,
+# the twist and the second covariance of an Odometry, of the force of a WrenchStamped, of the
+# bytes after the stamp (string lengths, strings, NULs, padding).
+# BEGIN layouts: written by `python -m interfaces.layouts` from interfaces.layouts
 ODOMETRY_SIZE = 724
-ODOMETRY_BLOB = np.frombuffer(b"\x04\x00\x00\x00ned\x00"
-                              b"\x0e\x00\x00\x00base_link_frd\x00\x00\x00\x00\x00\x00\x00",
-                              dtype=np.uint8)  # fmt: skip
+ODOMETRY_BLOB = np.frombuffer(
+    b'\x04\x00\x00\x00ned\x00\x0e\x00\x00\x00base_link_frd\x00\x00\x00\x00\x00\x00\x00',
+    dtype=np.uint8,
+)
 _ODOM_POSE, _ODOM_COV1, _ODOM_TWIST, _ODOM_COV2 = 44, 100, 388, 436
-# geometry_msgs/msg/WrenchStamped: header (stamp, "base_link_frd"), force, torque.
 WRENCH_SIZE = 84
-WRENCH_BLOB = np.frombuffer(b"\x0e\x00\x00\x00base_link_frd\x00\x00\x00\x00\x00\x00\x00",
-                            dtype=np.uint8)
+WRENCH_BLOB = np.frombuffer(
+    b'\x0e\x00\x00\x00base_link_frd\x00\x00\x00\x00\x00\x00\x00',
+    dtype=np.uint8,
+)
 _WRENCH_TAU = 36
-_BLOB_AT = 12  # after the header and the stamp's sec, nanosec
+_BLOB_AT = 12
+# END layouts
 
 
 @njit(cache=True)
@@ -193,26 +201,15 @@ def wrench_bytes(stamp_ns: int, tau: _F64) -> _U8:  # pragma: no cover - compile
     return out
 
 
-def check_constants(odometry: Any = None, wrench: Any = None) -> None:
-    """Raise RuntimeError unless the literals here are ``interfaces.messages``' layouts (or the
-    ones given) and constants."""
-    from interfaces import cdr, messages
+def check_constants() -> None:
+    """Raise RuntimeError unless the literals here are ``interfaces.layouts``' declarations and
+    the constants ``interfaces.messages``' and ``interfaces.cdr``'s."""
+    from interfaces import cdr, layouts, messages
 
-    odometry = messages._ODOMETRY_FIXED if odometry is None else odometry
-    wrench = messages._WRENCH_FIXED if wrench is None else wrench
-    checks = [
-        ("the Odometry layout", (ODOMETRY_SIZE, ODOMETRY_BLOB.tobytes(), _ODOM_POSE,
-                                 ((_ODOM_COV1, _ODOM_TWIST), (_ODOM_COV2, ODOMETRY_SIZE)))),
-        ("the WrenchStamped layout", (WRENCH_SIZE, WRENCH_BLOB.tobytes(), _WRENCH_TAU, ())),
-    ]  # fmt: skip
-    got = [(*(getattr(lay, a, None) for a in ("size", "_blob", "_end")),
-            tuple((z[0], z[1]) for z in getattr(lay, "_zeros", ())))
-           for lay in (odometry, wrench)]  # fmt: skip
-    for (what, want), have in zip(checks, got, strict=True):
-        if have != want:
-            msg = (f"interfaces/wirekernel.py: {what} {want} differs from interfaces.messages' "
-                   f"{have}")
-            raise RuntimeError(msg + ": update the literals there")
+    if layouts.literal_block(Path(__file__).read_text()) != layouts.wirekernel_literals():
+        msg = ("interfaces/wirekernel.py: the layout literals differ from interfaces.layouts: "
+               "run `python -m interfaces.layouts`")  # fmt: skip
+        raise RuntimeError(msg)
     for name, mine, theirs in (("UNIT_EPS", UNIT_EPS, messages._UNIT_EPS),
                                ("MAX_STAMP_NS", MAX_STAMP_NS, cdr.MAX_STAMP_NS)):  # fmt: skip
         if mine != theirs:

@@ -20,16 +20,19 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
-from interfaces.cdr import ENCAPSULATION_HEADER
+from interfaces.cdr import ENCAPSULATION_HEADER, HEADER_SIZE
 from interfaces.errors import EncodingError
+from interfaces.layouts import ODOMETRY, STAMP_AT, STRINGS_AT, WRENCH
 from interfaces.messages import VehicleState, Wrench
 
 __all__ = ["decode_states", "decode_wrench_taus"]
 
 _UNIT_EPS: Final = 4e-15
 """As interfaces.messages._UNIT_EPS: |q.q - 1| up to this is unit and left as it is."""
-_N_ODOM_FLOATS: Final = 85
-_N_WRENCH_FLOATS: Final = 6
+_F: Final = ODOMETRY.floats
+_POSITION: Final = _F["pose.pose.position"]
+_ORIENTATION: Final = _F.at("pose.pose.orientation")
+_NU: Final = slice(_F.at("twist.twist.linear"), _F["twist.twist.angular"].stop)
 _NS: Final = 1_000_000_000
 _ZERO_COVARIANCE: Final = VehicleState(
     stamp_ns=0, eta=np.array([0.0, 0, 0, 1, 0, 0, 0]), nu=np.zeros(6)
@@ -39,14 +42,14 @@ _ZERO_COVARIANCE: Final = VehicleState(
 
 def _float_offset(data: bytes, n_strings: int) -> int | None:
     """Byte offset of the float64 block after the header, stamp and ``n_strings`` strings."""
-    off = 12
+    off = STRINGS_AT
     for _ in range(n_strings):
         off += -off % 4
         if off + 4 > len(data):
             return None
         (size,) = struct.unpack_from("<I", data, off)
         off += 4 + size
-    return off + (-(off - 4) % 8)
+    return off + (-(off - HEADER_SIZE) % 8)
 
 
 def _uniform(payloads: Sequence[bytes], n_strings: int, n_floats: int) -> tuple[
@@ -64,14 +67,15 @@ def _uniform(payloads: Sequence[bytes], n_strings: int, n_floats: int) -> tuple[
         joined = b"".join(payloads[i] for i in idx.tolist())
         rows[idx] = np.frombuffer(joined, dtype=np.uint8).reshape(-1, length)
     prefix = np.frombuffer(ENCAPSULATION_HEADER, dtype=np.uint8)
-    strings = np.frombuffer(first[12:f_off], dtype=np.uint8)
-    ok = same_len & (rows[:, :4] == prefix).all(axis=1) & (rows[:, 12:f_off] == strings).all(axis=1)
+    strings = np.frombuffer(first[STRINGS_AT:f_off], dtype=np.uint8)
+    ok = (same_len & (rows[:, :HEADER_SIZE] == prefix).all(axis=1)
+          & (rows[:, STRINGS_AT:f_off] == strings).all(axis=1))  # fmt: skip
     return rows, f_off, ok
 
 
 def _stamps(rows: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
-    sec = rows[:, 4:8].copy().view("<i4")[:, 0].astype(np.int64)
-    nanosec = rows[:, 8:12].copy().view("<u4")[:, 0].astype(np.int64)
+    sec = rows[:, STAMP_AT : STAMP_AT + 4].copy().view("<i4")[:, 0].astype(np.int64)
+    nanosec = rows[:, STAMP_AT + 4 : STAMP_AT + 8].copy().view("<u4")[:, 0].astype(np.int64)
     return sec * _NS + nanosec, (sec >= 0) & (nanosec < _NS)
 
 
@@ -80,22 +84,25 @@ def decode_states(payloads: Sequence[bytes]) -> list[VehicleState | EncodingErro
     out: list[VehicleState | EncodingError] = []
     if not payloads:
         return out
-    layout = _uniform(payloads, 2, _N_ODOM_FLOATS)
+    layout = _uniform(payloads, len(ODOMETRY.strings), _F.size)
     if layout is None:
         return [_slow_state(p) for p in payloads]
     rows, f_off, ok = layout
     stamps, stamp_ok = _stamps(rows)
     v = rows[:, f_off:].copy().view("<f8")
     finite = np.isfinite(v).all(axis=1)
-    x, y, z, w = v[:, 3], v[:, 4], v[:, 5], v[:, 6]
+    o = _ORIENTATION
+    x, y, z, w = v[:, o], v[:, o + 1], v[:, o + 2], v[:, o + 3]
     n2 = x * x + y * y + z * z + w * w  # the order of messages._wire_quaternion
     unit = np.abs(n2 - 1.0) <= _UNIT_EPS
-    zero_cov = ~(v[:, 7:43] != 0.0).any(axis=1) & ~(v[:, 49:85] != 0.0).any(axis=1)
+    zero_cov = np.ones(len(payloads), dtype=bool)
+    for run in ODOMETRY.zero_runs:
+        zero_cov &= ~(v[:, _F[run]] != 0.0).any(axis=1)
     fast = ok & stamp_ok & finite & unit & zero_cov
     eta = np.empty((len(payloads), 7))
-    eta[:, 0:3] = v[:, 0:3]
+    eta[:, 0:3] = v[:, _POSITION]
     eta[:, 3], eta[:, 4], eta[:, 5], eta[:, 6] = w, x, y, z
-    nu = np.ascontiguousarray(v[:, 43:49])
+    nu = np.ascontiguousarray(v[:, _NU])
     eta.flags.writeable = False
     nu.flags.writeable = False
     first = _slow_state(payloads[int(np.argmax(fast))]) if fast.any() else None
@@ -125,7 +132,7 @@ def decode_wrench_taus(
     """(stamps (M,), tau (M, 6), rejected) of the payloads ``Wrench.from_bytes`` accepts."""
     if not payloads:
         return np.zeros(0, dtype=np.int64), np.zeros((0, 6)), 0
-    layout = _uniform(payloads, 1, _N_WRENCH_FLOATS)
+    layout = _uniform(payloads, len(WRENCH.strings), WRENCH.floats.size)
     if layout is None:
         fast = np.zeros(len(payloads), dtype=bool)
         stamps, tau = np.zeros(len(payloads), dtype=np.int64), np.zeros((len(payloads), 6))

@@ -37,6 +37,7 @@ from typing import Final
 from interfaces.cdr import CdrReader, CdrWriter, encode_string
 from interfaces.errors import EncodingError
 from interfaces.keys import Keys
+from interfaces.layouts import STAMP_AT
 from interfaces.messages import (
     CLOCK_SCHEMA,
     LIVELINESS_EVENT_SCHEMA,
@@ -271,11 +272,11 @@ def stamp_ns_of(data: bytes, default: int) -> int:
     Reads only the 8 bytes after the 4-byte encapsulation header (int32 sec, uint32 nanosec);
     it does not decode or validate the rest (the recorder stores payloads as received).
     """
-    if len(data) < 12 or data[1] != 1:  # too short, or not little-endian CDR
+    if len(data) < STAMP_AT + 8 or data[1] != 1:  # too short, or not little-endian CDR
         return default
     sec: int
     nanosec: int
-    sec, nanosec = _TIME.unpack_from(data, 4)
+    sec, nanosec = _TIME.unpack_from(data, STAMP_AT)
     if sec < 0 or nanosec >= _MAX_NANOSEC:
         return default
     return sec * _MAX_NANOSEC + nanosec

@@ -31,7 +31,8 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import Final
 
-from interfaces.cdr import CdrWriter, encode_string
+from interfaces.cdr import ENCAPSULATION_HEADER, HEADER_SIZE, CdrWriter, encode_string
+from interfaces.layouts import ODOMETRY, STAMP_AT, STRINGS_AT
 from interfaces.messages import BODY_FRAME, WORLD_FRAME, VehicleState
 
 __all__ = [
@@ -135,7 +136,11 @@ def body_transform(state: VehicleState) -> Transform:
 
 _U32: Final = struct.Struct("<I")
 _TIME: Final = struct.Struct("<iI")
-_N_ODOM_FLOATS: Final = 85
+_ODOM_POSE: Final = struct.Struct(
+    f"<{ODOMETRY.floats['pose.pose.orientation'].stop - ODOMETRY.floats.at('pose.pose.position')}d"
+)
+"""position x y z, orientation x y z w: adjacent in the Odometry layout."""
+_POSITION: Final = ODOMETRY.floats.at("pose.pose.position")
 
 
 @lru_cache(maxsize=16)
@@ -160,14 +165,14 @@ def tf_from_odometry(data: bytes) -> tuple[int, bytes] | None:
     well-formed little-endian Odometry with a valid stamp and a finite pose.
     """
     n = len(data)
-    if n < 20 or data[:4] != b"\x00\x01\x00\x00":
+    if n < STRINGS_AT + 8 or data[:HEADER_SIZE] != ENCAPSULATION_HEADER:
         return None
-    sec, nanosec = _TIME.unpack_from(data, 4)
+    sec, nanosec = _TIME.unpack_from(data, STAMP_AT)
     if sec < 0 or nanosec >= 1_000_000_000:
         return None
-    off = 12
+    off = STRINGS_AT
     raws = []
-    for _ in range(2):
+    for _ in range(len(ODOMETRY.strings)):
         off += -off % 4
         if off + 4 > n:
             return None
@@ -178,10 +183,10 @@ def tf_from_odometry(data: bytes) -> tuple[int, bytes] | None:
             return None
         raws.append(raw)
         off += size
-    off += -(off - 4) % 8
-    if n != off + 8 * _N_ODOM_FLOATS:
+    off += -(off - HEADER_SIZE) % 8
+    if n != off + 8 * ODOMETRY.floats.size:
         return None
-    x, y, z, qx, qy, qz, qw = struct.unpack_from("<7d", data, off)
+    x, y, z, qx, qy, qz, qw = _ODOM_POSE.unpack_from(data, off + 8 * _POSITION)
     total = x + y + z + qx + qy + qz + qw
     if total - total != 0.0:  # inf or nan somewhere (or an overflow: rejected alike)
         return None

@@ -7,6 +7,7 @@ what ``unpack_state`` / ``unpack_wrench`` read and ``pack_state`` / ``pack_wrenc
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -15,7 +16,7 @@ from fuzz import hostile
 from hypothesis import given, settings
 from strategies import attitudes, pose, positions, stamps, vectors6
 
-from interfaces import messages, wirekernel
+from interfaces import layouts, messages, wirekernel
 from interfaces.cdr import MAX_STAMP_NS
 from interfaces.errors import EncodingError, RejectReason
 from interfaces.messages import Wrench, pack_state, pack_wrench, unpack_state, unpack_wrench
@@ -97,12 +98,17 @@ def test_readers_never_accept_what_the_python_decoders_reject_nor_read_it_differ
     assert n_read > 100
 
 
-def test_layouts_and_constants_match_the_messages_and_a_mismatch_is_refused(
+def test_literals_and_constants_match_the_declarations_and_a_mismatch_is_refused(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     wirekernel.check_constants()
-    with pytest.raises(RuntimeError, match="the Odometry layout"):
-        wirekernel.check_constants(odometry=messages._WRENCH_FIXED)
+    declared = layouts.ODOMETRY
+    twist_first = layouts.Fields(*[(n, declared.floats[n].stop - declared.floats.at(n))
+                                   for n in declared.floats.names()[::-1]])  # fmt: skip
+    monkeypatch.setattr(layouts, "ODOMETRY", dataclasses.replace(declared, floats=twist_first))
+    with pytest.raises(RuntimeError, match=r"python -m interfaces\.layouts"):
+        wirekernel.check_constants()
+    monkeypatch.setattr(layouts, "ODOMETRY", declared)
     monkeypatch.setattr(messages, "_UNIT_EPS", 1e-14)
     with pytest.raises(RuntimeError, match="UNIT_EPS"):
         wirekernel.check_constants()
