@@ -282,10 +282,11 @@ class ControllerLoop:
 
         The vehicle is driven when the bridge's output is active, the vehicle armed and the
         bridge not in a dry run. While it is not, no wrench acts on it, so Theta_hat and tau_d_hat
-        (docs/control-law.md, the adaptive extension) integrate errors that no thrust can remove and would kick the
-        vehicle the moment it is driven again. So when it is driven again after at least
-        ``settings.resume_reset_after_s`` (by the statuses' stamps) the estimates are zeroed; a
-        shorter gap (a late wrench) keeps what was learnt. Returns why they were reset, or None.
+        (docs/control-law.md, the adaptive extension) integrate errors that no thrust can remove
+        and would kick the vehicle the moment it is driven again. So when it is driven again after
+        at least ``settings.resume_reset_after_s`` (by the statuses' stamps) the estimates are
+        zeroed; a shorter gap (a late wrench) keeps what was learnt. Returns why they were reset,
+        or None.
         """
         driving = status.output == "active" and status.armed and not status.dry_run
         was, self._driving = self._driving, driving

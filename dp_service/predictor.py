@@ -7,10 +7,10 @@ integer n of control periods the wrenches acting in between are exactly the last
 guard hands the law that predicted state instead of the measured one (a Smith-predictor-like
 state predictor; the law itself is unchanged).
 
-The model is the law's own (the seed's A*, B*): p_dot = R(q) v, q_dot = 1/2 q (x) [0, omega],
-M nu_dot = tau + tau_d_hat - C(nu) nu - D_hat(nu) nu with D_hat(nu) nu = -Y(nu) Theta_hat (the
-current estimates); one classical RK4 step per period, q renormalised. Pure: no I/O, no clock,
-the arguments are not changed.
+The model is the law's own (docs/control-law.md (A*), (B*)): p_dot = R(q) v,
+q_dot = 1/2 q (x) [0, omega], M nu_dot = tau + tau_d_hat - C(nu) nu - D_hat(nu) nu with
+D_hat(nu) nu = -Y(nu) Theta_hat (the current estimates); one classical RK4 step per period, q
+renormalised. Pure: no I/O, no clock, the arguments are not changed.
 """
 
 from __future__ import annotations

@@ -190,7 +190,7 @@ def _array(values: Sequence[float]) -> Vec:
     """A new, aligned, read-only float64 array of ``values``.
 
     np.frombuffer of natively packed bytes: cheaper than np.array(...) plus clearing the
-    writeable flag (0.3 us against 0.7 us for six values).
+    writeable flag.
     """
     return np.frombuffer(struct.pack(f"={len(values)}d", *values))
 

@@ -1,9 +1,9 @@
 """Blue Robotics T200 thruster: bollard thrust against ESC pulse width.
 
-Data: Blue Robotics T200 performance workbook (September 2019), 1 kgf = 9.80665 N. The 16 V
-table is measured; the 12 V table is the 16 V shape scaled to the 12 V maxima
-(+3.714 / -2.917 kgf) with the 12 V dead band (1464-1536 us). Other voltages interpolate the
-maxima linearly between the two tables (and extrapolate, clamped to 10-20 V).
+Data: Blue Robotics T200 performance workbook (September 2019; docs/design-notes.md),
+1 kgf = 9.80665 N. The 16 V table is measured; the 12 V table is the 16 V shape scaled to the
+12 V maxima (+3.714 / -2.917 kgf) with the 12 V dead band (1464-1536 us). Other voltages
+interpolate the maxima linearly between the two tables (and extrapolate, clamped to 10-20 V).
 """
 
 from __future__ import annotations

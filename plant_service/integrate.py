@@ -1,7 +1,9 @@
 """Fixed-step integration of the plant model: classical RK4, q renormalised after every step.
 
-The model (plant_service.model) only returns x_dot; stepping lives here so the model can be
-tested, linearised or handed to another integrator. The wrench is zero-order held over a call.
+The model (plant_service.model) only returns x_dot. This module checks the inputs and counts
+the steps; the RK4 steps themselves run compiled (``plant_service.kernel.rk4_period``), and
+``rk4_step`` is the same scheme for any x_dot in Python. The wrench is zero-order held over a
+call.
 """
 
 from __future__ import annotations

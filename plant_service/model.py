@@ -17,13 +17,13 @@ nu_r_dot = nu_dot - nu_c_dot and, with M = M_rb + M_a,
 
     M nu_dot = tau - C_rb(nu) nu - C_a(nu_r) nu_r - D(nu_r) nu_r - g(q) + M_a nu_c_dot.
 
-Why this form and not the issue's "M nu_r_dot + C_rb(nu) nu + ...": the two differ by
+Why this form and not "M nu_r_dot + C_rb(nu) nu + ...": the two differ by
 M_rb nu_c_dot. Newton-Euler for the rigid body is written in the absolute velocity nu
 (M_rb nu_dot + C_rb(nu) nu) and only the hydrodynamic terms see the water's motion (nu_r), so the
 form above is the physical one. For a constant irrotational current it equals
 M nu_r_dot + C(nu_r) nu_r + D(nu_r) nu_r + g(q) = tau with C = C_rb + C_a (Fossen's property for
 irrotational constant currents: M_rb nu_dot + C_rb(nu) nu = M_rb nu_r_dot + C_rb(nu_r) nu_r);
-the issue's mixture of C_rb(nu) nu with M_rb nu_r_dot adds a spurious force M_rb nu_c_dot whenever
+that mixture of C_rb(nu) nu with M_rb nu_r_dot adds a spurious force M_rb nu_c_dot whenever
 the vehicle turns in a current. Without current, or without rotation, all three forms agree.
 
 Kinematics (Fossen 2021, Ch. 2): p_n_dot = R(q) v, q_dot = 1/2 q (x) [0, omega].

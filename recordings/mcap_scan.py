@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import struct
 import zlib
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Final
@@ -33,7 +33,6 @@ __all__ = [
     "Sink",
     "by_topic",
     "scan_mcap",
-    "topics_with_schema",
 ]
 
 MAGIC: Final = b"\x89MCAP0\r\n"
@@ -393,11 +392,3 @@ def _bytes(buf: bytes | memoryview, off: int, end: int) -> tuple[bytes, int]:
         raise _FieldError(msg)
     return bytes(buf[off : off + n]), off + n
 
-
-def topics_with_schema(contents: McapContents, schema_name: str) -> Iterable[str]:
-    """Topics whose schema is ``schema_name``."""
-    return [
-        c.topic
-        for c in contents.channels.values()
-        if c.schema is not None and c.schema.name == schema_name
-    ]

@@ -3,7 +3,7 @@
 Reports, per minute: state-to-wrench latency percentiles (the plant's own figure at the end, and
 the observer's per window), each process's resident memory, and message loss (states published
 by the plant against states and wrenches in the recording). DP_HIL_SOAK_SECONDS sets the length
-(default 1800 s, the issue's 30 minutes).
+(default 1800 s, 30 minutes).
 """
 
 from __future__ import annotations

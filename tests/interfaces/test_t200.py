@@ -13,7 +13,7 @@ from interfaces.t200 import KGF, PWM_NEUTRAL, t200_curve
 SETTINGS = settings(max_examples=80, deadline=None)
 voltages = st.floats(10.0, 20.0, allow_nan=False)
 
-# Blue Robotics T200 performance workbook, 16 V (design.md).
+# Blue Robotics T200 performance workbook, 16 V (docs/design-notes.md).
 PWM_16V = [1100, 1140, 1200, 1260, 1300, 1340, 1400, 1440, 1460, 1468, 1472, 1500,
            1528, 1532, 1540, 1560, 1600, 1660, 1700, 1760, 1800, 1860, 1900]  # fmt: skip
 KGF_16V = [-4.069, -3.656, -2.708, -1.941, -1.438, -1.021, -0.481, -0.181, -0.068, -0.036, 0, 0,
