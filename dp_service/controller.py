@@ -1,6 +1,6 @@
-"""Adaptive backstepping quaternion DP control law: one pure step (the seed, all equations).
+"""Adaptive backstepping quaternion DP control law: one pure step (all equations).
 
-Model the law assumes (seed A*, B*): eta_dot = J_e(eta) nu and
+Model the law assumes (docs/control-law.md, (A*) and (B*)): eta_dot = J_e(eta) nu and
 M nu_dot + C(nu) nu - Y(nu) Theta* = tau + tau_d*, with
 
 - eta = [x, y, z, qw, qx, qy, qz]: NED position (m) and the body-to-NED unit quaternion;
@@ -23,7 +23,7 @@ D(nu) nu = -Y(nu) Theta and Theta_hat estimates the physical (positive) damping 
 C(nu) is Fossen 2021 Thm 3.2 (Eq. 3.46) built from the full M = M_rb + M_a
 (``interfaces.kinetics``). The original C++ implementation's C(nu) is rigid-body only, drops the
 m w x v term and flips the gyroscopic sign; ours follows Fossen, which is what makes
-nu^T C(nu) nu = 0 and the seed's Lyapunov argument hold.
+nu^T C(nu) nu = 0 and the Lyapunov argument of docs/control-law.md hold.
 
 Practical guards, each off unless configured (``ControllerConfig``): per-axis saturation of tau,
 a box projection of the estimates, and a per-axis freeze of adaptation while that axis saturates
@@ -39,9 +39,9 @@ Implementation: the public ``step`` validates its inputs once and then runs the 
 (``dp_service.kernel``, numba; the same float operations in the same order, written out with
 the block structure: R^-1 = R^T, T^-1 in closed form); ``step_values`` is that path for callers
 that already hold checked floats, and ``law_outputs`` the kernel's whole output array for the
-controller loop (``dp_service.loop``, which dp-service and replay run). ``error_quaternion``,
-``error_jacobian``, ``error_jacobian_dot`` and ``regressor`` are the same formulas as plain numpy
-matrices.
+controller loop (``dp_service.loop``, which dp-service and replay run). ``dp_service.reference``
+states the same law as plain numpy matrices; the kernel is its transcription, and the tests hold
+the two equal.
 """
 
 from __future__ import annotations
@@ -54,25 +54,14 @@ import numpy.typing as npt
 
 from dp_service import kernel
 from dp_service.config import ControllerConfig
-from interfaces.arrays import Mat6, Vec, Vec3, Vec6, as_vector
-from interfaces.quaternion import (
-    QUAT_NORM_TOLERANCE,
-    check_unit_quaternion,
-    quat_conj,
-    quat_multiply,
-    rotation_matrix,
-    skew,
-)
+from interfaces.arrays import Vec, Vec6, as_vector
+from interfaces.quaternion import QUAT_NORM_TOLERANCE, check_unit_quaternion
 
 __all__ = [
     "ControllerConfig",
     "Diagnostics",
     "Estimates",
     "diagnostics",
-    "error_jacobian",
-    "error_jacobian_dot",
-    "error_quaternion",
-    "regressor",
     "step",
     "step_values",
 ]
@@ -178,7 +167,8 @@ def step(
         eta: (7,) [x, y, z (NED, m), qw, qx, qy, qz (body to NED)]; a near-unit quaternion is
             normalised, one further than ``QUAT_NORM_TOLERANCE`` from unit norm is rejected.
         nu: (6,) [u, v, w (m/s), p, q, r (rad/s)], body frame.
-        eta_d: (7,) the desired pose, same layout as eta (constant set-point, seed A.4).
+        eta_d: (7,) the desired pose, same layout as eta (constant set-point,
+            docs/control-law.md A.4).
         dt: the time step the estimates are integrated over, s; finite and > 0.
 
     Returns:
@@ -303,18 +293,6 @@ def _time_step(dt: object) -> float:
 # --- the law on Python floats ------------------------------------------------------------------
 
 
-def _shortest_sign(ew: float, ex: float, ey: float, ez: float) -> float:
-    """-1 if dq must be flipped for eta_e >= 0; at eta_e = 0 the first nonzero eps_e is made > 0."""
-    if ew > 0.0:
-        return 1.0
-    if ew < 0.0:
-        return -1.0
-    for c in (ex, ey, ez):
-        if c != 0.0:
-            return 1.0 if c > 0.0 else -1.0
-    return 1.0
-
-
 def _law(
     config: ControllerConfig,
     th: list[float],
@@ -337,55 +315,3 @@ def law_outputs(config: ControllerConfig, estimates: list[float], pose: list[flo
     P, off = config._kernel
     out: Vec = kernel.law(P, off, np.array(estimates + pose + vel + pose_d), h)
     return out
-
-
-# --- the same formulas as numpy matrices (for tests, tools and readers) ------------------------
-
-
-def error_quaternion(q: npt.ArrayLike, q_d: npt.ArrayLike) -> Vec:
-    """dq = q_d* x q = [eta_e, eps_e], normalised, with eta_e >= 0 (shortest rotation).
-
-    q, q_d: (4,) scalar-first unit quaternions body to NED (near-unit ones are normalised).
-    At eta_e = 0 exactly the first nonzero component of eps_e is made positive.
-    """
-    qa = check_unit_quaternion(as_vector(q, 4, "q"), "q")
-    qb = check_unit_quaternion(as_vector(q_d, 4, "q_d"), "q_d")
-    dq = quat_multiply(quat_conj(qb), qa)
-    dq = dq / np.linalg.norm(dq)
-    out: Vec = _shortest_sign(*dq.tolist()) * dq + 0.0
-    return out
-
-
-def error_jacobian(q: npt.ArrayLike, q_d: npt.ArrayLike) -> Mat6:
-    """J_e = blockdiag(R(q), eta_e I + S(eps_e)) (seed, A*): z1_dot = J_e nu. (6, 6)."""
-    qa = check_unit_quaternion(as_vector(q, 4, "q"), "q")
-    dq = error_quaternion(qa, q_d)
-    J = np.zeros((6, 6))
-    J[:3, :3] = rotation_matrix(qa)
-    J[3:, 3:] = dq[0] * np.eye(3) + skew(dq[1:])
-    return J
-
-
-def error_jacobian_dot(q: npt.ArrayLike, q_d: npt.ArrayLike, omega: npt.ArrayLike) -> Mat6:
-    """Jdot_e = blockdiag(R S(omega), 1/2 (S(T_e omega) - (eps_e^T omega) I)) (seed). (6, 6).
-
-    omega: (3,) body-frame angular velocity [p, q, r], rad/s; q_d constant (seed A.4).
-    """
-    qa = check_unit_quaternion(as_vector(q, 4, "q"), "q")
-    w: Vec3 = as_vector(omega, 3, "omega")
-    dq = error_quaternion(qa, q_d)
-    T_e = dq[0] * np.eye(3) + skew(dq[1:])
-    Jd = np.zeros((6, 6))
-    Jd[:3, :3] = rotation_matrix(qa) @ skew(w)
-    Jd[3:, 3:] = 0.5 * (skew(T_e @ w) - float(dq[1:] @ w) * np.eye(3))
-    return Jd
-
-
-def regressor(nu: npt.ArrayLike) -> npt.NDArray[np.float64]:
-    """Y(nu), (6, 12): row i is -nu_i at column 2i and -|nu_i| nu_i at 2i+1; D(nu) nu = -Y Theta."""
-    n = as_vector(nu, 6, "nu")
-    Y = np.zeros((6, 12))
-    idx = np.arange(6)
-    Y[idx, 2 * idx] = -n
-    Y[idx, 2 * idx + 1] = -np.abs(n) * n
-    return Y

@@ -1,15 +1,13 @@
 """The control law's hot path compiled with numba: one step of the law on float64 arrays.
 
-The equations and their order of operations are those of ``dp_service.controller`` (its module
-docstring derives every line: seed steps 1-2, Fossen 2021 Eq. 2.57, 2.72 and Thm 3.2), so the
-results are the same bit for bit as the interpreted float code they replace (numba keeps IEEE
-semantics unless fastmath is asked for, and it is not). ``controller._law`` packs the inputs,
-calls ``law`` and names the outputs; nothing else should call it.
-
-Why compiled: the law is some 600 flops, ~11 us as interpreted Python and ~20 us when it runs
-cold on a Zenoh callback thread, a large share of a 1 kHz separate-process loop; compiled it is
-well under a microsecond plus the call. Cached on disk (``cache=True``): only the first process
-after a change compiles it; ``warm()`` does that ahead of time.
+``law`` is a transcription of ``dp_service.reference`` (the law of docs/control-law.md, steps 1
+and 2 and the adaptive extension, as numpy matrices; Fossen 2021 Eq. 2.57 and 2.72, Thm 3.2)
+into scalar float code with the block structure written out: R^-1 = R^T, T^-1 in closed form,
+C(nu) nu without forming C, M's off-diagonal nonzeros only. The tests hold the two equal to
+rounding. On top of the bare law it applies the guards ``ControllerConfig`` configures.
+``controller.step`` and ``controller.law_outputs`` call it; numba keeps IEEE semantics (no
+fastmath). Compiled because the law runs once per state on a Zenoh callback thread
+(docs/design-notes.md); cached on disk (``cache=True``), and ``warm()`` loads it ahead of use.
 
 Layouts: PARAMETERS (P, which ``ControllerConfig`` builds), INPUTS (x), OUTPUTS (what ``law``
 returns) and LOOP (``answer_odometry``'s state) are declared below as named fields, and every
@@ -207,7 +205,8 @@ def law(P: _F64, off: _I64, X: _F64, h: float) -> _F64:  # pragma: no cover - co
     v2 = 0.5 * (z2[0] * M_z2[0] + z2[1] * M_z2[1] + z2[2] * M_z2[2]
                 + z2[3] * M_z2[3] + z2[4] * M_z2[4] + z2[5] * M_z2[5])  # fmt: skip
 
-    # tau = -J_e^T z1 - K2 z2 + M alpha_dot + C(nu) nu - Y(nu) Theta_hat - tau_d_hat (docs/control-law.md).
+    # tau = -J_e^T z1 - K2 z2 + M alpha_dot + C(nu) nu - Y(nu) Theta_hat - tau_d_hat
+    # (docs/control-law.md, step 2 and the adaptive extension).
     th = X[_X_TH : _X_TH + 12]
     t0, t1, t2, t3, t4, t5 = (X[_X_TD], X[_X_TD + 1], X[_X_TD + 2], X[_X_TD + 3], X[_X_TD + 4],
                               X[_X_TD + 5])  # fmt: skip

@@ -1,15 +1,12 @@
 """The plant's hot path compiled with numba: x_dot and fixed-step RK4 over one period.
 
-The same equations as ``plant_service.model`` (see its docstring: Fossen 2021 Ch. 10 relative
-velocity form, Thm 3.2 Coriolis, Eq. 4.6 restoring forces, Eq. 2.72 R(q)), written on float64
-arrays in the same order of operations as the model's float code, so the results are the same
-bit for bit (numba keeps IEEE semantics unless fastmath is asked for, and it is not).
-
-Why compiled: in a separate-process loop every state costs one period of RK4, four x_dot
-evaluations of some 400 flops each; as interpreted Python that is ~30 us per 1 ms step, which
-is more than Zenoh's own share of the loop. Compiled it is under 1 us. The functions are cached
-on disk (``cache=True``), so only the first process after a change compiles them (a few
-seconds); ``warm()`` does that ahead of time.
+``derivative`` is a transcription of ``plant_service.reference.reference_derivative`` (the model
+of ``plant_service.model``'s docstring: Fossen 2021 Ch. 10 relative-velocity form, Thm 3.2
+Coriolis, Eq. 4.6 restoring forces, Eq. 2.72 R(q), as numpy matrices) into scalar float code on
+float64 arrays, with M^-1 precomputed; the tests hold the two equal to rounding. numba keeps
+IEEE semantics (no fastmath). Compiled because every state costs one period of RK4, four x_dot
+evaluations (docs/design-notes.md); cached on disk (``cache=True``), and ``warm()`` loads it
+ahead of use.
 
 Constants ``K`` (``PlantModel.kernel_constants``), a flat read-only float64 array:
 M_rb (36, row major) | M_a (36) | M^-1 (36) | D_lin (6) | D_quad (6) | W - B | W r_g - B r_b (3).

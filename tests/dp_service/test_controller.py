@@ -1,9 +1,9 @@
-"""dp_service.controller: the seed's law against a reference, its derivatives, Lyapunov, signs.
+"""dp_service.controller: the law against a reference, its derivatives, Lyapunov, signs.
 
-The reference implementation below writes the formulas of the seed with generic numpy matrices
-(np.linalg.inv, block_diag, coriolis_matrix); the controller's fast path must match it to ~1e-12.
-The closed-loop runs use exactly the model the law assumes (seed A*, B*), integrated by RK4
-together with the continuous-time estimate dynamics.
+The reference, ``dp_service.reference``, states the law of docs/control-law.md with generic numpy
+matrices (np.linalg.inv, block_diag, coriolis_matrix); the compiled law must match it to ~1e-12.
+The closed-loop runs use exactly the model the law assumes (docs/control-law.md (A*), (B*)),
+integrated by RK4 together with the continuous-time estimate dynamics.
 """
 
 from __future__ import annotations
@@ -25,12 +25,15 @@ from dp_service.controller import (
     Diagnostics,
     Estimates,
     diagnostics,
+    step,
+    step_values,
+)
+from dp_service.reference import (
     error_jacobian,
     error_jacobian_dot,
     error_quaternion,
+    reference_step,
     regressor,
-    step,
-    step_values,
 )
 from interfaces.kinetics import coriolis_matrix
 from interfaces.quaternion import (
@@ -82,43 +85,6 @@ def random_case(rng: np.random.Generator, max_angle_deg: float = 170.0) -> tuple
     eta_d = np.concatenate([rng.uniform(-5, 5, 3), q_d])
     nu = rng.uniform(-1, 1, 6)
     return eta, nu, eta_d, rng.uniform(0, 200, 12), rng.uniform(-20, 20, 6)
-
-
-def reference_step(cfg: ControllerConfig, theta_hat: Arr, tau_d_hat: Arr, eta: Arr, nu: Arr,
-                   eta_d: Arr, dt: float) -> dict[str, Arr | float]:  # fmt: skip
-    """The seed's law written out with generic matrices, no guards."""
-    p, q = eta[:3], eta[3:] / np.linalg.norm(eta[3:])
-    p_d, q_d = eta_d[:3], eta_d[3:] / np.linalg.norm(eta_d[3:])
-    dq = quat_multiply(quat_conj(q_d), q)
-    dq = dq / np.linalg.norm(dq)
-    if dq[0] < 0:
-        dq = -dq
-    eta_e, eps_e = dq[0], dq[1:]
-    R = rotation_matrix(q)
-    T_e = eta_e * np.eye(3) + skew(eps_e)
-    J_e = block_diag(R, T_e)
-    omega = nu[3:]
-    Jdot_e = block_diag(R @ skew(omega), 0.5 * (skew(T_e @ omega) - (eps_e @ omega) * np.eye(3)))
-    z1 = np.concatenate([p - p_d, 2 * eps_e])
-    K1, K2 = np.diag(cfg.K1), np.diag(cfg.K2)
-    J_inv = np.linalg.inv(J_e)
-    alpha = -J_inv @ K1 @ z1
-    alpha_dot = J_inv @ Jdot_e @ J_inv @ K1 @ z1 - J_inv @ K1 @ J_e @ nu
-    z2 = nu - alpha
-    Y = np.zeros((6, 12))
-    for i in range(6):
-        Y[i, 2 * i] = -nu[i]
-        Y[i, 2 * i + 1] = -abs(nu[i]) * nu[i]
-    M = cfg.M
-    tau = (-J_e.T @ z1 - K2 @ z2 + M @ alpha_dot + coriolis_matrix(M, nu) @ nu
-           - Y @ theta_hat - tau_d_hat)  # fmt: skip
-    return {
-        "tau": tau,
-        "theta_hat": theta_hat + dt * np.diag(cfg.gamma_theta) @ Y.T @ z2,
-        "tau_d_hat": tau_d_hat + dt * np.diag(cfg.gamma_d) @ z2,
-        "z1": z1, "z2": z2, "alpha": alpha, "alpha_dot": alpha_dot, "eta_e": eta_e,
-        "V": 0.5 * z1 @ z1 + 0.5 * z2 @ M @ z2,
-    }  # fmt: skip
 
 
 def assert_close(actual: object, desired: object, rtol: float = 1e-12) -> None:
@@ -180,7 +146,7 @@ class Run:
         return out
 
     def dissipation(self) -> Arr:
-        """-z1^T K1 z1 - z2^T K2 z2 at every node (the seed's Vdot)."""
+        """-z1^T K1 z1 - z2^T K2 z2 at every node (docs/control-law.md, step 2)."""
         return np.array([-(d.z1 * self.cfg.K1) @ d.z1 - (d.z2 * self.cfg.K2) @ d.z2
                          for d in self.diag])  # fmt: skip
 
@@ -313,7 +279,7 @@ def test_alpha_dot_matches_central_difference_of_alpha_along_closed_loop(run: Ru
 # --- Lyapunov -----------------------------------------------------------------------------------
 
 
-def test_lyapunov_never_increases_and_vdot_matches_the_seed(run: Run) -> None:
+def test_lyapunov_never_increases_and_vdot_matches_the_derivation(run: Run) -> None:
     V = run.lyapunov()
     h = run.t[1] - run.t[0]
     assert np.all(np.diff(V) <= 1e-10 * V[0])

@@ -31,6 +31,7 @@ from plant_service.model import (
     split_state,
     state_vector,
 )
+from plant_service.reference import reference_derivative
 
 SETTINGS = settings(max_examples=60, deadline=None)
 
@@ -64,26 +65,6 @@ def vec(elements: st.SearchStrategy[float], n: int) -> st.SearchStrategy[np.ndar
     return st.lists(elements, min_size=n, max_size=n).map(lambda v: np.array(v, dtype=np.float64))
 
 
-
-
-def _reference_derivative(
-    x: np.ndarray, tau: np.ndarray, p: VehicleParams, v_c_n: np.ndarray
-) -> np.ndarray:
-    """The model rebuilt from the public pieces and np.linalg.solve (the independent oracle)."""
-    q, nu = x[Q], x[NU]
-    R = rotation_matrix(q)
-    v_c_b = R.T @ v_c_n
-    nu_r = nu - np.concatenate([v_c_b, np.zeros(3)])
-    nu_c_dot = np.concatenate([-np.cross(nu[3:], v_c_b), np.zeros(3)])
-    rhs = (
-        tau
-        - rigid_body_coriolis(nu, p) @ nu
-        - added_mass_coriolis(nu_r, p) @ nu_r
-        - damping(nu_r, p)
-        - restoring_forces(q, p)
-        + p.M_a @ nu_c_dot
-    )
-    return np.concatenate([R @ nu[:3], quaternion_rate(q, nu[3:]), np.linalg.solve(p.M, rhs)])
 
 
 # --- inertia and Coriolis -------------------------------------------------------------------
@@ -272,7 +253,7 @@ def test_derivative_matches_composition_of_pieces(
     heavy: VehicleParams, wu: VehicleParams, x: np.ndarray, tau: np.ndarray, current: np.ndarray
 ) -> None:
     for p in (heavy, wu):
-        expected = _reference_derivative(x, tau, p, current)
+        expected = reference_derivative(x, tau, p, current)
         got = derivative(x, tau, p, current)
         np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-9)
 
@@ -284,7 +265,7 @@ def test_derivative_is_the_relative_form_for_irrotational_current(
 ) -> None:
     # Fossen 2021, Ch. 10: with a constant irrotational current the model equals
     # M nu_r_dot + C(nu_r) nu_r + D(nu_r) nu_r + g(q) = tau, C from M = M_rb + M_a (Thm 3.2).
-    # The issue's "M nu_r_dot + C_rb(nu) nu + ..." is off from ours by exactly -M_rb nu_c_dot.
+    # The mixed form "M nu_r_dot + C_rb(nu) nu + ..." is off from ours by exactly -M_rb nu_c_dot.
     for p in (heavy, wu):
         q, nu = x[Q], x[NU]
         v_c_b = rotation_matrix(q).T @ current
