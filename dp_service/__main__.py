@@ -14,7 +14,7 @@ from dp_service.service import DpService, DpServiceConfig
 from interfaces import cli, realtime
 from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
-from interfaces.keys import Keys
+from interfaces.keys import DEFAULT_NAMESPACE, Keys
 from interfaces.ros2 import add_ros2_argument, ros2_domain
 from interfaces.scenario import load_scenario
 from interfaces.session import add_zenoh_arguments, open_session, settings_from_args, zenoh_config
@@ -38,8 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
                    default=50.0, metavar="HZ",
                    help="publish {ns}/controller/status at about this rate "
                    "(every round(rate/HZ)-th state; default 50 Hz; 0: every state)")
-    p.add_argument("-n", "--namespace", type=cli.namespace, default="hil/bluerov2",
-                   help="key-expression namespace (default hil/bluerov2)")
+    p.add_argument("-n", "--namespace", type=cli.namespace, default=DEFAULT_NAMESPACE,
+                   help=f"key-expression namespace (default {DEFAULT_NAMESPACE})")
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_arguments(p, identity="controller")
     realtime.add_realtime_arguments(p)

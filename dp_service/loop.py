@@ -36,7 +36,7 @@ from interfaces.messages import (
     unpack_state,
 )
 from interfaces.quaternion import QUAT_NORM_TOLERANCE
-from interfaces.scenario import SetpointStep
+from interfaces.scenario import SetpointStep, due_steps, is_due
 from interfaces.wirekernel import ODOMETRY_SIZE
 
 __all__ = ["ControllerLoop", "LoopSettings", "SetpointLimits", "StepOutput"]
@@ -386,7 +386,7 @@ class ControllerLoop:
             if 0 < jump <= self._gap_ns:
                 t_rel = (stamp - (self._t0_ns or 0)) / 1e9
                 sched = self._schedule
-                if not sched or sched[0].t > t_rel + 1e-9:
+                if not is_due(sched, t_rel):
                     dt = min(max(jump / 1e9, self._dt_min), self._dt_max)
                     P, off = self.controller._kernel
                     S, payload = kernel.answer_odometry(data, P, off, self._S, dt)
@@ -444,8 +444,8 @@ class ControllerLoop:
         else:
             dt = min(max((stamp - self._last_stamp) / 1e9, self._dt_min), self._dt_max)
         t_rel = self._t_rel = (stamp - (self._t0_ns or 0)) / 1e9
-        while self._schedule and self._schedule[0].t <= t_rel + 1e-9:
-            scheduled = self._schedule.pop(0).eta_d
+        for step in due_steps(self._schedule, t_rel):
+            scheduled = step.eta_d
             self._set_eta_d(scheduled)
             log.info("scheduled setpoint at t=%.3f s: %s", t_rel, np.round(scheduled, 4).tolist())
         if self.eta_d is None:

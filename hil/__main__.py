@@ -12,6 +12,7 @@ from typing import Any
 
 from interfaces import cli, realtime
 from interfaces.errors import ConfigError, EncodingError
+from interfaces.keys import DEFAULT_NAMESPACE
 from interfaces.ros2 import add_ros2_argument, ros2_domain
 from interfaces.scenario import MAX_ANGLE_DEG, MAX_POSITION_M, Scenario
 from interfaces.session import add_zenoh_arguments
@@ -352,7 +353,7 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
                    "`hil setpoint --connect tcp/127.0.0.1:PORT` "
                    "reaches it (default 7447; in use: an error; 0 picks a free one and "
                    "prints it)")  # fmt: skip
-    p.add_argument("-n", "--namespace", type=cli.namespace, default="hil/bluerov2",
+    p.add_argument("-n", "--namespace", type=cli.namespace, default=DEFAULT_NAMESPACE,
                    help="key-expression namespace")
     p.add_argument("--log-dir", type=cli.nonempty, default="recordings/logs",
                    help="where the services' logs go")
@@ -402,7 +403,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name, unit in (("x", "m, north"), ("y", "m, east"), ("z", "m, down"), ("roll", "deg"),
                        ("pitch", "deg"), ("yaw", "deg")):  # fmt: skip
         sp.add_argument(name, type=_ANGLE if unit == "deg" else _POSITION, help=unit)
-    sp.add_argument("-n", "--namespace", type=cli.namespace, default="hil/bluerov2")
+    sp.add_argument("-n", "--namespace", type=cli.namespace, default=DEFAULT_NAMESPACE)
     sp.add_argument("--wait", type=cli.seconds(), default=5.0,
                     help="how long to wait for the controller, and then for it to apply the "
                     "setpoint, s (default 5)")

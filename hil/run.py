@@ -26,7 +26,7 @@ import numpy as np
 
 from hil.metrics import RunMetrics
 from interfaces.errors import ConfigError, EncodingError
-from interfaces.keys import Keys, Role
+from interfaces.keys import DEFAULT_NAMESPACE, Keys, Role
 from interfaces.messages import ControllerStatus, VehicleState
 from interfaces.scenario import Scenario
 from interfaces.session import SessionSettings, free_tcp_port, zenoh_config
@@ -61,7 +61,7 @@ class RunOptions:
     """
 
     port: int = 0
-    namespace: str = "hil/bluerov2"
+    namespace: str = DEFAULT_NAMESPACE
     secure: str | None = None
     log_dir: Path = Path("recordings/logs")
     startup_timeout: float = 30.0

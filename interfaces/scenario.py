@@ -23,7 +23,8 @@ from interfaces.link import QUANTITIES, LinkSpec, SensorSpec, link_from_dict, se
 from interfaces.quaternion import check_unit_quaternion, quat_from_euler
 
 __all__ = ["MAX_ANGLE_DEG", "MAX_POSITION_M", "MAX_STEPS", "Mode", "Scenario", "SetpointStep",
-           "builtin_scenarios", "check_steps", "load_scenario", "scenario_path"]
+           "builtin_scenarios", "check_steps", "due_steps", "is_due", "load_scenario",
+           "scenario_path"]
 
 MAX_STEPS = 10_000_000
 """The most control periods (duration x rate) a run may have. What a run keeps per period grows
@@ -354,3 +355,24 @@ def scenario_path(name_or_path: str | Path) -> Path:
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load a built-in scenario by name or a scenario file by path."""
     return Scenario.from_toml(scenario_path(name_or_path))
+
+
+_DUE_SLACK_S = 1e-9
+"""A step is due this much before its t: t_rel comes from integer ns stamps, t is float s."""
+
+
+def is_due(pending: list[SetpointStep], t_rel: float) -> bool:
+    """Is the first of ``pending`` (sorted by t) due at t_rel, s after the first state's stamp?"""
+    return bool(pending) and pending[0].t <= t_rel + _DUE_SLACK_S
+
+
+def due_steps(pending: list[SetpointStep], t_rel: float) -> list[SetpointStep]:
+    """Remove the steps due at t_rel from the front of ``pending`` and return them in order.
+
+    The schedule rule of the controller loop, the recorder's derived setpoint channel and the
+    report: a step applies from its t after the first state's stamp (the last one due wins).
+    """
+    due = []
+    while pending and pending[0].t <= t_rel + _DUE_SLACK_S:
+        due.append(pending.pop(0))
+    return due

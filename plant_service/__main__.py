@@ -13,7 +13,7 @@ from interfaces import cli, realtime
 from interfaces.actuation import ActuationSpec, Actuator
 from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
-from interfaces.keys import Keys
+from interfaces.keys import DEFAULT_NAMESPACE, Keys
 from interfaces.link import LinkSpec, SensorSpec
 from interfaces.ros2 import add_ros2_argument, ros2_domain
 from interfaces.scenario import Mode, load_scenario
@@ -64,8 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-wait", action="store_true",
                    help="realtime: start at once instead of waiting for the controller's "
                    "liveliness token")
-    p.add_argument("-n", "--namespace", type=cli.namespace, default="hil/bluerov2",
-                   help="key-expression namespace (default hil/bluerov2)")
+    p.add_argument("-n", "--namespace", type=cli.namespace, default=DEFAULT_NAMESPACE,
+                   help=f"key-expression namespace (default {DEFAULT_NAMESPACE})")
     p.add_argument("--summary", type=cli.nonempty, metavar="FILE.json",
                    help="write the run's figures (steps, latency, late periods) here at exit")
     p.add_argument("-v", "--verbose", action="store_true")

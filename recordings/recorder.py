@@ -53,7 +53,7 @@ from interfaces import cli
 from interfaces.errors import ConfigError, EncodingError
 from interfaces.keys import DEFAULT_NAMESPACE, Keys, Role
 from interfaces.messages import Setpoint, VehicleState
-from interfaces.scenario import SetpointStep
+from interfaces.scenario import SetpointStep, due_steps
 from recordings import metadata as meta
 from recordings.channels import (
     CDR,
@@ -539,11 +539,10 @@ class Recorder:
         if self._t0_ns is None:
             self._t0_ns = stamp_ns
         t_rel = (stamp_ns - self._t0_ns) / 1e9
-        eta_d = None
-        while self._pending and self._pending[0].t <= t_rel + 1e-9:
-            eta_d = self._pending.pop(0).eta_d
-        if eta_d is None:
+        due = due_steps(self._pending, t_rel)
+        if not due:
             return
+        eta_d = due[-1].eta_d
         sp = Setpoint(stamp_ns=stamp_ns, eta_d=eta_d)
         topic = topic_of_key(self.cfg.keys.setpoint) + "/scheduled"
         cid = self._channels.get(topic)

@@ -36,7 +36,7 @@ import numpy.typing as npt
 from interfaces import cli
 from interfaces.errors import ConfigError
 from interfaces.quaternion import quat_conj, quat_multiply
-from interfaces.scenario import Scenario, SetpointStep
+from interfaces.scenario import Scenario, SetpointStep, due_steps
 from recordings import metadata as meta
 from recordings.mcap_scan import McapScanError
 from recordings.recording import Recording, load_recording
@@ -153,8 +153,9 @@ def setpoint_track(
             pending.clear()
             t_change = float(t_rel[k])
             j += 1
-        while pending and pending[0].t <= t_rel[k] + 1e-9:
-            eta_d = pending.pop(0).eta_d
+        due = due_steps(pending, float(t_rel[k]))
+        if due:
+            eta_d = due[-1].eta_d
             t_change = float(t_rel[k])
         if eta_d is None:
             eta_d = rec.eta[idx[0]]

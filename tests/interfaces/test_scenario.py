@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 
 from interfaces.errors import ConfigError
-from interfaces.scenario import Mode, Scenario, builtin_scenarios, load_scenario
+from interfaces.scenario import (
+    Mode,
+    Scenario,
+    SetpointStep,
+    builtin_scenarios,
+    due_steps,
+    is_due,
+    load_scenario,
+)
 
 
 def test_builtin_scenarios_are_the_four_the_issue_names() -> None:
@@ -68,3 +76,14 @@ def test_bad_scenarios_are_refused_naming_the_field(change: dict[str, object], m
 def test_missing_file_lists_the_builtins(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"scenario file not found.*pitch90"):
         load_scenario(tmp_path / "nope.toml")
+
+
+def test_due_steps_pops_what_is_due_in_order_and_leaves_the_rest() -> None:
+    a, b, c = (SetpointStep(t, np.array([t, 0, 0, 1.0, 0, 0, 0])) for t in (0.0, 1.0, 2.0))
+    pending = [a, b, c]
+    assert due_steps(pending, 0.0) == [a] and pending == [b, c]
+    assert not is_due(pending, 0.5) and due_steps(pending, 0.5) == [] and pending == [b, c]
+    # t_rel from integer ns may land a hair before the step's float t: still due
+    assert is_due(pending, 2.0 - 5e-10)
+    assert due_steps(pending, 2.0 - 5e-10) == [b, c] and pending == []
+    assert not is_due(pending, 10.0)
