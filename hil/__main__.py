@@ -200,7 +200,7 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 def cmd_record(args: argparse.Namespace) -> int:
     """The recorder, in the foreground until Ctrl-C."""
-    from recordings.recorder import run_args
+    from recordings.recorder_cli import run_args
 
     return run_args(args)
 
@@ -420,7 +420,8 @@ def build_parser() -> argparse.ArgumentParser:
     ls = sub.add_parser("scenarios", help="list the built-in scenarios")
     ls.set_defaults(func=cmd_scenarios)
 
-    from recordings import play, recorder, recover, replay, report, view
+    from recordings import play, recover, replay, report, view
+    from recordings import recorder_cli as recorder
 
     rec = sub.add_parser("record", help="record a namespace into an MCAP file until Ctrl-C "
                          "(next to a hardware run; hil run starts one itself)",

@@ -17,7 +17,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -398,11 +398,29 @@ def recorder_time_flags(scenario: Scenario) -> list[str]:
     return ["--sim-time"] if scenario.mode is Mode.LOCKSTEP else []
 
 
+def recorder_command(
+    output: Path,
+    *,
+    namespace: str,
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
+    scenario: str | None = None,
+    extra: Sequence[str] = (),
+) -> list[str]:
+    """Command line that starts a recorder process (what ``hil run`` launches)."""
+    cmd = [sys.executable, "-m", "recordings.recorder", "-o", str(output), "-n", namespace]
+    for e in connect:
+        cmd += ["--connect", e]
+    for e in listen:
+        cmd += ["--listen", e]
+    if scenario:
+        cmd += ["--scenario", scenario]
+    return [*cmd, *extra]
+
+
 def _start_recorder(recording: Path, scenario: Scenario, keys: Keys, port: int, run_id: str,
                     watcher: _Watcher, opts: RunOptions) -> tuple[_Child, list[str]]:  # fmt: skip
     """Start the recorder, wait for its token; the flags that connect a service to it."""
-    from recordings.recorder import recorder_command
-
     rec_port = free_tcp_port()
     cmd = recorder_command(
         recording, namespace=keys.namespace, connect=[_endpoint(port, opts.secure)],

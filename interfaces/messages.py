@@ -22,36 +22,66 @@ Conventions: eta = [x, y, z, qw, qx, qy, qz] (NED position m; body->NED unit qua
 first); on the wire the quaternion is ROS order x, y, z, w. nu = [u, v, w, p, q, r] and
 tau = [X, Y, Z, K, M, N] are body frame (m/s, rad/s; N, N m). Stamps are integer ns >= 0.
 
-RejectCounter and RejectReason (from interfaces.errors) are re-exported for the services.
+RejectCounter and RejectReason (from interfaces.errors) and the schema texts (from
+interfaces.schemas) are re-exported. The field checks on construction are interfaces.validation's,
+the float64 layouts of the hot messages interfaces.layouts'.
 """
 
 from __future__ import annotations
 
 import math
-import operator
-import struct
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
-from pathlib import Path
 from typing import Any, ClassVar, Final, Self, cast
 
 import numpy as np
 
-from interfaces.arrays import Vec, Vec6, as_vector
+from interfaces.arrays import Vec, Vec6
 from interfaces.cdr import (
     MAX_STAMP_NS,
-    MAX_UINT64,
     CdrReader,
     CdrWriter,
     FlatCodec,
     block_struct,
     check_bools,
     check_finite,
-    encode_string,
 )
 from interfaces.errors import EncodingError, RejectCounter, RejectReason
 from interfaces.layouts import BODY_FRAME, ODOMETRY, WORLD_FRAME, WRENCH
 from interfaces.quaternion import QUAT_NORM_TOLERANCE
+from interfaces.schemas import (
+    BRIDGE_STATUS_MSG,
+    BRIDGE_STATUS_SCHEMA,
+    CLOCK_SCHEMA,
+    CONTROLLER_INPUT_MSG,
+    CONTROLLER_INPUT_SCHEMA,
+    CONTROLLER_STATUS_MSG,
+    CONTROLLER_STATUS_SCHEMA,
+    LIVELINESS_EVENT_MSG,
+    LIVELINESS_EVENT_SCHEMA,
+    MSG_PACKAGE,
+    ODOMETRY_SCHEMA,
+    POSE_STAMPED_SCHEMA,
+    RAW_SAMPLE_MSG,
+    RAW_SAMPLE_SCHEMA,
+    THRUSTER_COMMAND_MSG,
+    THRUSTER_COMMAND_SCHEMA,
+    WRENCH_STAMPED_SCHEMA,
+)
+from interfaces.validation import UNIT_EPS as _UNIT_EPS
+from interfaces.validation import array as _array
+from interfaces.validation import finite as _finite
+from interfaces.validation import flag as _flag
+from interfaces.validation import flags as _flags
+from interfaces.validation import frame as _frame
+from interfaces.validation import integer as _integer
+from interfaces.validation import pose7 as _pose7
+from interfaces.validation import read_only as _read_only
+from interfaces.validation import sequence as _sequence
+from interfaces.validation import stamp as _stamp
+from interfaces.validation import uint32 as _uint32
+from interfaces.validation import uint64 as _uint64
+from interfaces.validation import vector as _vector
 
 __all__ = [
     "BODY_FRAME",
@@ -93,112 +123,7 @@ __all__ = [
 ]
 
 
-# --- schema text -------------------------------------------------------------------------------
-
-_STANDARD_DEFINITIONS: Final[Mapping[str, str]] = {
-    "builtin_interfaces/Time": "int32 sec\nuint32 nanosec\n",
-    "std_msgs/Header": "builtin_interfaces/Time stamp\nstring frame_id\n",
-    "geometry_msgs/Point": "float64 x\nfloat64 y\nfloat64 z\n",
-    "geometry_msgs/Quaternion": "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n",
-    "geometry_msgs/Vector3": "float64 x\nfloat64 y\nfloat64 z\n",
-    "geometry_msgs/Pose": "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n",
-    "geometry_msgs/PoseWithCovariance": "geometry_msgs/Pose pose\nfloat64[36] covariance\n",
-    "geometry_msgs/Twist": "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular\n",
-    "geometry_msgs/TwistWithCovariance": "geometry_msgs/Twist twist\nfloat64[36] covariance\n",
-    "geometry_msgs/Wrench": "geometry_msgs/Vector3 force\ngeometry_msgs/Vector3 torque\n",
-    "geometry_msgs/PoseStamped": "std_msgs/Header header\ngeometry_msgs/Pose pose\n",
-    "geometry_msgs/WrenchStamped": "std_msgs/Header header\ngeometry_msgs/Wrench wrench\n",
-    "rosgraph_msgs/Clock": "builtin_interfaces/Time clock\n",
-    "nav_msgs/Odometry": (
-        "std_msgs/Header header\n"
-        "string child_frame_id\n"
-        "geometry_msgs/PoseWithCovariance pose\n"
-        "geometry_msgs/TwistWithCovariance twist\n"
-    ),
-}
-
-MSG_PACKAGE: Final = Path(__file__).resolve().parent / "dp_hil_msgs"
-"""The ROS 2 interface package dp_hil_msgs (package.xml, CMakeLists.txt, msg/*.msg): its .msg
-files are the one source of the project's own types, read here."""
-
-
-def _msg_text(name: str) -> str:
-    return (MSG_PACKAGE / "msg" / f"{name}.msg").read_text(encoding="utf-8")
-
-
-CONTROLLER_STATUS_MSG: Final = _msg_text("ControllerStatus")
-"""Text of dp_hil_msgs/msg/ControllerStatus.msg."""
-THRUSTER_COMMAND_MSG: Final = _msg_text("ThrusterCommand")
-"""Text of dp_hil_msgs/msg/ThrusterCommand.msg."""
-BRIDGE_STATUS_MSG: Final = _msg_text("BridgeStatus")
-"""Text of dp_hil_msgs/msg/BridgeStatus.msg."""
-CONTROLLER_INPUT_MSG: Final = _msg_text("ControllerInput")
-"""Text of dp_hil_msgs/msg/ControllerInput.msg."""
-LIVELINESS_EVENT_MSG: Final = _msg_text("LivelinessEvent")
-"""Text of dp_hil_msgs/msg/LivelinessEvent.msg (the recorder's log of liveliness tokens)."""
-RAW_SAMPLE_MSG: Final = _msg_text("RawSample")
-"""Text of dp_hil_msgs/msg/RawSample.msg (the recorder's wrapper of a key of unknown type)."""
-
-_SEPARATOR: Final = "=" * 80
-
-
-def _dependencies(text: str) -> Iterator[str]:
-    """Fully qualified message types used by the fields of one .msg text, in order."""
-    for line in text.splitlines():
-        tokens = line.split("#", 1)[0].split()
-        if len(tokens) < 2 or "=" in line.split("#", 1)[0]:
-            continue  # blank, comment or constant
-        base = tokens[0].split("[", 1)[0]
-        if "/" in base:
-            yield base
-
-
-def _schema_text(root_text: str) -> str:
-    """ros2msg schema: the root text, then every dependency depth-first in order of use, once."""
-    parts = [root_text]
-    seen: set[str] = set()
-
-    def visit(text: str) -> None:
-        for dep in _dependencies(text):
-            if dep not in seen:
-                seen.add(dep)
-                parts.append(f"{_SEPARATOR}\nMSG: {dep}\n{_STANDARD_DEFINITIONS[dep]}")
-                visit(_STANDARD_DEFINITIONS[dep])
-
-    visit(root_text)
-    return "".join(parts)
-
-
-ODOMETRY_SCHEMA: Final = _schema_text(_STANDARD_DEFINITIONS["nav_msgs/Odometry"])
-WRENCH_STAMPED_SCHEMA: Final = _schema_text(_STANDARD_DEFINITIONS["geometry_msgs/WrenchStamped"])
-POSE_STAMPED_SCHEMA: Final = _schema_text(_STANDARD_DEFINITIONS["geometry_msgs/PoseStamped"])
-CLOCK_SCHEMA: Final = _schema_text(_STANDARD_DEFINITIONS["rosgraph_msgs/Clock"])
-CONTROLLER_STATUS_SCHEMA: Final = _schema_text(CONTROLLER_STATUS_MSG)
-THRUSTER_COMMAND_SCHEMA: Final = _schema_text(THRUSTER_COMMAND_MSG)
-BRIDGE_STATUS_SCHEMA: Final = _schema_text(BRIDGE_STATUS_MSG)
-CONTROLLER_INPUT_SCHEMA: Final = _schema_text(CONTROLLER_INPUT_MSG)
-LIVELINESS_EVENT_SCHEMA: Final = _schema_text(LIVELINESS_EVENT_MSG)
-RAW_SAMPLE_SCHEMA: Final = _schema_text(RAW_SAMPLE_MSG)
-
-# --- array helpers -----------------------------------------------------------------------------
-
-_UNIT_EPS: Final = 4e-15
-"""|q.q - 1| below this is unit to machine precision and left as is (exact round trips)."""
-
-
-def _array(values: Sequence[float]) -> Vec:
-    """A new, aligned, read-only float64 array of ``values``.
-
-    np.frombuffer of natively packed bytes: cheaper than np.array(...) plus clearing the
-    writeable flag.
-    """
-    return np.frombuffer(struct.pack(f"={len(values)}d", *values))
-
-
-def _read_only(a: Vec) -> Vec:
-    a.flags.writeable = False
-    return a
-
+# --- wire helpers -----------------------------------------------------------------------------
 
 _ZERO36: Final = _read_only(np.zeros(36))
 _ZERO36_LIST: Final = [0.0] * 36
@@ -212,141 +137,9 @@ def _covariance(values: tuple[float, ...]) -> Vec:
     return _array(values) if any(values) else _ZERO36
 
 
-# --- validation helpers (construction: ValueError naming the field) ----------------------------
-
-
-def _floats(x: object, n: int, name: str) -> list[float]:
-    """``x`` as n finite Python floats; ValueError naming ``name`` otherwise."""
-    if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (n,):
-        values: list[float] = x.tolist()  # the common case, without a conversion
-    else:
-        values = as_vector(x, n, name, finite=False).tolist()
-    total = sum(values)
-    if total - total != 0.0 and not all(map(math.isfinite, values)):  # see FlatCodec.decode
-        msg = f"{name}: expected finite numbers, got {values}"
-        raise ValueError(msg)
-    return values
-
-
-def _vector(x: object, n: int, name: str) -> Vec:
-    return _array(_floats(x, n, name))
-
-
-def _sequence(x: object, name: str) -> Vec:
-    try:
-        n = len(x)  # type: ignore[arg-type]
-    except TypeError:
-        msg = f"{name}: expected a 1-D sequence of numbers, got {type(x).__name__}"
-        raise ValueError(msg) from None
-    return _vector(x, n, name)
-
-
-def _integer(x: object, name: str, what: str) -> int:
-    if type(x) is int:
-        return x
-    if isinstance(x, bool | np.bool_):
-        msg = f"{name}: expected an int{what}, got bool {x!r}"
-        raise ValueError(msg)
-    try:
-        return operator.index(x)  # type: ignore[arg-type]
-    except TypeError:
-        msg = f"{name}: expected an int{what}, got {type(x).__name__} {x!r:.40}"
-        raise ValueError(msg) from None
-
-
-def _stamp(x: object, name: str) -> int:
-    v = _integer(x, name, " of ns")
-    if not 0 <= v <= MAX_STAMP_NS:
-        msg = f"{name}: expected 0..{MAX_STAMP_NS} ns (builtin_interfaces/Time), got {v}"
-        raise ValueError(msg)
-    return v
-
-
-def _uint64(x: object, name: str) -> int:
-    v = _integer(x, name, "")
-    if not 0 <= v <= MAX_UINT64:
-        msg = f"{name}: expected 0..2**64-1 (uint64), got {v}"
-        raise ValueError(msg)
-    return v
-
-
-_MAX_UINT32: Final = 2**32 - 1
-
-
-def _uint32(x: object, name: str) -> int:
-    v = _integer(x, name, "")
-    if not 0 <= v <= _MAX_UINT32:
-        msg = f"{name}: expected 0..2**32-1 (uint32), got {v}"
-        raise ValueError(msg)
-    return v
-
-
-def _finite(x: object, name: str) -> float:
-    if type(x) is not float:
-        if isinstance(x, bool | np.bool_):
-            msg = f"{name}: expected a number, got bool {x!r}"
-            raise ValueError(msg)
-        try:
-            x = float(x)  # type: ignore[arg-type]
-        except (TypeError, ValueError):
-            msg = f"{name}: expected a number, got {type(x).__name__} {x!r:.40}"
-            raise ValueError(msg) from None
-    if not math.isfinite(x):
-        msg = f"{name}: expected a finite number, got {x}"
-        raise ValueError(msg)
-    return x
-
-
-def _flag(x: object, name: str) -> bool:
-    if type(x) is bool:
-        return x
-    if not isinstance(x, np.bool_):
-        msg = f"{name}: expected a bool, got {type(x).__name__} {x!r:.40}"
-        raise ValueError(msg)
-    return bool(x)
-
-
-def _flags(x: object, n: int | None, name: str) -> tuple[bool, ...]:
-    if type(x) is tuple and (n is None or len(x) == n) and all(type(v) is bool for v in x):
-        return x
-    try:
-        items = list(x)  # type: ignore[call-overload]
-    except TypeError:
-        msg = f"{name}: expected a sequence of bool, got {type(x).__name__}"
-        raise ValueError(msg) from None
-    if n is not None and len(items) != n:
-        msg = f"{name}: expected {n} bools, got {len(items)}"
-        raise ValueError(msg)
-    return tuple(_flag(v, f"{name}[{i}]") for i, v in enumerate(items))
-
-
-def _frame(x: object, name: str) -> str:
-    if type(x) is str and x.isascii() and "\x00" not in x:
-        return x
-    encode_string(x, name)  # type: ignore[arg-type]  # raises ValueError naming the field
-    return str(x)
-
-
 def _raw(s: str) -> bytes:
     """Wire bytes of an already validated string."""
     return s.encode("utf-8") + b"\x00"
-
-
-def _pose7(x: object, name: str) -> Vec:
-    """[x, y, z, qw, qx, qy, qz] checked, quaternion normalised unless unit, read-only."""
-    v = _floats(x, 7, name)
-    w, qx, qy, qz = v[3], v[4], v[5], v[6]
-    n2 = w * w + qx * qx + qy * qy + qz * qz
-    if abs(n2 - 1.0) > _UNIT_EPS:
-        n = math.sqrt(n2)
-        if abs(n - 1.0) > QUAT_NORM_TOLERANCE:
-            msg = (
-                f"{name}[3:7] (quaternion): expected a unit quaternion [w, x, y, z] (norm within "
-                f"{QUAT_NORM_TOLERANCE} of 1), got norm {n:.6g}"
-            )
-            raise ValueError(msg)
-        v[3:] = [w / n, qx / n, qy / n, qz / n]
-    return _array(v)
 
 
 # --- decoding helpers (EncodingError with a reason) --------------------------------------------

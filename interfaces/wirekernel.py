@@ -49,7 +49,7 @@ HEADER = np.array([0, 1, 0, 0], dtype=np.uint8)
 NS_PER_S = 1_000_000_000
 MAX_STAMP_NS = (2**31 - 1) * NS_PER_S + NS_PER_S - 1
 UNIT_EPS = 4e-15
-"""|q|^2 within this of 1: taken as unit without normalising (``interfaces.messages``)."""
+"""|q|^2 within this of 1: taken as unit without normalising (``interfaces.validation``)."""
 
 # The default-frame layouts (interfaces.layouts): the offsets of the pose, the first covariance,
 # the twist and the second covariance of an Odometry, of the force of a WrenchStamped, of the
@@ -203,14 +203,14 @@ def wrench_bytes(stamp_ns: int, tau: _F64) -> _U8:  # pragma: no cover - compile
 
 def check_constants() -> None:
     """Raise RuntimeError unless the literals here are ``interfaces.layouts``' declarations and
-    the constants ``interfaces.messages``' and ``interfaces.cdr``'s."""
-    from interfaces import cdr, layouts, messages
+    the constants ``interfaces.validation``'s and ``interfaces.cdr``'s."""
+    from interfaces import cdr, layouts, validation
 
     if layouts.literal_block(Path(__file__).read_text()) != layouts.wirekernel_literals():
         msg = ("interfaces/wirekernel.py: the layout literals differ from interfaces.layouts: "
                "run `python -m interfaces.layouts`")  # fmt: skip
         raise RuntimeError(msg)
-    for name, mine, theirs in (("UNIT_EPS", UNIT_EPS, messages._UNIT_EPS),
+    for name, mine, theirs in (("UNIT_EPS", UNIT_EPS, validation.UNIT_EPS),
                                ("MAX_STAMP_NS", MAX_STAMP_NS, cdr.MAX_STAMP_NS)):  # fmt: skip
         if mine != theirs:
             msg = f"interfaces/wirekernel.py: {name} = {mine!r} differs from {theirs!r}: update it"

@@ -28,7 +28,7 @@ from interfaces.messages import VehicleState, Wrench
 __all__ = ["decode_states", "decode_wrench_taus"]
 
 _UNIT_EPS: Final = 4e-15
-"""As interfaces.messages._UNIT_EPS: |q.q - 1| up to this is unit and left as it is."""
+"""As interfaces.validation.UNIT_EPS: |q.q - 1| up to this is unit and left as it is."""
 _F: Final = ODOMETRY.floats
 _POSITION: Final = _F["pose.pose.position"]
 _ORIENTATION: Final = _F.at("pose.pose.orientation")

@@ -16,7 +16,7 @@ from fuzz import hostile
 from hypothesis import given, settings
 from strategies import attitudes, pose, positions, stamps, vectors6
 
-from interfaces import layouts, messages, wirekernel
+from interfaces import layouts, validation, wirekernel
 from interfaces.cdr import MAX_STAMP_NS
 from interfaces.errors import EncodingError, RejectReason
 from interfaces.messages import Wrench, pack_state, pack_wrench, unpack_state, unpack_wrench
@@ -109,7 +109,7 @@ def test_literals_and_constants_match_the_declarations_and_a_mismatch_is_refused
     with pytest.raises(RuntimeError, match=r"python -m interfaces\.layouts"):
         wirekernel.check_constants()
     monkeypatch.setattr(layouts, "ODOMETRY", declared)
-    monkeypatch.setattr(messages, "_UNIT_EPS", 1e-14)
+    monkeypatch.setattr(validation, "UNIT_EPS", 1e-14)
     with pytest.raises(RuntimeError, match="UNIT_EPS"):
         wirekernel.check_constants()
 
