@@ -43,6 +43,7 @@ soak: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/python scripts/check_layers.py
 	$(BIN)/mypy interfaces dp_service plant_service ardusub_sim bridge recordings hil
 
 clean:

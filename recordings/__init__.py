@@ -7,6 +7,6 @@
 - :mod:`recordings.channels`, :mod:`recordings.tf`, :mod:`recordings.metadata`: what a
   recording holds; :mod:`recordings.mcap_scan`, :mod:`recordings.batch`,
   :mod:`recordings.recording`: reading it back fast.
-- ``reference/``: the committed reference recordings (``python -m recordings.make_reference``);
+- ``reference/``: the committed reference recordings (``python -m hil.make_reference``);
   ``foxglove/``: the Foxglove layout.
 """

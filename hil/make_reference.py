@@ -1,6 +1,6 @@
 """Re-record the reference recordings in ``recordings/reference/`` on purpose.
 
-``python -m recordings.make_reference [NAME ...]`` runs each built-in scenario (default:
+``python -m hil.make_reference [NAME ...]`` runs each built-in scenario (default:
 pitch90, schedule 48 s, current 20 s) as ``hil run`` does, lockstep, in the default
 namespace, with the recorder writing ``recordings/reference/NAME.mcap``. The test suite
 replays every file there and fails on any wrench difference above 1e-9 relative; after a
@@ -17,9 +17,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Final
 
+import recordings
+
 __all__ = ["DURATIONS", "REFERENCE_DIR", "REFERENCE_SCENARIOS", "main"]
 
-REFERENCE_DIR: Final = Path(__file__).resolve().parent / "reference"
+REFERENCE_DIR: Final = Path(recordings.__file__).resolve().parent / "reference"
 REFERENCE_SCENARIOS: Final = ("pitch90", "schedule", "current")
 DURATIONS: Final = {"schedule": 48.0, "current": 20.0}
 """Shortened runs (s) that keep the three files near 3 MB together: the schedule up to 3 s past
@@ -33,7 +35,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from hil.run import RunFailed, RunOptions, run_scenario
     from interfaces.scenario import load_scenario
 
-    p = argparse.ArgumentParser(prog="python -m recordings.make_reference", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m hil.make_reference", description=__doc__)
     p.add_argument(
         "names",
         nargs="*",
