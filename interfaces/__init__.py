@@ -1,4 +1,5 @@
 """The contract every dp-hil process shares: math helpers, vehicle description, messages.
 
-This package imports nothing else of the project (floor 1 of the layering in the README).
+This package imports nothing else of the project (the layering of docs/design-notes.md, checked
+by ``make lint``).
 """

@@ -1,6 +1,7 @@
 """Every run as an MCAP file, and what is done with it.
 
-- :mod:`recordings.recorder`: the recorder process (``hil record``; ``hil run`` starts one).
+- :mod:`recordings.recorder`: the recorder process (``hil record``; ``hil run`` starts one);
+  its command line is :mod:`recordings.recorder_cli`, thread priorities :mod:`recordings.priority`.
 - :mod:`recordings.replay`: re-run the controller over a recording, compare the wrenches.
 - :mod:`recordings.play`: republish a recording onto Zenoh.
 - :mod:`recordings.report`: metrics and a figure of a recording.
