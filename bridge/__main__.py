@@ -13,7 +13,7 @@ from bridge.service import BridgeService, status_key
 from interfaces import cli, realtime
 from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
-from interfaces.keys import Keys
+from interfaces.keys import DEFAULT_NAMESPACE, Keys
 from interfaces.session import add_zenoh_arguments, open_session, settings_from_args, zenoh_config
 
 log = logging.getLogger("mavlink-bridge")
@@ -68,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="read the vehicle back (AUTOPILOT_VERSION and the parameters the mapping "
                    "depends on), print the preflight report and exit: 0 the vehicle can be "
                    "driven, 1 it is refused; sends no actuator message, arms nothing")  # fmt: skip
-    p.add_argument("-n", "--namespace", type=cli.namespace, default="hil/bluerov2",
+    p.add_argument("-n", "--namespace", type=cli.namespace, default=DEFAULT_NAMESPACE,
                    help="key-expression namespace (default hil/bluerov2)")  # fmt: skip
     p.add_argument("--summary", type=cli.nonempty, metavar="FILE.json",
                    help="write the run's figures here at exit")

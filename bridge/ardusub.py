@@ -20,7 +20,7 @@ Sign conventions (all body frame, x forward, y starboard, z down):
   ``libraries/SITL/SIM_Submarine.h``): motor i pushes along body (F_i, L_i, -T_i) and turns
   about (R_i, P_i, Y_i). Thruster direction note: compared with the thruster table of the
   vehicle file (direction e_i "for a positive command"), that is the *opposite* of e_i on all
-  eight BlueROV2 Heavy motors, not only on motors 1-4 (as design.md has it). The vertical motors
+  eight BlueROV2 Heavy motors, not only on motors 1-4 (docs/design-notes.md). The vertical motors
   5-8 have e_i = [0, 0, -1] (up) and throttle factor T = -1, and throttle > 0 means ascend: the
   output is then negative, so a positive output must push down, along -e_i; the roll and pitch
   factors agree (M5 at front starboard: R = +1 with a downward push rolls starboard down, +K;

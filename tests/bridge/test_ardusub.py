@@ -96,7 +96,7 @@ def test_inputs_outside_their_range_are_rejected(mixer: Mixer) -> None:
 def test_sense_from_the_heavys_geometry_is_minus_one_on_every_motor(heavy: VehicleParams) -> None:
     # ArduPilot SITL (SIM_Submarine.h): a positive output pushes along (F, L, -T) and turns
     # about (R, P, Y). Against the vehicle file's e_i that is the opposite on all eight motors:
-    # motors 1-4 (as design.md says) and the vertical 5-8 too (T = -1, e = up: it pushes down).
+    # motors 1-4 (docs/design-notes.md) and the vertical 5-8 too (T = -1, e = up: it pushes down).
     sense = ardusub_sense(VECTORED_6DOF_FACTORS, heavy.B_config)
     np.testing.assert_array_equal(sense, -np.ones(8))
     np.testing.assert_array_equal(Mixer().sense, sense)
