@@ -220,8 +220,14 @@ def test_the_fast_inverse_gives_the_pure_cores_inputs_or_defers_to_it(
                           mixer=mixer)  # fmt: skip
     ref = pilot_inputs_for_thrusts(f, curve, mixer=mixer)
     u = pilot.reachable_inputs(f)
-    if u is None:  # not exactly reachable: the core's least squares has a residual
-        assert ref.residual_norm > 1e-9
+    if u is None:
+        # Not exact for the fast inverse: either the core's least squares has a residual too,
+        # or (a motor asked for a force within rounding of the dead band's 0 N) the mapper's
+        # bounded least squares, which it then takes, lands on the core's forces.
+        near = pilot._inverse.nearest_inputs(f)
+        got = mixer.sense * curve.pwm_to_force(motor_pwm(mix(near, mixer)))
+        assert ref.residual_norm > 1e-9 or np.abs(got - ref.forces).max() <= 1e-6, (
+            ref.residual_norm, got - ref.forces)
         return
     forces = mixer.sense * curve.pwm_to_force(motor_pwm(mix(u, mixer)))
     np.testing.assert_allclose(forces, f, rtol=0, atol=1e-9)  # exact, as the core's
