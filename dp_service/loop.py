@@ -487,6 +487,28 @@ class ControllerLoop:
         self.fresh = True
         self.steps += 1
 
+    def run_start(self) -> tuple[Vec, int, int, float, float, float, float] | None:
+        """Where a compiled run of usual steps (``recordings.replay_kernel.answer_run``) starts:
+        (S, last stamp ns, timeline origin ns, gap bound ns, dt_min s, dt_max s, the next
+        scheduled setpoint's time s or inf); None when the next state needs ``answer`` (no step
+        yet, a new timeline pending, or the delay guard on)."""
+        if (self._last_stamp is None or self._t0_ns is None or self.eta_d is None
+                or self._rejected_run or self._n_pred):  # fmt: skip
+            return None
+        t_next = self._schedule[0].t if self._schedule else math.inf
+        return (self._S, self._last_stamp, self._t0_ns, self._gap_ns, self._dt_min, self._dt_max,
+                t_next)  # fmt: skip
+
+    def took_run(self, S: Vec, stamp: int, steps: int, dt: float, t_rel: float,
+                 fresh: bool) -> None:  # fmt: skip
+        """The states of a compiled run were answered: S after the last, the last new state's
+        stamp, dt and scenario time, the step count, and whether the last state was new (a run
+        of re-sent states only changes ``fresh``)."""
+        if steps != self.steps:
+            self._took_step(S, stamp, dt)
+            self.steps, self._t_rel = steps, t_rel
+        self.fresh = fresh
+
     def diagnostics(self) -> Diagnostics:
         """The named signals of the last new step (new arrays each call)."""
         if not self._stepped:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Final
 
 import numpy as np
@@ -24,7 +25,7 @@ from interfaces.cdr import ENCAPSULATION_HEADER
 from interfaces.errors import EncodingError
 from interfaces.messages import VehicleState, Wrench
 
-__all__ = ["decode_states", "decode_wrench_taus"]
+__all__ = ["StateArrays", "decode_state_arrays", "decode_states", "decode_wrench_taus"]
 
 _UNIT_EPS: Final = 4e-15
 """As interfaces.messages._UNIT_EPS: |q.q - 1| up to this is unit and left as it is."""
@@ -77,12 +78,49 @@ def _stamps(rows: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.int64], npt.NDA
 
 def decode_states(payloads: Sequence[bytes]) -> list[VehicleState | EncodingError]:
     """Each payload as ``VehicleState.from_bytes`` decodes it, or the EncodingError it raises."""
-    out: list[VehicleState | EncodingError] = []
-    if not payloads:
-        return out
+    return decode_state_arrays(payloads).states()
+
+
+@dataclass(frozen=True, slots=True)
+class StateArrays:
+    """Decoded states as arrays, row i the i-th payload.
+
+    Attributes:
+        stamp_ns: (N,) header stamps, ns; eta (N, 7) [x, y, z, qw, qx, qy, qz] NED, m and unit
+            quaternion; nu (N, 6) body velocities, m/s and rad/s; all read-only. Rows that did
+            not decode hold 0.
+        valid: (N,) the payload decodes (its values are in the rows).
+        slow: the payloads off the common layout, by row: the VehicleState ``from_bytes``
+            gives, or the EncodingError it raises.
+        frame_id, child_frame_id: the common layout's frame ids ("" when no row is on it).
+    """
+
+    stamp_ns: npt.NDArray[np.int64]
+    eta: npt.NDArray[np.float64]
+    nu: npt.NDArray[np.float64]
+    valid: npt.NDArray[np.bool_]
+    slow: dict[int, VehicleState | EncodingError]
+    frame_id: str = ""
+    child_frame_id: str = ""
+
+    def states(self) -> list[VehicleState | EncodingError]:
+        """Each row as the VehicleState ``from_bytes`` gives (or its EncodingError)."""
+        trusted = VehicleState._trusted  # the decoders' constructor: checked, read-only values
+        eta, nu, slow = self.eta, self.nu, self.slow
+        f, c = self.frame_id, self.child_frame_id
+        z = _ZERO_COVARIANCE
+        return [slow[i] if i in slow else trusted(s, eta[i], nu[i], f, c, z, z)
+                for i, s in enumerate(self.stamp_ns.tolist())]  # fmt: skip
+
+
+def decode_state_arrays(payloads: Sequence[bytes]) -> StateArrays:
+    """The payloads decoded as ``VehicleState.from_bytes`` decodes each, as arrays."""
+    n = len(payloads)
+    if not n:
+        return _slow_arrays(payloads, np.zeros(0, dtype=bool))
     layout = _uniform(payloads, 2, _N_ODOM_FLOATS)
     if layout is None:
-        return [_slow_state(p) for p in payloads]
+        return _slow_arrays(payloads, np.zeros(n, dtype=bool))
     rows, f_off, ok = layout
     stamps, stamp_ok = _stamps(rows)
     v = rows[:, f_off:].copy().view("<f8")
@@ -92,24 +130,37 @@ def decode_states(payloads: Sequence[bytes]) -> list[VehicleState | EncodingErro
     unit = np.abs(n2 - 1.0) <= _UNIT_EPS
     zero_cov = ~(v[:, 7:43] != 0.0).any(axis=1) & ~(v[:, 49:85] != 0.0).any(axis=1)
     fast = ok & stamp_ok & finite & unit & zero_cov
-    eta = np.empty((len(payloads), 7))
+    first = _slow_state(payloads[int(np.argmax(fast))]) if fast.any() else None
+    if not isinstance(first, VehicleState):
+        return _slow_arrays(payloads, np.zeros(n, dtype=bool))
+    eta = np.empty((n, 7))
     eta[:, 0:3] = v[:, 0:3]
     eta[:, 3], eta[:, 4], eta[:, 5], eta[:, 6] = w, x, y, z
     nu = np.ascontiguousarray(v[:, 43:49])
-    eta.flags.writeable = False
-    nu.flags.writeable = False
-    first = _slow_state(payloads[int(np.argmax(fast))]) if fast.any() else None
-    if not isinstance(first, VehicleState):
-        return [_slow_state(p) for p in payloads]
-    trusted = VehicleState._trusted  # the decoders' constructor: checked, read-only values
-    stamps_list = stamps.tolist()
-    for i, is_fast in enumerate(fast.tolist()):
-        if is_fast:
-            out.append(trusted(stamps_list[i], eta[i], nu[i], first.frame_id, first.child_frame_id,
-                               _ZERO_COVARIANCE, _ZERO_COVARIANCE))  # fmt: skip
+    return _slow_arrays(payloads, fast, stamps, eta, nu, first.frame_id, first.child_frame_id)
+
+
+def _slow_arrays(payloads: Sequence[bytes], fast: npt.NDArray[np.bool_],
+                 stamps: npt.NDArray[np.int64] | None = None,
+                 eta: npt.NDArray[np.float64] | None = None,
+                 nu: npt.NDArray[np.float64] | None = None,
+                 frame_id: str = "", child_frame_id: str = "") -> StateArrays:  # fmt: skip
+    """The arrays with every row not in ``fast`` decoded by ``from_bytes``."""
+    n = len(payloads)
+    stamps = np.zeros(n, dtype=np.int64) if stamps is None else stamps
+    eta = np.zeros((n, 7)) if eta is None else eta
+    nu = np.zeros((n, 6)) if nu is None else nu
+    valid = fast.copy()
+    slow: dict[int, VehicleState | EncodingError] = {}
+    for i in np.nonzero(~fast)[0].tolist():
+        st = slow[i] = _slow_state(payloads[i])
+        if isinstance(st, VehicleState):
+            stamps[i], eta[i], nu[i], valid[i] = st.stamp_ns, st.eta, st.nu, True
         else:
-            out.append(_slow_state(payloads[i]))
-    return out
+            stamps[i], eta[i], nu[i] = 0, 0.0, 0.0
+    for a in (stamps, eta, nu, valid):
+        a.flags.writeable = False
+    return StateArrays(stamps, eta, nu, valid, slow, frame_id, child_frame_id)
 
 
 def _slow_state(data: bytes) -> VehicleState | EncodingError:

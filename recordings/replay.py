@@ -30,7 +30,7 @@ import math
 import sys
 import tempfile
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Final
@@ -47,9 +47,11 @@ from interfaces.messages import BridgeStatus, ControllerInput, Setpoint, Vehicle
 from interfaces.scenario import Scenario
 from interfaces.vehicle import VehicleParams
 from recordings import metadata as meta
-from recordings.batch import decode_states, decode_wrench_taus
+from recordings import replay_kernel
+from recordings.batch import StateArrays, decode_state_arrays, decode_wrench_taus
 from recordings.channels import topic_of_key
 from recordings.mcap_scan import ChannelInfo, McapContents, McapScanError, Sink, scan_mcap
+from recordings.replay_kernel import BY_STAMP, BY_STEPS, NO_INPUT, answer_run
 
 __all__ = [
     "AXES",
@@ -347,6 +349,17 @@ class _AppliedInputs:
             overdue = last is not None and last > rec.stamp_ns
         return "late" if overdue else None
 
+    def pending(self) -> tuple[int, int, int]:
+        """The next record for ``replay_kernel.answer_run``: (mode, stamp ns, steps), where it
+        may come due (``NO_INPUT`` when none is left). Called after ``apply_due``, so the next
+        record, if any, follows a state."""
+        if self.next >= len(self._records):
+            return NO_INPUT, 0, 0
+        rec = self._records[self.next]
+        if self._offset is None:
+            return BY_STAMP, rec.stamp_ns, 0
+        return BY_STEPS, rec.stamp_ns, rec.steps - self._offset
+
     def apply_due(self, loop: ControllerLoop) -> None:
         while (when := self._when(loop)) is not None:
             rec = self._records[self.next]
@@ -372,6 +385,61 @@ def _applied_inputs(
     return _AppliedInputs(records)
 
 
+def _blocks(
+    events: list[tuple[int, int, int, bytes]],
+) -> Iterator[tuple[int, bytes, int, int]]:
+    """The events as (kind, data, first, stop): each run of consecutive states as one
+    ``_STATE`` block of state indices [first, stop), every other event on its own."""
+    n = 0
+    first = 0
+    for _t, _index, kind, data in events:
+        if kind == _STATE:
+            n += 1
+            continue
+        if n > first:
+            yield _STATE, b"", first, n
+        first = n
+        yield kind, data, n, n
+    if n > first:
+        yield _STATE, b"", first, n
+
+
+def _answer_states(loop: ControllerLoop, arrays: StateArrays, first: int, stop: int,
+                   applied: _AppliedInputs | None, tau: npt.NDArray[np.float64],
+                   fresh: npt.NDArray[np.bool_]) -> None:  # fmt: skip
+    """States ``first`` .. ``stop - 1`` answered as dp-service answered them, each after the
+    recorded inputs due before it: runs of usual steps in one compiled call
+    (``replay_kernel.answer_run``), every other state by ``loop.answer``. Row i of ``tau`` and
+    ``fresh`` get state i's wrench when it was a new state answered."""
+    P, off = loop.controller._kernel
+    stamps, eta, nu, valid = arrays.stamp_ns, arrays.eta, arrays.nu, arrays.valid
+    i = first
+    while i < stop:
+        if applied is not None and applied.due(loop):
+            applied.apply_due(loop)
+        start = loop.run_start()
+        if start is not None:
+            S, last, t0, gap, dt_min, dt_max, t_next = start
+            mode, in_stamp, in_steps = (NO_INPUT, 0, 0) if applied is None else applied.pending()
+            j, S, last, steps, dt, t_rel, was_fresh = answer_run(
+                P, off, S, stamps, eta, nu, valid, i, stop, last, t0, loop.steps, gap, dt_min,
+                dt_max, t_next, mode, in_stamp, in_steps, tau, fresh)  # fmt: skip
+            if j > i:
+                loop.took_run(S, last, steps, dt, t_rel, was_fresh)
+                i = j
+                continue
+        if not valid[i]:
+            err = arrays.slow[i]
+            assert isinstance(err, EncodingError)
+            loop.rejects.add(err.reason)  # as dp-service counts a payload it cannot decode
+        else:
+            out = loop.answer(int(stamps[i]), eta[i].tolist(), nu[i].tolist())
+            if out is not None and loop.fresh:
+                tau[i] = out
+                fresh[i] = True
+        i += 1
+
+
 def replay(
     path: str | Path,
     *,
@@ -391,72 +459,58 @@ def replay(
     contents, events, wrenches = _scan(p)
     setup = recorded_setup(contents, config_override=config_override)
     w_stamps, w_taus, _ = decode_wrench_taus(wrenches)
-    recorded: dict[int, int] = {}
-    for row, stamp in enumerate(w_stamps.tolist()):
-        recorded.setdefault(stamp, row)  # the first wrench of each stamp
-    states = iter(decode_states([e[3] for e in events if e[2] == _STATE]))
+    arrays = decode_state_arrays([e[3] for e in events if e[2] == _STATE])
     loop = ControllerLoop(setup.controller, setup.settings)
+    replay_kernel.warm()
     input_topic = topic_of_key(Keys(setup.namespace).controller_input)
     applied = None
     if any(ch.topic == input_topic for ch in contents.channels.values()):
         applied = _applied_inputs(events, loop)
         events = [e for e in events if e[2] == _STATE]
-    stamps: list[int] = []
-    rows: list[int] = []
-    taus: list[list[float]] = []
-    unmatched = n_states = n_setpoints = n_resets = 0
-    answer = loop.answer
-    rejects = loop.rejects
-    get = recorded.get
+    n = len(arrays.stamp_ns)
+    tau_out = np.zeros((n, 6))
+    fresh = np.zeros(n, dtype=np.bool_)
+    n_setpoints = n_resets = 0
     gc_was_enabled = gc.isenabled()
     gc.disable()  # the loop makes no reference cycles; collections would only cost time
     try:
-        for _log, _index, kind, data in events:
+        for kind, data, first, stop in _blocks(events):
             if kind == _STATE:
-                n_states += 1
-                if applied is not None and applied.due(loop):
-                    applied.apply_due(loop)
-                st = next(states)
-                if isinstance(st, EncodingError):
-                    rejects.add(st.reason)  # as dp-service counts a payload it cannot decode
-                    continue
-                stamp = st.stamp_ns
-                tau = answer(stamp, st.eta.tolist(), st.nu.tolist())
-                if tau is None or not loop.fresh:
-                    continue  # rejected, or a re-sent state answered with the same wrench
-                match = get(stamp)
-                if match is None:
-                    unmatched += 1
-                    continue
-                stamps.append(stamp)
-                rows.append(match)
-                taus.append(tau)
+                _answer_states(loop, arrays, first, stop, applied, tau_out, fresh)
             elif kind == _SETPOINT:
                 n_setpoints += 1
                 try:
                     loop.on_setpoint(Setpoint.from_bytes(data))
                 except EncodingError as e:
-                    rejects.add(e.reason)
+                    loop.rejects.add(e.reason)
             elif kind == _BRIDGE:
                 try:
                     if loop.on_bridge_status(BridgeStatus.from_bytes(data)) is not None:
                         n_resets += 1
                 except EncodingError as e:
-                    rejects.add(e.reason)
+                    loop.rejects.add(e.reason)
             else:
                 n_resets += 1
                 loop.reset()
     finally:
         if gc_was_enabled:
             gc.enable()
+    n_states = n
     if n_states == 0:
         msg = f"{p}: holds no states on {topic_of_key(Keys(setup.namespace).state)}"
         raise ReplayError(msg)
     if applied is not None:
         n_setpoints, n_resets = applied.setpoints, applied.resets
-    stamps_arr = np.array(stamps, dtype=np.int64)
-    tau_replay = np.array(taus).reshape(-1, 6)
-    tau_rec = w_taus[np.array(rows, dtype=np.intp)].reshape(-1, 6)
+    answered = np.nonzero(fresh)[0]
+    stamps_arr = arrays.stamp_ns[answered]
+    # the first recorded wrench of each stamp (np.unique's index is each value's first)
+    w_unique, w_first = np.unique(w_stamps, return_index=True)
+    at = np.minimum(np.searchsorted(w_unique, stamps_arr), max(len(w_unique) - 1, 0))
+    matched = w_unique[at] == stamps_arr if len(w_unique) else np.zeros(len(at), dtype=bool)
+    unmatched = int(len(matched) - matched.sum())
+    stamps_arr = np.ascontiguousarray(stamps_arr[matched])
+    tau_replay = tau_out[answered[matched]]
+    tau_rec = w_taus[w_first[at[matched]]].reshape(-1, 6)
     t0 = stamps_arr[0] if len(stamps_arr) else 0
     return ReplayResult(
         path=p,
@@ -466,7 +520,7 @@ def replay(
         tau_replay=tau_replay,
         tau_recorded=tau_rec,
         states=n_states,
-        rejected=rejects.total,
+        rejected=loop.rejects.total,
         setpoints=n_setpoints,
         resets=n_resets,
         unmatched=unmatched,
