@@ -58,12 +58,15 @@ def _uniform(payloads: Sequence[bytes], n_strings: int, n_floats: int) -> tuple[
     if f_off is None or f_off + 8 * n_floats != len(first):
         return None
     length = len(first)
-    same_len = np.fromiter((len(p) == length for p in payloads), dtype=bool, count=len(payloads))
-    rows = np.zeros((len(payloads), length), dtype=np.uint8)
-    idx = np.nonzero(same_len)[0]
-    if len(idx):
-        joined = b"".join(payloads[i] for i in idx.tolist())
-        rows[idx] = np.frombuffer(joined, dtype=np.uint8).reshape(-1, length)
+    same_len = np.fromiter(map(len, payloads), dtype=np.int64, count=len(payloads)) == length
+    if same_len.all():  # the usual case: one copy-free view of the joined bytes
+        rows = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(-1, length)
+    else:
+        rows = np.zeros((len(payloads), length), dtype=np.uint8)
+        idx = np.nonzero(same_len)[0]
+        if len(idx):
+            joined = b"".join(payloads[i] for i in idx.tolist())
+            rows[idx] = np.frombuffer(joined, dtype=np.uint8).reshape(-1, length)
     prefix = np.frombuffer(ENCAPSULATION_HEADER, dtype=np.uint8)
     strings = np.frombuffer(first[12:f_off], dtype=np.uint8)
     ok = same_len & (rows[:, :4] == prefix).all(axis=1) & (rows[:, 12:f_off] == strings).all(axis=1)

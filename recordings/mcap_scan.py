@@ -23,8 +23,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Final
 
+import numpy as np
+import numpy.typing as npt
+
+from recordings.mcap_kernel import message_run
+
 __all__ = [
     "MAGIC",
+    "BulkSink",
     "ChannelInfo",
     "McapContents",
     "McapScanError",
@@ -87,6 +93,17 @@ class ChannelInfo:
 
 Sink = Callable[[int, int, bytes, int], None]
 """Called per message of a wanted channel: (log_time ns, publish_time ns, data, index in file)."""
+
+
+@dataclass(frozen=True, slots=True)
+class BulkSink:
+    """Takes a channel's messages many at once (a reader that wants arrays, e.g. replay):
+    ``extend(log_times, publish_times, payloads, indices)``, ns as uint64 arrays, the payloads'
+    bytes and their indices in the file (int64), in file order within the channel. Calls for
+    different channels come in no particular order: the indices give it."""
+
+    extend: Callable[[npt.NDArray[np.uint64], npt.NDArray[np.uint64], list[bytes],
+                      npt.NDArray[np.int64]], None]  # fmt: skip
 
 
 @dataclass(slots=True)
@@ -176,7 +193,7 @@ def _footer_at(buf: bytes) -> int | None:
     return at if _U64.unpack_from(buf, at + 1)[0] == _FOOTER_LEN - 9 else None
 
 
-Route = Callable[[ChannelInfo, "McapContents"], Sink | None]
+Route = Callable[[ChannelInfo, "McapContents"], Sink | BulkSink | None]
 """Called once per channel when its record is met (metadata read so far is in the contents):
 the sink for that channel's messages, or None to only count them."""
 
@@ -246,7 +263,7 @@ class _ScanState:
     def __init__(self, out: McapContents, route: Route | None) -> None:
         self.out = out
         self.route = route
-        self.wanted: dict[int, Sink] = {}
+        self.wanted: dict[int, Sink | BulkSink] = {}
         self.index = 0
         self.at = (0, 0)  # (offset, opcode) of the record being parsed, for the error message
 
@@ -278,6 +295,11 @@ class _ScanState:
         rec_unpack = _REC.unpack_from
         msg_unpack = _MSG.unpack_from
         while off + 9 <= end:
+            if buf[off] == _MESSAGE_OP:
+                stop = self._messages(buf, off, end)
+                if stop != off:
+                    off = stop
+                    continue  # else a message that does not fit: read below, for the error
             op, length = rec_unpack(buf, off)
             body = off + 9
             nxt = body + length
@@ -301,7 +323,11 @@ class _ScanState:
                 cid, _seq, log_time, pub_time = msg_unpack(buf, body)
                 counts[cid] = counts.get(cid, 0) + 1
                 sink = wanted.get(cid)
-                if sink is not None:
+                if isinstance(sink, BulkSink):
+                    sink.extend(np.array([log_time], dtype=np.uint64),
+                                np.array([pub_time], dtype=np.uint64), [buf[body + 22 : nxt]],
+                                np.array([self.index], dtype=np.int64))  # fmt: skip
+                elif sink is not None:
                     sink(log_time, pub_time, buf[body + 22 : nxt], self.index)
                 self.index += 1
             else:
@@ -356,6 +382,39 @@ class _ScanState:
                 msg = f"{end - off} bytes left, too few for a record"
                 raise _FieldError(msg)
         return int(off)
+
+    def _messages(self, buf: bytes, off: int, end: int) -> int:
+        """The Message records from ``off`` on in one compiled walk (``mcap_kernel``), handed to
+        their sinks in file order (a BulkSink's at once); returns where the run stopped."""
+        stop, rows, times = message_run(buf, off, end)
+        n = len(rows)
+        if not n:
+            return off
+        cids = rows[:, 0]
+        counts = self.out.counts
+        ids, per_id = np.unique(cids, return_counts=True)
+        for cid, m in zip(ids.tolist(), per_id.tolist(), strict=True):
+            counts[cid] = counts.get(cid, 0) + m
+        singles: list[int] = []
+        for cid in ids.tolist():
+            sink = self.wanted.get(cid)
+            if isinstance(sink, BulkSink):
+                sel = np.nonzero(cids == cid)[0]
+                spans = rows[sel, 1:].tolist()
+                sink.extend(times[sel, 0], times[sel, 1], [buf[a:b] for a, b in spans],
+                            self.index + sel)  # fmt: skip
+            elif sink is not None:
+                singles.append(cid)
+        if singles:
+            sel = np.nonzero(np.isin(cids, singles))[0]
+            wanted = self.wanted
+            for i, cid, a, b, log_time, pub_time in zip(
+                    sel.tolist(), cids[sel].tolist(), rows[sel, 1].tolist(),
+                    rows[sel, 2].tolist(), times[sel, 0].tolist(), times[sel, 1].tolist(),
+                    strict=True):  # fmt: skip
+                wanted[cid](log_time, pub_time, buf[a:b], self.index + i)  # type: ignore[operator]
+        self.index += n
+        return int(stop)
 
     def _chunk(self, buf: bytes, off: int, body: int, nxt: int) -> None:
         _start, _end, size, crc = _CHUNK.unpack_from(buf, body)

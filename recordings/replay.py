@@ -50,7 +50,7 @@ from recordings import metadata as meta
 from recordings import replay_kernel
 from recordings.batch import StateArrays, decode_state_arrays, decode_wrench_taus
 from recordings.channels import topic_of_key
-from recordings.mcap_scan import ChannelInfo, McapContents, McapScanError, Sink, scan_mcap
+from recordings.mcap_scan import BulkSink, ChannelInfo, McapContents, McapScanError, scan_mcap
 from recordings.replay_kernel import BY_STAMP, BY_STEPS, NO_INPUT, answer_run
 
 __all__ = [
@@ -116,6 +116,9 @@ class ReplayResult:
         inputs_late: inputs applied later than dp-service did, because the state they followed
             is not in the file; inputs_unapplied: inputs whose state never came; inputs_lost:
             gaps in the inputs' sequence numbers (the recorder missed them).
+        compiled_runs: calls of the compiled run of usual steps (``replay_kernel.answer_run``);
+            interpreted: states handed to ``ControllerLoop.answer`` instead (the first, those
+            a scheduled setpoint applies at, rejected ones, a new timeline's).
     """
 
     path: Path
@@ -135,6 +138,8 @@ class ReplayResult:
     inputs_late: int = 0
     inputs_unapplied: int = 0
     inputs_lost: int = 0
+    compiled_runs: int = 0
+    interpreted: int = 0
 
     @property
     def diff(self) -> npt.NDArray[np.float64]:
@@ -248,26 +253,45 @@ def _namespace_from_topics(contents: McapContents) -> str:
     raise ReplayError(msg)
 
 
-def _scan(path: Path) -> tuple[McapContents, list[tuple[int, int, int, bytes]], list[bytes]]:
-    """One pass: the state, setpoint, reset, bridge status and controller input events (log-time
-    order) and the recorded wrenches."""
-    events: list[tuple[int, int, int, bytes]] = []
+@dataclass(slots=True)
+class _Events:
+    """A channel's messages as the scan hands them over: receive times (ns), indices in the
+    file, payloads, in file order."""
+
+    times: list[npt.NDArray[np.uint64]]
+    indices: list[npt.NDArray[np.int64]]
+    payloads: list[bytes]
+
+    def arrays(self) -> tuple[npt.NDArray[np.uint64], npt.NDArray[np.int64]]:
+        if not self.times:
+            return np.zeros(0, dtype=np.uint64), np.zeros(0, dtype=np.int64)
+        return np.concatenate(self.times), np.concatenate(self.indices)
+
+
+def _scan(path: Path) -> tuple[McapContents, dict[int, _Events], list[bytes]]:
+    """One pass: the state, setpoint, reset, bridge status and controller input messages, by
+    kind, and the recorded wrenches."""
+    events = {kind: _Events([], [], []) for kind in (_STATE, _SETPOINT, _RESET, _BRIDGE, _INPUT)}
     wrenches: list[bytes] = []
 
     receive_in_publish = False  # set from the metadata, which precedes every channel
 
-    def event_sink(kind: int) -> Sink:
+    def event_sink(kind: int) -> BulkSink:
         """Events ordered by receive time: the log time, or the publish time of a sim-time file."""
+        ev = events[kind]
 
-        def sink(log_ns: int, pub_ns: int, data: bytes, index: int) -> None:
-            events.append((pub_ns if receive_in_publish else log_ns, index, kind, data))
+        def extend(log_ns: npt.NDArray[np.uint64], pub_ns: npt.NDArray[np.uint64],
+                   data: list[bytes], index: npt.NDArray[np.int64]) -> None:  # fmt: skip
+            ev.times.append(pub_ns if receive_in_publish else log_ns)
+            ev.indices.append(index)
+            ev.payloads.extend(data)
 
-        return sink
+        return BulkSink(extend)
 
-    def wrench_sink(_log: int, _pub: int, data: bytes, _index: int) -> None:
-        wrenches.append(data)
+    def wrench_extend(_log: object, _pub: object, data: list[bytes], _index: object) -> None:
+        wrenches.extend(data)
 
-    def route(channel: ChannelInfo, contents: McapContents) -> Sink | None:
+    def route(channel: ChannelInfo, contents: McapContents) -> BulkSink | None:
         nonlocal receive_in_publish
         receive_in_publish = meta.receive_times_in_publish_time(contents.metadata)
         ns = contents.metadata.get(meta.RUN, {}).get("namespace")
@@ -283,7 +307,7 @@ def _scan(path: Path) -> tuple[McapContents, list[tuple[int, int, int, bytes]], 
             topic_of_key(keys.reset): event_sink(_RESET),
             topic_of_key(keys.bridge_status): event_sink(_BRIDGE),
             topic_of_key(keys.controller_input): event_sink(_INPUT),
-            topic_of_key(keys.wrench): wrench_sink,
+            topic_of_key(keys.wrench): BulkSink(wrench_extend),
         }.get(channel.topic)
 
     try:
@@ -291,8 +315,26 @@ def _scan(path: Path) -> tuple[McapContents, list[tuple[int, int, int, bytes]], 
     except (McapScanError, ValueError, OSError) as e:  # ValueError: a namespace in the metadata
         msg = f"{path}: cannot be read: {e}"
         raise ReplayError(msg) from None
-    events.sort()
     return contents, events, wrenches
+
+
+def _ordered(events: dict[int, _Events], kinds: tuple[int, ...]) -> tuple[
+        npt.NDArray[np.int8], list[bytes]]:  # fmt: skip
+    """The messages of ``kinds`` in receive-time order (file order among equal times): their
+    kinds and payloads."""
+    times, indices, kind_of = [], [], []
+    payloads: list[bytes] = []
+    for kind in kinds:
+        t, i = events[kind].arrays()
+        times.append(t)
+        indices.append(i)
+        kind_of.append(np.full(len(t), kind, dtype=np.int8))
+        payloads.extend(events[kind].payloads)
+    t, i, k = np.concatenate(times), np.concatenate(indices), np.concatenate(kind_of)
+    order = np.lexsort((i, t))
+    if np.array_equal(order, np.arange(len(order))):
+        return k, payloads
+    return k[order], [payloads[j] for j in order.tolist()]
 
 
 AS_APPLIED: Final = "as applied"
@@ -372,58 +414,56 @@ class _AppliedInputs:
                 self.resets += 1  # an operator's reset, or a bridge's that reset the estimates
 
 
-def _applied_inputs(
-    events: list[tuple[int, int, int, bytes]], loop: ControllerLoop
-) -> _AppliedInputs:
+def _applied_inputs(payloads: list[bytes], loop: ControllerLoop) -> _AppliedInputs:
     records: list[ControllerInput] = []
-    for e in events:
-        if e[2] == _INPUT:
-            try:
-                records.append(ControllerInput.from_bytes(e[3]))
-            except EncodingError as err:
-                loop.rejects.add(err.reason)
+    for data in payloads:
+        try:
+            records.append(ControllerInput.from_bytes(data))
+        except EncodingError as err:
+            loop.rejects.add(err.reason)
     return _AppliedInputs(records)
 
 
-def _blocks(
-    events: list[tuple[int, int, int, bytes]],
-) -> Iterator[tuple[int, bytes, int, int]]:
-    """The events as (kind, data, first, stop): each run of consecutive states as one
+def _blocks(kinds: npt.NDArray[np.int8], payloads: list[bytes]) -> Iterator[
+        tuple[int, bytes, int, int]]:  # fmt: skip
+    """The events in order as (kind, data, first, stop): each run of consecutive states as one
     ``_STATE`` block of state indices [first, stop), every other event on its own."""
-    n = 0
+    others = np.nonzero(kinds != _STATE)[0]
+    states_before = others - np.arange(len(others))
     first = 0
-    for _t, _index, kind, data in events:
-        if kind == _STATE:
-            n += 1
-            continue
+    for at, n in zip(others.tolist(), states_before.tolist(), strict=True):
         if n > first:
             yield _STATE, b"", first, n
         first = n
-        yield kind, data, n, n
-    if n > first:
-        yield _STATE, b"", first, n
+        yield int(kinds[at]), payloads[at], n, n
+    n_states = len(kinds) - len(others)
+    if n_states > first:
+        yield _STATE, b"", first, n_states
 
 
 def _answer_states(loop: ControllerLoop, arrays: StateArrays, first: int, stop: int,
                    applied: _AppliedInputs | None, tau: npt.NDArray[np.float64],
-                   fresh: npt.NDArray[np.bool_]) -> None:  # fmt: skip
+                   fresh: npt.NDArray[np.bool_], compiled: bool) -> tuple[int, int]:  # fmt: skip
     """States ``first`` .. ``stop - 1`` answered as dp-service answered them, each after the
     recorded inputs due before it: runs of usual steps in one compiled call
-    (``replay_kernel.answer_run``), every other state by ``loop.answer``. Row i of ``tau`` and
-    ``fresh`` get state i's wrench when it was a new state answered."""
+    (``replay_kernel.answer_run``; not when ``compiled`` is False), every other state by
+    ``loop.answer``. Row i of ``tau`` and ``fresh`` get state i's wrench when it was a new state
+    answered. Returns (compiled calls, states handed to ``loop.answer``)."""
     P, off = loop.controller._kernel
+    runs = interpreted = 0
     stamps, eta, nu, valid = arrays.stamp_ns, arrays.eta, arrays.nu, arrays.valid
     i = first
     while i < stop:
         if applied is not None and applied.due(loop):
             applied.apply_due(loop)
-        start = loop.run_start()
+        start = loop.run_start() if compiled else None
         if start is not None:
             S, last, t0, gap, dt_min, dt_max, t_next = start
             mode, in_stamp, in_steps = (NO_INPUT, 0, 0) if applied is None else applied.pending()
             j, S, last, steps, dt, t_rel, was_fresh = answer_run(
                 P, off, S, stamps, eta, nu, valid, i, stop, last, t0, loop.steps, gap, dt_min,
                 dt_max, t_next, mode, in_stamp, in_steps, tau, fresh)  # fmt: skip
+            runs += 1
             if j > i:
                 loop.took_run(S, last, steps, dt, t_rel, was_fresh)
                 i = j
@@ -433,11 +473,13 @@ def _answer_states(loop: ControllerLoop, arrays: StateArrays, first: int, stop: 
             assert isinstance(err, EncodingError)
             loop.rejects.add(err.reason)  # as dp-service counts a payload it cannot decode
         else:
+            interpreted += 1
             out = loop.answer(int(stamps[i]), eta[i].tolist(), nu[i].tolist())
             if out is not None and loop.fresh:
                 tau[i] = out
                 fresh[i] = True
         i += 1
+    return runs, interpreted
 
 
 def replay(
@@ -445,8 +487,12 @@ def replay(
     *,
     config_override: str | Path | None = None,
     tolerance: float = DEFAULT_TOLERANCE,
+    compiled: bool = True,
 ) -> ReplayResult:
     """Re-run the controller over the recording at ``path`` and compare the wrenches.
+
+    ``compiled=False`` hands every state to ``ControllerLoop.answer`` (the same results, slower:
+    what the compiled runs are checked against).
 
     Raises:
         ReplayError: the file cannot be read, holds no states, or the controller cannot be
@@ -459,24 +505,29 @@ def replay(
     contents, events, wrenches = _scan(p)
     setup = recorded_setup(contents, config_override=config_override)
     w_stamps, w_taus, _ = decode_wrench_taus(wrenches)
-    arrays = decode_state_arrays([e[3] for e in events if e[2] == _STATE])
     loop = ControllerLoop(setup.controller, setup.settings)
     replay_kernel.warm()
     input_topic = topic_of_key(Keys(setup.namespace).controller_input)
     applied = None
     if any(ch.topic == input_topic for ch in contents.channels.values()):
-        applied = _applied_inputs(events, loop)
-        events = [e for e in events if e[2] == _STATE]
+        applied = _applied_inputs(_ordered(events, (_INPUT,))[1], loop)
+        kinds, payloads = _ordered(events, (_STATE,))
+    else:
+        kinds, payloads = _ordered(events, (_STATE, _SETPOINT, _RESET, _BRIDGE))
+    arrays = decode_state_arrays([d for d, k in zip(payloads, kinds.tolist(), strict=True)
+                                  if k == _STATE] if applied is None else payloads)  # fmt: skip
     n = len(arrays.stamp_ns)
     tau_out = np.zeros((n, 6))
     fresh = np.zeros(n, dtype=np.bool_)
-    n_setpoints = n_resets = 0
+    n_setpoints = n_resets = runs = interpreted = 0
     gc_was_enabled = gc.isenabled()
     gc.disable()  # the loop makes no reference cycles; collections would only cost time
     try:
-        for kind, data, first, stop in _blocks(events):
+        for kind, data, first, stop in _blocks(kinds, payloads):
             if kind == _STATE:
-                _answer_states(loop, arrays, first, stop, applied, tau_out, fresh)
+                r, k = _answer_states(loop, arrays, first, stop, applied, tau_out, fresh,
+                                      compiled)  # fmt: skip
+                runs, interpreted = runs + r, interpreted + k
             elif kind == _SETPOINT:
                 n_setpoints += 1
                 try:
@@ -530,6 +581,8 @@ def replay(
         inputs_late=0 if applied is None else applied.late,
         inputs_unapplied=0 if applied is None else applied.unapplied,
         inputs_lost=0 if applied is None else applied.lost,
+        compiled_runs=runs,
+        interpreted=interpreted,
     )
 
 
