@@ -106,8 +106,8 @@ def make_recording(out: Path, minutes: float) -> int:
             apply(ControllerInput.BRIDGE_STATUS, bs.to_bytes())
         if k and k % setpoint_every == 0:
             j = k // setpoint_every
-            sp = Setpoint(stamp_ns=stamp, eta_d=[0.3 * j, -0.2 * j, 0.5 + 0.1 * j,
-                                                 *quat_from_euler(0.0, 0.1 * j, 0.4 * j)])  # fmt: skip
+            q = quat_from_euler(0.0, 0.1 * j, 0.4 * j)
+            sp = Setpoint(stamp_ns=stamp, eta_d=[0.3 * j, -0.2 * j, 0.5 + 0.1 * j, *q])
             feed(keys.setpoint, sp.to_bytes())
             apply(ControllerInput.SETPOINT, sp.to_bytes())
         if k == n // 2:
@@ -206,7 +206,8 @@ def main() -> int:
           "ControllerLoop.answer")
     print(f"per-message Python path:            {python_us:.2f} us per state "
           f"({python_us / law_med:.1f}x the law; same wrenches: {same})")
-    print(f"replay / law = {ratio:.2f} (target <= {TARGET:g}): {'pass' if ratio <= TARGET else 'FAIL'}")
+    verdict = "pass" if ratio <= TARGET else "FAIL"
+    print(f"replay / law = {ratio:.2f} (target <= {TARGET:g}): {verdict}")
     row = {"figure": "replay time per state", "anchor": "compiled law per call",
            "value": round(replay_med, 3), "ratio": round(ratio, 3), "target": TARGET,
            "pass": bool(ratio <= TARGET and same)}  # fmt: skip
