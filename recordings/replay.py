@@ -116,7 +116,8 @@ class ReplayResult:
         inputs_late: inputs applied later than dp-service did, because the state they followed
             is not in the file; inputs_unapplied: inputs whose state never came; inputs_lost:
             gaps in the inputs' sequence numbers (the recorder missed them).
-        compiled_runs: calls of the compiled run of usual steps (``replay_kernel.answer_run``);
+        compiled_runs: runs of usual steps answered in one compiled call
+            (``replay_kernel.answer_run``);
             interpreted: states handed to ``ControllerLoop.answer`` instead (the first, those
             a scheduled setpoint applies at, rejected ones, a new timeline's).
     """
@@ -463,8 +464,8 @@ def _answer_states(loop: ControllerLoop, arrays: StateArrays, first: int, stop: 
             j, S, last, steps, dt, t_rel, was_fresh = answer_run(
                 P, off, S, stamps, eta, nu, valid, i, stop, last, t0, loop.steps, gap, dt_min,
                 dt_max, t_next, mode, in_stamp, in_steps, tau, fresh)  # fmt: skip
-            runs += 1
             if j > i:
+                runs += 1
                 loop.took_run(S, last, steps, dt, t_rel, was_fresh)
                 i = j
                 continue
