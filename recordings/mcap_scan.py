@@ -400,8 +400,8 @@ class _ScanState:
             sink = self.wanted.get(cid)
             if isinstance(sink, BulkSink):
                 sel = np.nonzero(cids == cid)[0]
-                spans = rows[sel, 1:].tolist()
-                sink.extend(times[sel, 0], times[sel, 1], [buf[a:b] for a, b in spans],
+                spans = map(slice, rows[sel, 1].tolist(), rows[sel, 2].tolist())
+                sink.extend(times[sel, 0], times[sel, 1], list(map(buf.__getitem__, spans)),
                             self.index + sel)  # fmt: skip
             elif sink is not None:
                 singles.append(cid)
