@@ -11,6 +11,14 @@ Setpoints, resets and bridge statuses (a bridge that drives the vehicle again re
 estimates) are applied at the very steps dp-service applied them, from what it published on
 ``{ns}/controller/input``; a recording without that channel places them by log time.
 
+The file is read in bulk (``mcap_scan`` with BulkSinks, states decoded as arrays by
+``recordings.batch``), and the usual steps between two events, new states of the current
+timeline with no input or scheduled setpoint due, are answered in one compiled call per run
+(``recordings.replay_kernel.answer_run``: the same law and order of operations as
+``ControllerLoop.answer``, bit for bit); the inputs, and every state the loop itself must judge
+(the first, one a scheduled setpoint applies at, one rejected, a new timeline's), go through
+``ControllerLoop`` as dp-service's do.
+
 A difference counts as exceeding the tolerance ``rel`` on axis i at step k when
 ``|tau_replay - tau_rec| > rel * max(|tau_rec|, floor_i)``, where ``floor_i`` is 0.1 % of that
 axis' largest recorded magnitude (at least 1e-6 N or N m), so an axis that crosses zero is not
@@ -416,8 +424,8 @@ class _AppliedInputs:
 
 
 _BLOCK: Final = 4096
-"""States decoded at a time: the arrays of a block stay in the CPU's caches (twice as fast as
-decoding an hour's states at once)."""
+"""States (and wrenches) decoded at a time: the arrays of a block stay in the CPU's caches
+(twice as fast as decoding an hour's states at once)."""
 
 
 def _decode_states(payloads: list[bytes]) -> StateArrays:
@@ -527,7 +535,10 @@ def replay(
         raise ReplayError(msg)
     contents, events, wrenches = _scan(p)
     setup = recorded_setup(contents, config_override=config_override)
-    w_stamps, w_taus, _ = decode_wrench_taus(wrenches)
+    w_parts = [decode_wrench_taus(wrenches[i : i + _BLOCK])
+               for i in range(0, max(len(wrenches), 1), _BLOCK)]  # fmt: skip
+    w_stamps = np.concatenate([part[0] for part in w_parts])
+    w_taus = np.concatenate([part[1] for part in w_parts])
     loop = ControllerLoop(setup.controller, setup.settings)
     replay_kernel.warm()
     input_topic = topic_of_key(Keys(setup.namespace).controller_input)
