@@ -11,6 +11,14 @@ Setpoints, resets and bridge statuses (a bridge that drives the vehicle again re
 estimates) are applied at the very steps dp-service applied them, from what it published on
 ``{ns}/controller/input``; a recording without that channel places them by log time.
 
+The file is read in bulk (``mcap_scan`` with BulkSinks, states decoded as arrays by
+``recordings.batch``), and the usual steps between two events, new states of the current
+timeline with no input or scheduled setpoint due, are answered in one compiled call per run
+(``recordings.replay_kernel.answer_run``: the same law and order of operations as
+``ControllerLoop.answer``, bit for bit); the inputs, and every state the loop itself must judge
+(the first, one a scheduled setpoint applies at, one rejected, a new timeline's), go through
+``ControllerLoop`` as dp-service's do.
+
 A difference counts as exceeding the tolerance ``rel`` on axis i at step k when
 ``|tau_replay - tau_rec| > rel * max(|tau_rec|, floor_i)``, where ``floor_i`` is 0.1 % of that
 axis' largest recorded magnitude (at least 1e-6 N or N m), so an axis that crosses zero is not
@@ -30,7 +38,7 @@ import math
 import sys
 import tempfile
 import tomllib
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Final
@@ -47,9 +55,11 @@ from interfaces.messages import BridgeStatus, ControllerInput, Setpoint, Vehicle
 from interfaces.scenario import Scenario
 from interfaces.vehicle import VehicleParams
 from recordings import metadata as meta
-from recordings.batch import decode_states, decode_wrench_taus
+from recordings import replay_kernel
+from recordings.batch import StateArrays, decode_state_arrays, decode_wrench_taus
 from recordings.channels import topic_of_key
-from recordings.mcap_scan import ChannelInfo, McapContents, McapScanError, Sink, scan_mcap
+from recordings.mcap_scan import BulkSink, ChannelInfo, McapContents, McapScanError, scan_mcap
+from recordings.replay_kernel import BY_STAMP, BY_STEPS, NO_INPUT, answer_run
 
 __all__ = [
     "AXES",
@@ -114,6 +124,10 @@ class ReplayResult:
         inputs_late: inputs applied later than dp-service did, because the state they followed
             is not in the file; inputs_unapplied: inputs whose state never came; inputs_lost:
             gaps in the inputs' sequence numbers (the recorder missed them).
+        compiled_runs: runs of usual steps answered in one compiled call
+            (``replay_kernel.answer_run``);
+            interpreted: states handed to ``ControllerLoop.answer`` instead (the first, those
+            a scheduled setpoint applies at, rejected ones, a new timeline's).
     """
 
     path: Path
@@ -133,6 +147,8 @@ class ReplayResult:
     inputs_late: int = 0
     inputs_unapplied: int = 0
     inputs_lost: int = 0
+    compiled_runs: int = 0
+    interpreted: int = 0
 
     @property
     def diff(self) -> npt.NDArray[np.float64]:
@@ -246,26 +262,45 @@ def _namespace_from_topics(contents: McapContents) -> str:
     raise ReplayError(msg)
 
 
-def _scan(path: Path) -> tuple[McapContents, list[tuple[int, int, int, bytes]], list[bytes]]:
-    """One pass: the state, setpoint, reset, bridge status and controller input events (log-time
-    order) and the recorded wrenches."""
-    events: list[tuple[int, int, int, bytes]] = []
+@dataclass(slots=True)
+class _Events:
+    """A channel's messages as the scan hands them over: receive times (ns), indices in the
+    file, payloads, in file order."""
+
+    times: list[npt.NDArray[np.uint64]]
+    indices: list[npt.NDArray[np.int64]]
+    payloads: list[bytes]
+
+    def arrays(self) -> tuple[npt.NDArray[np.uint64], npt.NDArray[np.int64]]:
+        if not self.times:
+            return np.zeros(0, dtype=np.uint64), np.zeros(0, dtype=np.int64)
+        return np.concatenate(self.times), np.concatenate(self.indices)
+
+
+def _scan(path: Path) -> tuple[McapContents, dict[int, _Events], list[bytes]]:
+    """One pass: the state, setpoint, reset, bridge status and controller input messages, by
+    kind, and the recorded wrenches."""
+    events = {kind: _Events([], [], []) for kind in (_STATE, _SETPOINT, _RESET, _BRIDGE, _INPUT)}
     wrenches: list[bytes] = []
 
     receive_in_publish = False  # set from the metadata, which precedes every channel
 
-    def event_sink(kind: int) -> Sink:
+    def event_sink(kind: int) -> BulkSink:
         """Events ordered by receive time: the log time, or the publish time of a sim-time file."""
+        ev = events[kind]
 
-        def sink(log_ns: int, pub_ns: int, data: bytes, index: int) -> None:
-            events.append((pub_ns if receive_in_publish else log_ns, index, kind, data))
+        def extend(log_ns: npt.NDArray[np.uint64], pub_ns: npt.NDArray[np.uint64],
+                   data: list[bytes], index: npt.NDArray[np.int64]) -> None:  # fmt: skip
+            ev.times.append(pub_ns if receive_in_publish else log_ns)
+            ev.indices.append(index)
+            ev.payloads.extend(data)
 
-        return sink
+        return BulkSink(extend)
 
-    def wrench_sink(_log: int, _pub: int, data: bytes, _index: int) -> None:
-        wrenches.append(data)
+    def wrench_extend(_log: object, _pub: object, data: list[bytes], _index: object) -> None:
+        wrenches.extend(data)
 
-    def route(channel: ChannelInfo, contents: McapContents) -> Sink | None:
+    def route(channel: ChannelInfo, contents: McapContents) -> BulkSink | None:
         nonlocal receive_in_publish
         receive_in_publish = meta.receive_times_in_publish_time(contents.metadata)
         ns = contents.metadata.get(meta.RUN, {}).get("namespace")
@@ -281,7 +316,7 @@ def _scan(path: Path) -> tuple[McapContents, list[tuple[int, int, int, bytes]], 
             topic_of_key(keys.reset): event_sink(_RESET),
             topic_of_key(keys.bridge_status): event_sink(_BRIDGE),
             topic_of_key(keys.controller_input): event_sink(_INPUT),
-            topic_of_key(keys.wrench): wrench_sink,
+            topic_of_key(keys.wrench): BulkSink(wrench_extend),
         }.get(channel.topic)
 
     try:
@@ -289,8 +324,26 @@ def _scan(path: Path) -> tuple[McapContents, list[tuple[int, int, int, bytes]], 
     except (McapScanError, ValueError, OSError) as e:  # ValueError: a namespace in the metadata
         msg = f"{path}: cannot be read: {e}"
         raise ReplayError(msg) from None
-    events.sort()
     return contents, events, wrenches
+
+
+def _ordered(events: dict[int, _Events], kinds: tuple[int, ...]) -> tuple[
+        npt.NDArray[np.int8], list[bytes]]:  # fmt: skip
+    """The messages of ``kinds`` in receive-time order (file order among equal times): their
+    kinds and payloads."""
+    times, indices, kind_of = [], [], []
+    payloads: list[bytes] = []
+    for kind in kinds:
+        t, i = events[kind].arrays()
+        times.append(t)
+        indices.append(i)
+        kind_of.append(np.full(len(t), kind, dtype=np.int8))
+        payloads.extend(events[kind].payloads)
+    t, i, k = np.concatenate(times), np.concatenate(indices), np.concatenate(kind_of)
+    order = np.lexsort((i, t))
+    if np.array_equal(order, np.arange(len(order))):
+        return k, payloads
+    return k[order], [payloads[j] for j in order.tolist()]
 
 
 AS_APPLIED: Final = "as applied"
@@ -347,6 +400,17 @@ class _AppliedInputs:
             overdue = last is not None and last > rec.stamp_ns
         return "late" if overdue else None
 
+    def pending(self) -> tuple[int, int, int]:
+        """The next record for ``replay_kernel.answer_run``: (mode, stamp ns, steps), where it
+        may come due (``NO_INPUT`` when none is left). Called after ``apply_due``, so the next
+        record, if any, follows a state."""
+        if self.next >= len(self._records):
+            return NO_INPUT, 0, 0
+        rec = self._records[self.next]
+        if self._offset is None:
+            return BY_STAMP, rec.stamp_ns, 0
+        return BY_STEPS, rec.stamp_ns, rec.steps - self._offset
+
     def apply_due(self, loop: ControllerLoop) -> None:
         while (when := self._when(loop)) is not None:
             rec = self._records[self.next]
@@ -359,17 +423,94 @@ class _AppliedInputs:
                 self.resets += 1  # an operator's reset, or a bridge's that reset the estimates
 
 
-def _applied_inputs(
-    events: list[tuple[int, int, int, bytes]], loop: ControllerLoop
-) -> _AppliedInputs:
+_BLOCK: Final = 4096
+"""States (and wrenches) decoded at a time: the arrays of a block stay in the CPU's caches
+(twice as fast as decoding an hour's states at once)."""
+
+
+def _decode_states(payloads: list[bytes]) -> StateArrays:
+    """``decode_state_arrays`` of the payloads, block by block."""
+    if len(payloads) <= _BLOCK:
+        return decode_state_arrays(payloads)
+    parts = [decode_state_arrays(payloads[i : i + _BLOCK]) for i in range(0, len(payloads), _BLOCK)]
+    frames = {(part.frame_id, part.child_frame_id) for part in parts if part.frame_id}
+    if len(frames) > 1:  # blocks on different layouts: one call says which rows are common
+        return decode_state_arrays(payloads)
+    slow = {i * _BLOCK + k: st for i, part in enumerate(parts) for k, st in part.slow.items()}
+    stamps, eta, nu, valid = (np.concatenate([getattr(part, name) for part in parts])
+                              for name in ("stamp_ns", "eta", "nu", "valid"))  # fmt: skip
+    for a in (stamps, eta, nu, valid):
+        a.flags.writeable = False
+    frame_id, child_frame_id = frames.pop() if frames else ("", "")
+    return StateArrays(stamps, eta, nu, valid, slow, frame_id, child_frame_id)
+
+
+def _applied_inputs(payloads: list[bytes], loop: ControllerLoop) -> _AppliedInputs:
     records: list[ControllerInput] = []
-    for e in events:
-        if e[2] == _INPUT:
-            try:
-                records.append(ControllerInput.from_bytes(e[3]))
-            except EncodingError as err:
-                loop.rejects.add(err.reason)
+    for data in payloads:
+        try:
+            records.append(ControllerInput.from_bytes(data))
+        except EncodingError as err:
+            loop.rejects.add(err.reason)
     return _AppliedInputs(records)
+
+
+def _blocks(kinds: npt.NDArray[np.int8], payloads: list[bytes]) -> Iterator[
+        tuple[int, bytes, int, int]]:  # fmt: skip
+    """The events in order as (kind, data, first, stop): each run of consecutive states as one
+    ``_STATE`` block of state indices [first, stop), every other event on its own."""
+    others = np.nonzero(kinds != _STATE)[0]
+    states_before = others - np.arange(len(others))
+    first = 0
+    for at, n in zip(others.tolist(), states_before.tolist(), strict=True):
+        if n > first:
+            yield _STATE, b"", first, n
+        first = n
+        yield int(kinds[at]), payloads[at], n, n
+    n_states = len(kinds) - len(others)
+    if n_states > first:
+        yield _STATE, b"", first, n_states
+
+
+def _answer_states(loop: ControllerLoop, arrays: StateArrays, first: int, stop: int,
+                   applied: _AppliedInputs | None, tau: npt.NDArray[np.float64],
+                   fresh: npt.NDArray[np.bool_], compiled: bool) -> tuple[int, int]:  # fmt: skip
+    """States ``first`` .. ``stop - 1`` answered as dp-service answered them, each after the
+    recorded inputs due before it: runs of usual steps in one compiled call
+    (``replay_kernel.answer_run``; not when ``compiled`` is False), every other state by
+    ``loop.answer``. Row i of ``tau`` and ``fresh`` get state i's wrench when it was a new state
+    answered. Returns (compiled calls, states handed to ``loop.answer``)."""
+    P, off = loop.controller._kernel
+    runs = interpreted = 0
+    stamps, eta, nu, valid = arrays.stamp_ns, arrays.eta, arrays.nu, arrays.valid
+    i = first
+    while i < stop:
+        if applied is not None and applied.due(loop):
+            applied.apply_due(loop)
+        start = loop.run_start() if compiled else None
+        if start is not None:
+            S, last, t0, gap, dt_min, dt_max, t_next = start
+            mode, in_stamp, in_steps = (NO_INPUT, 0, 0) if applied is None else applied.pending()
+            j, S, last, steps, dt, t_rel, was_fresh = answer_run(
+                P, off, S, stamps, eta, nu, valid, i, stop, last, t0, loop.steps, gap, dt_min,
+                dt_max, t_next, mode, in_stamp, in_steps, tau, fresh)  # fmt: skip
+            if j > i:
+                runs += 1
+                loop.took_run(S, last, steps, dt, t_rel, was_fresh)
+                i = j
+                continue
+        if not valid[i]:
+            err = arrays.slow[i]
+            assert isinstance(err, EncodingError)
+            loop.rejects.add(err.reason)  # as dp-service counts a payload it cannot decode
+        else:
+            interpreted += 1
+            out = loop.answer(int(stamps[i]), eta[i].tolist(), nu[i].tolist())
+            if out is not None and loop.fresh:
+                tau[i] = out
+                fresh[i] = True
+        i += 1
+    return runs, interpreted
 
 
 def replay(
@@ -377,8 +518,12 @@ def replay(
     *,
     config_override: str | Path | None = None,
     tolerance: float = DEFAULT_TOLERANCE,
+    compiled: bool = True,
 ) -> ReplayResult:
     """Re-run the controller over the recording at ``path`` and compare the wrenches.
+
+    ``compiled=False`` hands every state to ``ControllerLoop.answer`` (the same results, slower:
+    what the compiled runs are checked against).
 
     Raises:
         ReplayError: the file cannot be read, holds no states, or the controller cannot be
@@ -390,73 +535,67 @@ def replay(
         raise ReplayError(msg)
     contents, events, wrenches = _scan(p)
     setup = recorded_setup(contents, config_override=config_override)
-    w_stamps, w_taus, _ = decode_wrench_taus(wrenches)
-    recorded: dict[int, int] = {}
-    for row, stamp in enumerate(w_stamps.tolist()):
-        recorded.setdefault(stamp, row)  # the first wrench of each stamp
-    states = iter(decode_states([e[3] for e in events if e[2] == _STATE]))
+    w_parts = [decode_wrench_taus(wrenches[i : i + _BLOCK])
+               for i in range(0, max(len(wrenches), 1), _BLOCK)]  # fmt: skip
+    w_stamps = np.concatenate([part[0] for part in w_parts])
+    w_taus = np.concatenate([part[1] for part in w_parts])
     loop = ControllerLoop(setup.controller, setup.settings)
+    replay_kernel.warm()
     input_topic = topic_of_key(Keys(setup.namespace).controller_input)
     applied = None
     if any(ch.topic == input_topic for ch in contents.channels.values()):
-        applied = _applied_inputs(events, loop)
-        events = [e for e in events if e[2] == _STATE]
-    stamps: list[int] = []
-    rows: list[int] = []
-    taus: list[list[float]] = []
-    unmatched = n_states = n_setpoints = n_resets = 0
-    answer = loop.answer
-    rejects = loop.rejects
-    get = recorded.get
+        applied = _applied_inputs(_ordered(events, (_INPUT,))[1], loop)
+        kinds, payloads = _ordered(events, (_STATE,))
+    else:
+        kinds, payloads = _ordered(events, (_STATE, _SETPOINT, _RESET, _BRIDGE))
+    arrays = _decode_states([d for d, k in zip(payloads, kinds.tolist(), strict=True)
+                             if k == _STATE] if applied is None else payloads)  # fmt: skip
+    n = len(arrays.stamp_ns)
+    tau_out = np.zeros((n, 6))
+    fresh = np.zeros(n, dtype=np.bool_)
+    n_setpoints = n_resets = runs = interpreted = 0
     gc_was_enabled = gc.isenabled()
     gc.disable()  # the loop makes no reference cycles; collections would only cost time
     try:
-        for _log, _index, kind, data in events:
+        for kind, data, first, stop in _blocks(kinds, payloads):
             if kind == _STATE:
-                n_states += 1
-                if applied is not None and applied.due(loop):
-                    applied.apply_due(loop)
-                st = next(states)
-                if isinstance(st, EncodingError):
-                    rejects.add(st.reason)  # as dp-service counts a payload it cannot decode
-                    continue
-                stamp = st.stamp_ns
-                tau = answer(stamp, st.eta.tolist(), st.nu.tolist())
-                if tau is None or not loop.fresh:
-                    continue  # rejected, or a re-sent state answered with the same wrench
-                match = get(stamp)
-                if match is None:
-                    unmatched += 1
-                    continue
-                stamps.append(stamp)
-                rows.append(match)
-                taus.append(tau)
+                r, k = _answer_states(loop, arrays, first, stop, applied, tau_out, fresh,
+                                      compiled)  # fmt: skip
+                runs, interpreted = runs + r, interpreted + k
             elif kind == _SETPOINT:
                 n_setpoints += 1
                 try:
                     loop.on_setpoint(Setpoint.from_bytes(data))
                 except EncodingError as e:
-                    rejects.add(e.reason)
+                    loop.rejects.add(e.reason)
             elif kind == _BRIDGE:
                 try:
                     if loop.on_bridge_status(BridgeStatus.from_bytes(data)) is not None:
                         n_resets += 1
                 except EncodingError as e:
-                    rejects.add(e.reason)
+                    loop.rejects.add(e.reason)
             else:
                 n_resets += 1
                 loop.reset()
     finally:
         if gc_was_enabled:
             gc.enable()
+    n_states = n
     if n_states == 0:
         msg = f"{p}: holds no states on {topic_of_key(Keys(setup.namespace).state)}"
         raise ReplayError(msg)
     if applied is not None:
         n_setpoints, n_resets = applied.setpoints, applied.resets
-    stamps_arr = np.array(stamps, dtype=np.int64)
-    tau_replay = np.array(taus).reshape(-1, 6)
-    tau_rec = w_taus[np.array(rows, dtype=np.intp)].reshape(-1, 6)
+    answered = np.nonzero(fresh)[0]
+    stamps_arr = arrays.stamp_ns[answered]
+    # the first recorded wrench of each stamp (np.unique's index is each value's first)
+    w_unique, w_first = np.unique(w_stamps, return_index=True)
+    at = np.minimum(np.searchsorted(w_unique, stamps_arr), max(len(w_unique) - 1, 0))
+    matched = w_unique[at] == stamps_arr if len(w_unique) else np.zeros(len(at), dtype=bool)
+    unmatched = int(len(matched) - matched.sum())
+    stamps_arr = np.ascontiguousarray(stamps_arr[matched])
+    tau_replay = tau_out[answered[matched]]
+    tau_rec = w_taus[w_first[at[matched]]].reshape(-1, 6)
     t0 = stamps_arr[0] if len(stamps_arr) else 0
     return ReplayResult(
         path=p,
@@ -466,7 +605,7 @@ def replay(
         tau_replay=tau_replay,
         tau_recorded=tau_rec,
         states=n_states,
-        rejected=rejects.total,
+        rejected=loop.rejects.total,
         setpoints=n_setpoints,
         resets=n_resets,
         unmatched=unmatched,
@@ -476,6 +615,8 @@ def replay(
         inputs_late=0 if applied is None else applied.late,
         inputs_unapplied=0 if applied is None else applied.unapplied,
         inputs_lost=0 if applied is None else applied.lost,
+        compiled_runs=runs,
+        interpreted=interpreted,
     )
 
 
