@@ -85,6 +85,8 @@ class Viewer:
         self._queue: deque[tuple[int, str, bytes]] = deque(maxlen=QUEUE_LIMIT)
         self.received = 0
         self.sent = 0
+        self.most_queued = 0
+        """The longest the queue got: short while the sender keeps up (no client holds it)."""
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._thread = threading.Thread(target=self._run, name="foxglove-sender", daemon=True)
@@ -102,6 +104,7 @@ class Viewer:
         """Zenoh's callback: queue the sample, never block."""
         self._queue.append((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes()))
         self.received += 1
+        self.most_queued = max(self.most_queued, len(self._queue))
         self._wake.set()
 
     def _channel(self, topic: str, name: str, text: str) -> Any:
@@ -216,7 +219,8 @@ def run_args(args: argparse.Namespace) -> int:
         stop.wait()
         sub.undeclare()
     viewer.close()
-    log.info("served %d samples (%d dropped)", viewer.sent, viewer.dropped)
+    log.info("served %d samples (%d dropped, at most %d queued)", viewer.sent, viewer.dropped,
+             viewer.most_queued)
     return 0
 
 
