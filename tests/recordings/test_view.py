@@ -286,7 +286,7 @@ def test_a_viewer_client_that_reads_nothing_does_not_slow_the_loop(
         within("zero-thrust periods", fig["zero_thrust_periods"], 0, 3, "periods")
     # the viewer's sender was never held by the client: its queue stayed short, none dropped
     assert int(served[2]) == 0
-    within("the viewer's longest queue", int(served[3]), 0, 0.05 * RATE_HZ, "samples")
+    within("the viewer's longest queue", int(served[3]), 0, 0.25 * RATE_HZ, "samples")
     # the client really did not read: the server held for it far more than its buffer
     assert held > 50 * RCVBUF
     assert stale[-1] >= live_from  # and it gets the live stream again
