@@ -55,8 +55,9 @@ def config_from_args(args: argparse.Namespace) -> DpServiceConfig:
     rate = args.rate if args.rate is not None else (sc.rate_hz if sc else 100.0)
     status_every = max(1, round(rate / args.status_rate)) if args.status_rate > 0 else 1
     loop = LoopSettings(rate_hz=rate, schedule=sc.setpoints if sc else (), setpoint_limits=limits)
+    domain = ros2_domain(args, sc.ros2 if sc else None)
     return DpServiceConfig(controller=ctrl, loop=loop, keys=Keys(args.namespace),
-                           status_every=status_every, ros2_domain=ros2_domain(args))  # fmt: skip
+                           status_every=status_every, ros2_domain=domain)  # fmt: skip
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -79,7 +79,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(f"  plant {sc.vehicle}, controller {sc.controller}, {sc.duration:g} s at "
           f"{sc.rate_hz:g} Hz, {sc.mode.value}, as separate processes over Zenoh")  # fmt: skip
     try:
-        domain = ros2_domain(args)
+        domain = ros2_domain(args, sc.ros2)
     except ConfigError as e:
         print(f"hil run: error: {e}", file=sys.stderr)
         return 2

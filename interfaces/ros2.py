@@ -43,6 +43,7 @@ __all__ = [
     "TYPE_HASHES",
     "Attachment",
     "Ros2Node",
+    "Ros2Spec",
     "add_ros2_argument",
     "dds_type_name",
     "domain_id_from",
@@ -52,6 +53,7 @@ __all__ = [
     "node_token",
     "parse_attachment",
     "ros2_domain",
+    "ros2_from_dict",
     "topic_key",
 ]
 
@@ -193,28 +195,80 @@ def _domain_arg(text: str) -> str:
 
 
 def add_ros2_argument(parser: argparse.ArgumentParser) -> None:
-    """``--ros2 [DOMAIN_ID]``: also be a ROS 2 node on rmw_zenoh (domain: ROS_DOMAIN_ID or 0)."""
+    """``--ros2 [DOMAIN_ID]``: also be a ROS 2 node on rmw_zenoh (see :func:`ros2_domain`)."""
     parser.add_argument(
         "--ros2", nargs="?", const=_FROM_ENV, type=_domain_arg, default=None, metavar="DOMAIN_ID",
         help="also publish and subscribe the topics on their rmw_zenoh keys, with rmw_zenoh's "
         "attachment and graph tokens, so ROS 2 nodes on rmw_zenoh see them (domain id 0..232; "
-        "default ROS_DOMAIN_ID, else 0)",
+        "default: the scenario's [ros2] domain_id, else ROS_DOMAIN_ID, else 0); without it the "
+        "scenario's [ros2] table decides",
     )  # fmt: skip
 
 
-def ros2_domain(args: argparse.Namespace) -> int | None:
-    """The domain id ``--ros2`` asked for, or None without it.
+@dataclass(frozen=True, slots=True)
+class Ros2Spec:
+    """A scenario's ``[ros2]`` table: be ROS 2 nodes on rmw_zenoh, and in which domain.
+
+    Attributes:
+        enabled: also publish and subscribe on the rmw_zenoh keys (``enabled``, default true
+            when the table is there; ``--ros2`` turns it on whatever the file says).
+        domain_id: 0..232 (``domain_id``); None: ``ROS_DOMAIN_ID`` at start, else 0.
+    """
+
+    enabled: bool = False
+    domain_id: int | None = None
+
+
+_SPEC_KEYS: Final = ("enabled", "domain_id")
+
+
+def ros2_from_dict(d: object, path: str) -> Ros2Spec:
+    """The ``[ros2]`` table (keys ``enabled``, ``domain_id``); an absent table: not enabled.
 
     Raises:
-        ConfigError: ``--ros2`` without a value and a bad ``ROS_DOMAIN_ID``.
+        ConfigError: naming the file and the field.
+    """
+    if d is None:
+        return Ros2Spec()
+    if not isinstance(d, dict):
+        msg = f"{path}: ros2: expected a table, got {d!r}"
+        raise ConfigError(msg)
+    unknown = sorted(set(d) - set(_SPEC_KEYS))
+    if unknown:
+        msg = f"{path}: ros2.{unknown[0]}: unknown key (expected one of {', '.join(_SPEC_KEYS)})"
+        raise ConfigError(msg)
+    enabled = d.get("enabled", True)
+    if not isinstance(enabled, bool):
+        msg = f"{path}: ros2.enabled: expected true or false, got {enabled!r}"
+        raise ConfigError(msg)
+    domain = d.get("domain_id")
+    if domain is not None and (isinstance(domain, bool) or not isinstance(domain, int)
+                               or not 0 <= domain <= MAX_DOMAIN_ID):  # fmt: skip
+        msg = f"{path}: ros2.domain_id: expected an integer 0..{MAX_DOMAIN_ID}, got {domain!r}"
+        raise ConfigError(msg)
+    return Ros2Spec(enabled=enabled, domain_id=domain)
+
+
+def ros2_domain(args: argparse.Namespace, spec: Ros2Spec | None = None) -> int | None:
+    """The domain id to be a ROS 2 node in, or None: not one.
+
+    ``--ros2 N`` wins; ``--ros2`` alone takes the file's ``domain_id``; without the flag the
+    scenario's ``[ros2]`` table decides. A domain named nowhere is ``ROS_DOMAIN_ID``, else 0.
+
+    Raises:
+        ConfigError: the domain comes from a bad ``ROS_DOMAIN_ID``.
     """
     value = getattr(args, "ros2", None)
-    if value is None:
+    if value is not None and value != _FROM_ENV:
+        return domain_id_from(value)
+    if value is None and (spec is None or not spec.enabled):
         return None
+    if spec is not None and spec.domain_id is not None:
+        return spec.domain_id
     try:
-        return domain_id_from(None if value == _FROM_ENV else value)
+        return domain_id_from(None)
     except ValueError as e:
-        msg = f"--ros2: ROS_DOMAIN_ID: {e}"
+        msg = f"{'--ros2' if value is not None else '[ros2]'}: ROS_DOMAIN_ID: {e}"
         raise ConfigError(msg) from None
 
 

@@ -21,6 +21,7 @@ from interfaces.cli import MAX_DURATION_S, MAX_RATE_HZ, MAX_WAIT_S
 from interfaces.errors import ConfigError, load_toml
 from interfaces.link import QUANTITIES, LinkSpec, SensorSpec, link_from_dict, sensors_from_dict
 from interfaces.quaternion import check_unit_quaternion, quat_from_euler
+from interfaces.ros2 import Ros2Spec, ros2_from_dict
 
 __all__ = ["MAX_ANGLE_DEG", "MAX_POSITION_M", "MAX_STEPS", "Mode", "Scenario", "SetpointStep",
            "builtin_scenarios", "check_steps", "load_scenario", "scenario_path"]
@@ -43,7 +44,7 @@ meaningless long before it overflows (1e308 deg is finite)."""
 _TOP_KEYS = frozenset({"name", "description", "duration", "mode", "rate_hz", "plant_step",
                        "vehicle", "controller", "current", "wrench_timeout", "initial",
                        "setpoints", "criteria", "seed", "link", "sensors",
-                       "actuation"})  # fmt: skip
+                       "actuation", "ros2"})  # fmt: skip
 _POSE_KEYS = frozenset({"position", "quaternion", "rpy_deg"})
 _CRITERIA_KEYS = frozenset({"attitude_deg", "position_m"})
 
@@ -96,6 +97,7 @@ class Scenario:
         actuation: per-axis limits (the default) or thruster by thruster with a motor lag
             (``interfaces.actuation``).
         seed: seeds every random draw of the run (noise, jitter, dropouts), an int >= 0.
+        ros2: the ``[ros2]`` table: also ROS 2 nodes on rmw_zenoh (``interfaces.ros2``).
         path: the file it came from ("" for one built in code).
     """
 
@@ -118,6 +120,7 @@ class Scenario:
     sensors: SensorSpec = field(default_factory=SensorSpec)
     actuation: ActuationSpec = field(default_factory=ActuationSpec)
     seed: int = 0
+    ros2: Ros2Spec = field(default_factory=Ros2Spec)
     path: str = ""
 
     def setpoint_at(self, t: float) -> Vec:
@@ -181,6 +184,11 @@ class Scenario:
         if not self.actuation.per_axis:
             lines += ["[actuation]", f"model = {q(self.actuation.model)}",
                       f"motor_time_constant = {f(self.actuation.motor_time_constant)}", ""]
+        if self.ros2 != Ros2Spec():
+            lines += ["[ros2]", f"enabled = {str(self.ros2.enabled).lower()}"]
+            if self.ros2.domain_id is not None:
+                lines += [f"domain_id = {self.ros2.domain_id}"]
+            lines += [""]
         return "\n".join(lines)
 
     @classmethod
@@ -332,7 +340,7 @@ class Scenario:
             attitude_tol_deg=num(crit, "attitude_deg", 0.5, "criteria.attitude_deg", 0.0, True),
             position_tol_m=num(crit, "position_m", 0.01, "criteria.position_m", 0.0, True),
             wrench_timeout=wrench_timeout, link=link, sensors=sensors, seed=seed,
-            actuation=actuation,
+            actuation=actuation, ros2=ros2_from_dict(data.get("ros2"), path),
             path=path,
         )  # fmt: skip
 

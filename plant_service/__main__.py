@@ -98,7 +98,7 @@ def config_from_args(args: argparse.Namespace) -> PlantConfig:
         current=sc.current if sc else np.zeros(3), eta0=eta0,
         nu0=sc.nu0 if sc else np.zeros(6), steps=steps, wrench_timeout=timeout,
         keys=Keys(args.namespace), wait_for_controller=not args.no_wait,
-        ros2_domain=ros2_domain(args),
+        ros2_domain=ros2_domain(args, sc.ros2 if sc else None),
         link=sc.link if sc else LinkSpec(), sensors=sc.sensors if sc else SensorSpec(),
         seed=sc.seed if sc else 0, actuation=actuation,
     )  # fmt: skip

@@ -76,3 +76,17 @@ def test_hil_run_refuses_a_bad_scenario(tmp_path: Path) -> None:
     out = _run("hil", "run", str(bad), "--port", "0", "--no-record")
     assert out.returncode == 2
     assert f"{bad}: mode: expected 'lockstep' or 'realtime', got 'fast'" in out.stderr
+
+
+@pytest.mark.parametrize("module", ["hil run", "plant_service"])
+def test_a_bad_ros2_table_is_refused_at_start(tmp_path: Path, module: str) -> None:
+    from interfaces.scenario import scenario_path
+
+    bad = tmp_path / "s.toml"
+    bad.write_text(scenario_path("pitch90").read_text() + "\n[ros2]\ndomain_id = 300\n")
+    args = ["run", str(bad), "--port", "0", "--no-record"] if module == "hil run" else [
+        "--scenario", str(bad), "--connect", "tcp/127.0.0.1:9"]  # fmt: skip
+    out = _run(module.split()[0], *args)
+    assert out.returncode == 2, out.stderr
+    assert f"{bad}: ros2.domain_id: expected an integer 0..232, got 300" in out.stderr
+    assert "Traceback" not in out.stderr

@@ -9,6 +9,7 @@ import struct
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -16,6 +17,7 @@ from support import Net, Service
 
 from interfaces.messages import VehicleState
 from interfaces.ros2 import TYPE_HASHES, dds_type_name, mangle, topic_key
+from interfaces.scenario import scenario_path
 
 pytestmark = pytest.mark.integration
 
@@ -63,20 +65,28 @@ def _parse_token(key: str) -> dict[str, str]:
 
 
 def test_a_ros2_node_on_rmw_zenoh_receives_every_state_in_order(
-    net: Net, session: Any, spawn: Callable[..., Service]
+    net: Net, session: Any, spawn: Callable[..., Service], tmp_path: Path
 ) -> None:
+    """dp-service takes the domain from its scenario's ``[ros2]`` table; plant-service from
+    ``--ros2 DOMAIN``, over a table that names another: both must end up in DOMAIN."""
     ns = net.keys.namespace
     states = _States()
     key = f"{DOMAIN}/{ns}/state/{ODOMETRY}/{ODOMETRY_HASH}"
     sub = session.declare_subscriber(key, states)
     tokens: dict[str, bool] = {}
     lv = session.liveliness().declare_subscriber(
-        f"@ros2_lv/{DOMAIN}/**", lambda s: tokens.__setitem__(str(s.key_expr), True), history=True
+        "@ros2_lv/**", lambda s: tokens.__setitem__(str(s.key_expr), True), history=True
     )
     t0 = time.time_ns()
-    common = [*net.service_args(), "--scenario", "pitch90", "--ros2", str(DOMAIN)]
-    spawn("dp_service", *common, "--status-rate", "0")
-    plant = spawn("plant_service", *common, "--mode", "lockstep", "--steps", str(STEPS))
+    scenarios = {}
+    for name, domain in (("dp", DOMAIN), ("plant", DOMAIN + 1)):
+        scenarios[name] = tmp_path / f"{name}.toml"
+        scenarios[name].write_text(
+            f"{scenario_path('pitch90').read_text()}\n[ros2]\ndomain_id = {domain}\n")
+    spawn("dp_service", *net.service_args(), "--scenario", str(scenarios["dp"]),
+          "--status-rate", "0")  # fmt: skip
+    plant = spawn("plant_service", *net.service_args(), "--scenario", str(scenarios["plant"]),
+                  "--ros2", str(DOMAIN), "--mode", "lockstep", "--steps", str(STEPS))  # fmt: skip
     assert plant.wait(120) == 0, plant.log()
     assert states.done.wait(30), f"{len(states.got)} states on {key}"
     graph = [_parse_token(k) for k in tokens]
