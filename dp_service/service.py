@@ -43,7 +43,7 @@ from interfaces.messages import (
     VehicleState,
     Wrench,
 )
-from interfaces.ros2 import TYPE_HASHES, Ros2Node, is_mirror
+from interfaces.ros2 import TYPE_HASHES, Ros2Node
 from interfaces.sources import SourceFollower, sample_source, source_info, token_zid
 from interfaces.throttle import ThrottledLog
 
@@ -327,11 +327,10 @@ class DpService:
 
 
 def _drain(*subscribers: Any) -> list[Any]:
-    """The samples ring-channel subscribers hold now, oldest first per subscriber, without the
-    ones a dp-hil process mirrored onto an rmw_zenoh key (their plain twins come too)."""
+    """The samples ring-channel subscribers hold now, oldest first per subscriber (an rmw_zenoh
+    key's queue, ``Ros2Node.queue``, leaves out the dp-hil mirrors: their plain twins come too)."""
     samples = []
     for subscriber in subscribers:
         while (sample := subscriber.try_recv()) is not None:
-            if not is_mirror(sample):
-                samples.append(sample)
+            samples.append(sample)
     return samples

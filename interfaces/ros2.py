@@ -10,12 +10,14 @@ rmw_zenoh see a running HIL with no bridge:
   LE, from 1), source timestamp (int64 LE, ns since the UNIX epoch), the GID length (one byte,
   16) and the publisher's 16-byte GID;
 - every subscribed key is also received on its rmw_zenoh key (samples of this project's own
-  mirrors, which also arrive on the plain key, are skipped: their GIDs start with
-  :data:`GID_MARK`);
+  mirrors, which also arrive on the plain key, are skipped: their GIDs are those of the
+  publishers of the dp-hil nodes, :data:`DP_HIL_NODES`, in the namespace, as their graph tokens
+  give them);
 - the node and each publisher and subscription declare rmw_zenoh's liveliness tokens
   ``@ros2_lv/<domain>/<zid>/<node_id>/<entity_id>/<kind>/%/<mangled ns>/<node>[/<mangled
   topic>/<type>/<hash>/<qos>]`` (kinds NN, MP, MS; ``/`` mangled as ``%``; the QoS in
-  rmw_zenoh's compact form: reliable, volatile, keep last 10).
+  rmw_zenoh's compact form: reliable, volatile, keep last 10); a publisher's GID is, as
+  rmw_zenoh computes it, the XXH3 128-bit hash of its token (:func:`gid`).
 
 The keys and tokens are pure functions of names and hashes (tested against an independent
 implementation); :class:`Ros2Node` declares them on a session.
@@ -38,7 +40,7 @@ from interfaces.keys import Keys
 
 __all__ = [
     "ATTACHMENT",
-    "GID_MARK",
+    "DP_HIL_NODES",
     "QOS_DEFAULT",
     "TYPE_HASHES",
     "Attachment",
@@ -48,7 +50,7 @@ __all__ = [
     "dds_type_name",
     "domain_id_from",
     "entity_token",
-    "is_mirror",
+    "gid",
     "mangle",
     "node_token",
     "parse_attachment",
@@ -60,9 +62,9 @@ __all__ = [
 ATTACHMENT: Final = struct.Struct("<qqB16s")
 """sequence number, source timestamp (ns), GID length (16), GID."""
 GID_LEN: Final = 16
-GID_MARK: Final = b"dphl"
-"""First bytes of every GID this project's mirrors use (so a service skips its peers' mirrored
-samples, which it also gets on the plain key)."""
+DP_HIL_NODES: Final = frozenset({"plant_service", "dp_service"})
+"""The ROS 2 nodes the services are: a sample from one of their publishers on an rmw_zenoh key
+is a mirror (its plain twin comes too), and is skipped."""
 QOS_DEFAULT: Final = "::,10:,:,:,,"
 """rmw_zenoh's compact QoS of a reliable, volatile, keep-last-10 endpoint (the defaults but the
 depth, as rmw_zenoh writes them)."""
@@ -135,6 +137,18 @@ def entity_token(domain_id: int, zid: str, node_id: int, entity_id: int, kind: s
         f"@ros2_lv/{domain_id}/{zid}/{node_id}/{entity_id}/{kind}/%/{mangle(namespace)}/{node}/"
         f"{mangle(topic)}/{dds_type_name(ros_type)}/{type_hash}/{qos}"
     )
+
+
+def gid(token: str) -> bytes:
+    """An entity's GID, as rmw_zenoh makes it from its liveliness token: XXH3-128 of the token,
+    its low 64 bits then its high 64 bits, each little-endian (rmw_zenoh's
+    rmw_zenoh_cpp/src/detail/liveliness_utils.cpp, ``Entity::Entity``: ``simplified_XXH3_128bits``
+    of ``liveliness_keyexpr_``, then ``memcpy`` of ``low64`` and ``high64``; the hash is the
+    standard XXH3-128 with the default secret and seed 0, rmw_zenoh_cpp/src/detail/
+    simplified_xxhash3.cpp)."""
+    import xxhash
+
+    return int(xxhash.xxh3_128_intdigest(token.encode())).to_bytes(GID_LEN, "little")
 
 
 @dataclass(frozen=True, slots=True)
@@ -294,11 +308,61 @@ class _Mirror:
         self._plain.undeclare()
 
 
-def is_mirror(sample: Any) -> bool:
-    """Whether a sample on an rmw_zenoh key is one that a dp-hil process mirrored from its plain
-    key (its GID starts with ``GID_MARK``)."""
-    att = sample.attachment
-    return att is not None and att.to_bytes()[17:21] == GID_MARK
+class _Graph:
+    """The GIDs of the dp-hil nodes' publishers in a namespace, from their graph tokens."""
+
+    def __init__(self, session: Any, domain_id: int, namespace: str) -> None:
+        self._mangled_ns = mangle(namespace)
+        self.gids: set[bytes] = set()
+        self._lock = threading.Lock()
+        space = f"@ros2_lv/{domain_id}/**"
+        self._sub = session.liveliness().declare_subscriber(space, self._on_token)
+        for reply in session.liveliness().get(space, timeout=2.0):  # the tokens there already
+            if reply.ok is not None:
+                self._on_token(reply.ok)
+
+    def _on_token(self, sample: Any) -> None:
+        import zenoh
+
+        token = str(sample.key_expr)
+        parts = token.split("/")
+        if len(parts) < 9 or parts[5] != "MP" or parts[7] != self._mangled_ns:
+            return
+        if parts[8] not in DP_HIL_NODES:
+            return
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.gids.add(gid(token))
+            else:
+                self.gids.discard(gid(token))
+
+    def is_mirror(self, sample: Any) -> bool:
+        """Whether an rmw_zenoh sample comes from a dp-hil publisher (its plain twin comes too)."""
+        att = sample.attachment
+        if att is None:
+            return False
+        raw = att.to_bytes()
+        return len(raw) == ATTACHMENT.size and raw[17:] in self.gids
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+class _ForeignQueue:
+    """A ring-channel subscriber's ``try_recv`` without the dp-hil mirrors."""
+
+    def __init__(self, sub: Any, graph: _Graph) -> None:
+        self._sub = sub
+        self._graph = graph
+
+    def try_recv(self) -> Any:
+        while (sample := self._sub.try_recv()) is not None:
+            if not self._graph.is_mirror(sample):
+                return sample
+        return None
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
 
 
 class Ros2Node:
@@ -313,32 +377,33 @@ class Ros2Node:
         self._ns = "/" + keys.namespace
         self._node = node
         self._ids = itertools.count(1)
+        self._graph = _Graph(session, domain_id, self._ns)
         self._tokens = [session.liveliness().declare_token(
             node_token(domain_id, self._zid, 0, self._ns, node))]  # fmt: skip
         self._subs: list[Any] = []
 
-    def _token(self, kind: str, key: str, ros_type: str, type_hash: str) -> int:
-        eid = next(self._ids)
-        self._tokens.append(self._session.liveliness().declare_token(entity_token(
-            self._domain, self._zid, 0, eid, kind, self._ns, self._node, "/" + key, ros_type,
-            type_hash)))  # fmt: skip
-        return eid
+    def _token(self, kind: str, key: str, ros_type: str, type_hash: str) -> str:
+        token = entity_token(self._domain, self._zid, 0, next(self._ids), kind, self._ns,
+                             self._node, "/" + key, ros_type, type_hash)  # fmt: skip
+        self._tokens.append(self._session.liveliness().declare_token(token))
+        return token
 
     def publisher(self, plain: Any, key: str, ros_type: str, type_hash: str,
                   **options: Any) -> _Mirror:  # fmt: skip
         """``plain`` (declared on ``key``) and its twin on the rmw_zenoh key."""
         ros = self._session.declare_publisher(
             topic_key(self._domain, key, ros_type, type_hash), **options)
-        eid = self._token("MP", key, ros_type, type_hash)
-        gid = GID_MARK + bytes.fromhex(self._zid.rjust(16, "0")[-16:])[:8] + struct.pack(">I", eid)
-        return _Mirror(plain, ros, gid[:GID_LEN])
+        token = self._token("MP", key, ros_type, type_hash)
+        if self._node in DP_HIL_NODES:  # our own, before any sample of it can come back
+            self._graph.gids.add(gid(token))
+        return _Mirror(plain, ros, gid(token))
 
     def subscribe(self, key: str, ros_type: str, type_hash: str,
                   callback: Callable[[Any], None]) -> None:  # fmt: skip
         """Also hand ``callback`` the samples ROS 2 nodes publish on ``key``'s rmw_zenoh key."""
 
         def foreign_only(sample: Any) -> None:
-            if not is_mirror(sample):  # a mirror's plain twin comes on the plain key
+            if not self._graph.is_mirror(sample):  # a mirror's plain twin comes on the plain key
                 callback(sample)
 
         self._subs.append(self._session.declare_subscriber(
@@ -347,16 +412,17 @@ class Ros2Node:
 
     def queue(self, key: str, ros_type: str, type_hash: str, capacity: int) -> Any:
         """A subscriber on ``key``'s rmw_zenoh key whose newest ``capacity`` samples wait in
-        Zenoh (a ring channel, read with ``try_recv``); skip the ones ``is_mirror`` names."""
+        Zenoh (a ring channel); its ``try_recv`` skips the dp-hil mirrors."""
         import zenoh
 
         sub = self._session.declare_subscriber(topic_key(self._domain, key, ros_type, type_hash),
                                                zenoh.handlers.RingChannel(capacity))  # fmt: skip
         self._subs.append(sub)
         self._token("MS", key, ros_type, type_hash)
-        return sub
+        return _ForeignQueue(sub, self._graph)
 
     def close(self) -> None:
+        self._graph.close()
         for s in self._subs:
             s.undeclare()
         for t in self._tokens:

@@ -5,6 +5,7 @@ second implementation (pamoja-ros2)."""
 
 from __future__ import annotations
 
+import json
 import struct
 import threading
 import time
@@ -13,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import xxhash
 from support import Net, Service
 
 from interfaces.messages import VehicleState
@@ -86,14 +88,20 @@ def test_a_ros2_node_on_rmw_zenoh_receives_every_state_in_order(
     spawn("dp_service", *net.service_args(), "--scenario", str(scenarios["dp"]),
           "--status-rate", "0")  # fmt: skip
     plant = spawn("plant_service", *net.service_args(), "--scenario", str(scenarios["plant"]),
-                  "--ros2", str(DOMAIN), "--mode", "lockstep", "--steps", str(STEPS))  # fmt: skip
+                  "--ros2", str(DOMAIN), "--mode", "lockstep", "--steps", str(STEPS),
+                  "--summary", str(tmp_path / "plant.json"))  # fmt: skip
     assert plant.wait(120) == 0, plant.log()
     assert states.done.wait(30), f"{len(states.got)} states on {key}"
     graph = [_parse_token(k) for k in tokens]
+    fig = json.loads((tmp_path / "plant.json").read_text())
     sub.undeclare()
     lv.undeclare()
 
     assert states.no_attachment == 0
+    # each service took its peer's mirrored samples for what they are: one wrench per state,
+    # none from a second source
+    assert (fig["wrenches"], fig["stale_wrenches"], fig["wrench_sources"]["refused"]) == (
+        STEPS, 0, 0), fig  # fmt: skip
     seqs = [s for s, _, _, _ in states.got]
     assert seqs == list(range(1, len(seqs) + 1))  # in order, none lost, from 1
     stamps = [VehicleState.from_bytes(p).stamp_ns for _, _, _, p in states.got]
@@ -102,10 +110,17 @@ def test_a_ros2_node_on_rmw_zenoh_receives_every_state_in_order(
     source_ts = [ts for _, ts, _, _ in states.got]
     assert source_ts == sorted(source_ts) and t0 <= source_ts[0] <= time.time_ns()
     assert len({g for _, _, g, _ in states.got}) == 1  # one publisher
+    mangled_ns = "%" + ns.replace("/", "%")
+    qos = "::,10:,:,:,,"  # reliable, volatile, keep last 10
+    # whose GID is rmw_zenoh's (liveliness_utils.cpp, Entity::Entity): XXH3-128 of its token,
+    # low 64 bits then high 64 bits, little-endian
+    tail = f"/plant_service/{mangled_ns}%state/{ODOMETRY}/{ODOMETRY_HASH}/{qos}"
+    (state_token,) = [k for k in tokens if "/MP/" in k and k.endswith(tail)]
+    low_high = xxhash.xxh3_128_intdigest(state_token.encode()).to_bytes(16, "little")
+    assert states.got[0][2] == low_high
 
     # the graph: two nodes in the namespace, their publishers and subscriptions with type,
     # hash and QoS
-    mangled_ns = "%" + ns.replace("/", "%")
     assert {(t["kind"], t["node"]) for t in graph if t["kind"] == "NN"} == {
         ("NN", "plant_service"), ("NN", "dp_service")}  # fmt: skip
     for t in graph:
@@ -113,7 +128,6 @@ def test_a_ros2_node_on_rmw_zenoh_receives_every_state_in_order(
         assert int(t["zid"], 16) > 0 and int(t["node_id"]) >= 0 and int(t["entity_id"]) >= 0
     ends = {(t["kind"], t["node"], t["topic"], t["type"], t["hash"], t["qos"])
             for t in graph if t["kind"] != "NN"}  # fmt: skip
-    qos = "::,10:,:,:,,"  # reliable, volatile, keep last 10
     for want in (
         ("MP", "plant_service", f"{mangled_ns}%state", ODOMETRY, ODOMETRY_HASH, qos),
         ("MS", "dp_service", f"{mangled_ns}%state", ODOMETRY, ODOMETRY_HASH, qos),

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from interfaces.errors import ConfigError
-from interfaces.ros2 import Ros2Spec, add_ros2_argument, ros2_domain, ros2_from_dict
+from interfaces.ros2 import Ros2Spec, add_ros2_argument, gid, ros2_domain, ros2_from_dict
 from interfaces.scenario import Scenario, scenario_path
 
 PITCH90 = scenario_path("pitch90").read_text()
@@ -96,3 +96,10 @@ def test_a_bad_ros_domain_id_is_named_with_where_it_was_asked_for(
 def test_ros2_from_dict_without_a_table_is_off() -> None:
     assert ros2_from_dict(None, "f.toml") == Ros2Spec()
     assert ros2_from_dict({}, "f.toml") == Ros2Spec(enabled=True)
+
+
+def test_the_gid_is_xxh3_128_low_then_high_little_endian() -> None:
+    """xxHash's own test vector: XXH3_128bits of no input is high 0x99AA06D3014798D8, low
+    0x6001C324468D497F."""
+    assert gid("") == bytes.fromhex("7f498d4624c30160" "d8984701d306aa99")
+    assert len(gid("@ros2_lv/0/abc/0/1/MP/%/%hil%bluerov2/plant_service")) == 16
