@@ -5,12 +5,21 @@ from __future__ import annotations
 
 import re
 import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import Any, Literal
 
 import pytest
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from interfaces.messages import MESSAGE_TYPES, MSG_PACKAGE
-from recordings.channels import CLOCK, LIVELINESS_EVENT, RAW_SAMPLE, TYPE_HASHES
+from recordings.channels import (
+    CLOCK,
+    LIVELINESS_EVENT,
+    QOS_RELIABLE,
+    QOS_TRANSIENT_LOCAL,
+    RAW_SAMPLE,
+    TYPE_HASHES,
+)
 from recordings.tf import TF_MESSAGE_SCHEMA, TF_MESSAGE_TYPE
 
 SCHEMAS = {
@@ -62,3 +71,56 @@ def test_dp_hil_msgs_is_a_ros2_interface_package_of_its_msg_files() -> None:
     assert m is not None
     assert re.findall(r'"msg/(\w+\.msg)"', m.group(1)) == msgs
     assert "DEPENDENCIES std_msgs" in m.group(1)
+
+
+def _rosbags_offered_qos(tmp: Path, version: Literal[8, 9]) -> dict[str, str]:
+    """The ``offered_qos_profiles`` rosbags writes, per topic, into an MCAP bag of rosbag2's
+    metadata ``version`` (9: Jazzy and later, policies by name; 8: Humble's integers)."""
+    from mcap.reader import make_reader
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    infinite = QosTime(9223372036, 854775807)  # RMW_DURATION_INFINITE
+
+    def qos(durability: QosDurability, depth: int) -> Qos:
+        return Qos(QosHistory.KEEP_LAST, depth, QosReliability.RELIABLE, durability, infinite,
+                   infinite, QosLiveliness.AUTOMATIC, infinite, False)  # fmt: skip
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    bag = tmp / f"v{version}"
+    with Writer(bag, version=version, storage_plugin=StoragePlugin.MCAP) as w:
+        for topic, q in (("/a", qos(QosDurability.VOLATILE, 10)),
+                         ("/tf_static", qos(QosDurability.TRANSIENT_LOCAL, 1))):  # fmt: skip
+            w.add_connection(topic, "std_msgs/msg/Empty", typestore=store,
+                             offered_qos_profiles=[q])  # fmt: skip
+    (path,) = bag.glob("*.mcap")
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    return {c.topic: c.metadata["offered_qos_profiles"] for c in summary.channels.values()}
+
+
+def _yaml(text: str) -> Any:
+    from ruamel.yaml import YAML
+
+    return YAML(typ="safe").load(text)
+
+
+def test_the_offered_qos_is_in_the_form_jazzy_writes(tmp_path: Path) -> None:
+    """The recordings' QoS YAML is, as data, what rosbags writes for rosbag2 metadata version 9
+    (rosbag2_storage/src/rosbag2_storage/qos.cpp encodes policy names from version 9 on, as
+    Jazzy does; Jazzy's reader takes them, and also Humble's integers, which it tells by the
+    history field), and not Humble's integers (Humble's reader takes only those)."""
+    jazzy = _rosbags_offered_qos(tmp_path, 9)
+    humble = _rosbags_offered_qos(tmp_path, 8)
+    assert _yaml(QOS_RELIABLE) == _yaml(jazzy["/a"])
+    assert _yaml(QOS_TRANSIENT_LOCAL) == _yaml(jazzy["/tf_static"])
+    assert _yaml(QOS_RELIABLE) != _yaml(humble["/a"])
+    assert _yaml(humble["/a"])[0]["reliability"] == 1  # the form that is not ours
