@@ -24,8 +24,8 @@ dp_hil_msgs/msg/LivelinessEvent) and, in a lockstep recording, ``/clock``
 
 Every channel is CDR with a ``ros2msg`` schema and carries what rosbag2's MCAP storage plugin
 writes and reads: ``offered_qos_profiles`` (YAML, rosbag2 metadata version 9: policy names as
-strings, as Jazzy and later write them, rosbag2_storage/src/rosbag2_storage/qos.cpp; Jazzy reads
-them, and Humble's integers too, telling them apart by ``history``; Humble reads only integers)
+strings, as Jazzy and later write and read them, rosbag2_storage/src/rosbag2_storage/qos.cpp;
+Humble reads only integers there)
 and ``topic_type_hash`` (RIHS01). The file also holds
 rosbag2's ``rosbag2`` metadata record with ``ROS_DISTRO`` (:data:`ROS_DISTRO`).
 """

@@ -116,8 +116,7 @@ def _yaml(text: str) -> Any:
 def test_the_offered_qos_is_in_the_form_jazzy_writes(tmp_path: Path) -> None:
     """The recordings' QoS YAML is, as data, what rosbags writes for rosbag2 metadata version 9
     (rosbag2_storage/src/rosbag2_storage/qos.cpp encodes policy names from version 9 on, as
-    Jazzy does; Jazzy's reader takes them, and also Humble's integers, which it tells by the
-    history field), and not Humble's integers (Humble's reader takes only those)."""
+    Jazzy does, and reads them), and not Humble's integers (Humble's reader takes only those)."""
     jazzy = _rosbags_offered_qos(tmp_path, 9)
     humble = _rosbags_offered_qos(tmp_path, 8)
     assert _yaml(QOS_RELIABLE) == _yaml(jazzy["/a"])
