@@ -10,12 +10,14 @@ rmw_zenoh see a running HIL with no bridge:
   LE, from 1), source timestamp (int64 LE, ns since the UNIX epoch), the GID length (one byte,
   16) and the publisher's 16-byte GID;
 - every subscribed key is also received on its rmw_zenoh key (samples of this project's own
-  mirrors, which also arrive on the plain key, are skipped: their GIDs start with
-  :data:`GID_MARK`);
+  mirrors, which also arrive on the plain key, are skipped: their GIDs are those of the
+  publishers of the dp-hil nodes, :data:`DP_HIL_NODES`, in the namespace, as their graph tokens
+  give them);
 - the node and each publisher and subscription declare rmw_zenoh's liveliness tokens
   ``@ros2_lv/<domain>/<zid>/<node_id>/<entity_id>/<kind>/%/<mangled ns>/<node>[/<mangled
   topic>/<type>/<hash>/<qos>]`` (kinds NN, MP, MS; ``/`` mangled as ``%``; the QoS in
-  rmw_zenoh's compact form: reliable, volatile, keep last 10).
+  rmw_zenoh's compact form: reliable, volatile, keep last 10); a publisher's GID is, as
+  rmw_zenoh computes it, the XXH3 128-bit hash of its token (:func:`gid`).
 
 The keys and tokens are pure functions of names and hashes (tested against an independent
 implementation); :class:`Ros2Node` declares them on a session.
@@ -38,29 +40,31 @@ from interfaces.keys import Keys
 
 __all__ = [
     "ATTACHMENT",
-    "GID_MARK",
+    "DP_HIL_NODES",
     "QOS_DEFAULT",
     "TYPE_HASHES",
     "Attachment",
     "Ros2Node",
+    "Ros2Spec",
     "add_ros2_argument",
     "dds_type_name",
     "domain_id_from",
     "entity_token",
-    "is_mirror",
+    "gid",
     "mangle",
     "node_token",
     "parse_attachment",
     "ros2_domain",
+    "ros2_from_dict",
     "topic_key",
 ]
 
 ATTACHMENT: Final = struct.Struct("<qqB16s")
 """sequence number, source timestamp (ns), GID length (16), GID."""
 GID_LEN: Final = 16
-GID_MARK: Final = b"dphl"
-"""First bytes of every GID this project's mirrors use (so a service skips its peers' mirrored
-samples, which it also gets on the plain key)."""
+DP_HIL_NODES: Final = frozenset({"plant_service", "dp_service"})
+"""The ROS 2 nodes the services are: a sample from one of their publishers on an rmw_zenoh key
+is a mirror (its plain twin comes too), and is skipped."""
 QOS_DEFAULT: Final = "::,10:,:,:,,"
 """rmw_zenoh's compact QoS of a reliable, volatile, keep-last-10 endpoint (the defaults but the
 depth, as rmw_zenoh writes them)."""
@@ -135,6 +139,18 @@ def entity_token(domain_id: int, zid: str, node_id: int, entity_id: int, kind: s
     )
 
 
+def gid(token: str) -> bytes:
+    """An entity's GID, as rmw_zenoh makes it from its liveliness token: XXH3-128 of the token,
+    its low 64 bits then its high 64 bits, each little-endian (rmw_zenoh's
+    rmw_zenoh_cpp/src/detail/liveliness_utils.cpp, ``Entity::Entity``: ``simplified_XXH3_128bits``
+    of ``liveliness_keyexpr_``, then ``memcpy`` of ``low64`` and ``high64``; the hash is the
+    standard XXH3-128 with the default secret and seed 0, rmw_zenoh_cpp/src/detail/
+    simplified_xxhash3.cpp)."""
+    import xxhash
+
+    return int(xxhash.xxh3_128_intdigest(token.encode())).to_bytes(GID_LEN, "little")
+
+
 @dataclass(frozen=True, slots=True)
 class Attachment:
     """What an rmw_zenoh publisher attaches to each sample."""
@@ -193,28 +209,80 @@ def _domain_arg(text: str) -> str:
 
 
 def add_ros2_argument(parser: argparse.ArgumentParser) -> None:
-    """``--ros2 [DOMAIN_ID]``: also be a ROS 2 node on rmw_zenoh (domain: ROS_DOMAIN_ID or 0)."""
+    """``--ros2 [DOMAIN_ID]``: also be a ROS 2 node on rmw_zenoh (see :func:`ros2_domain`)."""
     parser.add_argument(
         "--ros2", nargs="?", const=_FROM_ENV, type=_domain_arg, default=None, metavar="DOMAIN_ID",
         help="also publish and subscribe the topics on their rmw_zenoh keys, with rmw_zenoh's "
         "attachment and graph tokens, so ROS 2 nodes on rmw_zenoh see them (domain id 0..232; "
-        "default ROS_DOMAIN_ID, else 0)",
+        "default: the scenario's [ros2] domain_id, else ROS_DOMAIN_ID, else 0); without it the "
+        "scenario's [ros2] table decides",
     )  # fmt: skip
 
 
-def ros2_domain(args: argparse.Namespace) -> int | None:
-    """The domain id ``--ros2`` asked for, or None without it.
+@dataclass(frozen=True, slots=True)
+class Ros2Spec:
+    """A scenario's ``[ros2]`` table: be ROS 2 nodes on rmw_zenoh, and in which domain.
+
+    Attributes:
+        enabled: also publish and subscribe on the rmw_zenoh keys (``enabled``, default true
+            when the table is there; ``--ros2`` turns it on whatever the file says).
+        domain_id: 0..232 (``domain_id``); None: ``ROS_DOMAIN_ID`` at start, else 0.
+    """
+
+    enabled: bool = False
+    domain_id: int | None = None
+
+
+_SPEC_KEYS: Final = ("enabled", "domain_id")
+
+
+def ros2_from_dict(d: object, path: str) -> Ros2Spec:
+    """The ``[ros2]`` table (keys ``enabled``, ``domain_id``); an absent table: not enabled.
 
     Raises:
-        ConfigError: ``--ros2`` without a value and a bad ``ROS_DOMAIN_ID``.
+        ConfigError: naming the file and the field.
+    """
+    if d is None:
+        return Ros2Spec()
+    if not isinstance(d, dict):
+        msg = f"{path}: ros2: expected a table, got {d!r}"
+        raise ConfigError(msg)
+    unknown = sorted(set(d) - set(_SPEC_KEYS))
+    if unknown:
+        msg = f"{path}: ros2.{unknown[0]}: unknown key (expected one of {', '.join(_SPEC_KEYS)})"
+        raise ConfigError(msg)
+    enabled = d.get("enabled", True)
+    if not isinstance(enabled, bool):
+        msg = f"{path}: ros2.enabled: expected true or false, got {enabled!r}"
+        raise ConfigError(msg)
+    domain = d.get("domain_id")
+    if domain is not None and (isinstance(domain, bool) or not isinstance(domain, int)
+                               or not 0 <= domain <= MAX_DOMAIN_ID):  # fmt: skip
+        msg = f"{path}: ros2.domain_id: expected an integer 0..{MAX_DOMAIN_ID}, got {domain!r}"
+        raise ConfigError(msg)
+    return Ros2Spec(enabled=enabled, domain_id=domain)
+
+
+def ros2_domain(args: argparse.Namespace, spec: Ros2Spec | None = None) -> int | None:
+    """The domain id to be a ROS 2 node in, or None: not one.
+
+    ``--ros2 N`` wins; ``--ros2`` alone takes the file's ``domain_id``; without the flag the
+    scenario's ``[ros2]`` table decides. A domain named nowhere is ``ROS_DOMAIN_ID``, else 0.
+
+    Raises:
+        ConfigError: the domain comes from a bad ``ROS_DOMAIN_ID``.
     """
     value = getattr(args, "ros2", None)
-    if value is None:
+    if value is not None and value != _FROM_ENV:
+        return domain_id_from(value)
+    if value is None and (spec is None or not spec.enabled):
         return None
+    if spec is not None and spec.domain_id is not None:
+        return spec.domain_id
     try:
-        return domain_id_from(None if value == _FROM_ENV else value)
+        return domain_id_from(None)
     except ValueError as e:
-        msg = f"--ros2: ROS_DOMAIN_ID: {e}"
+        msg = f"{'--ros2' if value is not None else '[ros2]'}: ROS_DOMAIN_ID: {e}"
         raise ConfigError(msg) from None
 
 
@@ -240,11 +308,61 @@ class _Mirror:
         self._plain.undeclare()
 
 
-def is_mirror(sample: Any) -> bool:
-    """Whether a sample on an rmw_zenoh key is one that a dp-hil process mirrored from its plain
-    key (its GID starts with ``GID_MARK``)."""
-    att = sample.attachment
-    return att is not None and att.to_bytes()[17:21] == GID_MARK
+class _Graph:
+    """The GIDs of the dp-hil nodes' publishers in a namespace, from their graph tokens."""
+
+    def __init__(self, session: Any, domain_id: int, namespace: str) -> None:
+        self._mangled_ns = mangle(namespace)
+        self.gids: set[bytes] = set()
+        self._lock = threading.Lock()
+        space = f"@ros2_lv/{domain_id}/**"
+        self._sub = session.liveliness().declare_subscriber(space, self._on_token)
+        for reply in session.liveliness().get(space, timeout=2.0):  # the tokens there already
+            if reply.ok is not None:
+                self._on_token(reply.ok)
+
+    def _on_token(self, sample: Any) -> None:
+        import zenoh
+
+        token = str(sample.key_expr)
+        parts = token.split("/")
+        if len(parts) < 9 or parts[5] != "MP" or parts[7] != self._mangled_ns:
+            return
+        if parts[8] not in DP_HIL_NODES:
+            return
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.gids.add(gid(token))
+            else:
+                self.gids.discard(gid(token))
+
+    def is_mirror(self, sample: Any) -> bool:
+        """Whether an rmw_zenoh sample comes from a dp-hil publisher (its plain twin comes too)."""
+        att = sample.attachment
+        if att is None:
+            return False
+        raw = att.to_bytes()
+        return len(raw) == ATTACHMENT.size and raw[17:] in self.gids
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+class _ForeignQueue:
+    """A ring-channel subscriber's ``try_recv`` without the dp-hil mirrors."""
+
+    def __init__(self, sub: Any, graph: _Graph) -> None:
+        self._sub = sub
+        self._graph = graph
+
+    def try_recv(self) -> Any:
+        while (sample := self._sub.try_recv()) is not None:
+            if not self._graph.is_mirror(sample):
+                return sample
+        return None
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
 
 
 class Ros2Node:
@@ -259,32 +377,33 @@ class Ros2Node:
         self._ns = "/" + keys.namespace
         self._node = node
         self._ids = itertools.count(1)
+        self._graph = _Graph(session, domain_id, self._ns)
         self._tokens = [session.liveliness().declare_token(
             node_token(domain_id, self._zid, 0, self._ns, node))]  # fmt: skip
         self._subs: list[Any] = []
 
-    def _token(self, kind: str, key: str, ros_type: str, type_hash: str) -> int:
-        eid = next(self._ids)
-        self._tokens.append(self._session.liveliness().declare_token(entity_token(
-            self._domain, self._zid, 0, eid, kind, self._ns, self._node, "/" + key, ros_type,
-            type_hash)))  # fmt: skip
-        return eid
+    def _token(self, kind: str, key: str, ros_type: str, type_hash: str) -> str:
+        token = entity_token(self._domain, self._zid, 0, next(self._ids), kind, self._ns,
+                             self._node, "/" + key, ros_type, type_hash)  # fmt: skip
+        self._tokens.append(self._session.liveliness().declare_token(token))
+        return token
 
     def publisher(self, plain: Any, key: str, ros_type: str, type_hash: str,
                   **options: Any) -> _Mirror:  # fmt: skip
         """``plain`` (declared on ``key``) and its twin on the rmw_zenoh key."""
         ros = self._session.declare_publisher(
             topic_key(self._domain, key, ros_type, type_hash), **options)
-        eid = self._token("MP", key, ros_type, type_hash)
-        gid = GID_MARK + bytes.fromhex(self._zid.rjust(16, "0")[-16:])[:8] + struct.pack(">I", eid)
-        return _Mirror(plain, ros, gid[:GID_LEN])
+        token = self._token("MP", key, ros_type, type_hash)
+        if self._node in DP_HIL_NODES:  # our own, before any sample of it can come back
+            self._graph.gids.add(gid(token))
+        return _Mirror(plain, ros, gid(token))
 
     def subscribe(self, key: str, ros_type: str, type_hash: str,
                   callback: Callable[[Any], None]) -> None:  # fmt: skip
         """Also hand ``callback`` the samples ROS 2 nodes publish on ``key``'s rmw_zenoh key."""
 
         def foreign_only(sample: Any) -> None:
-            if not is_mirror(sample):  # a mirror's plain twin comes on the plain key
+            if not self._graph.is_mirror(sample):  # a mirror's plain twin comes on the plain key
                 callback(sample)
 
         self._subs.append(self._session.declare_subscriber(
@@ -293,16 +412,17 @@ class Ros2Node:
 
     def queue(self, key: str, ros_type: str, type_hash: str, capacity: int) -> Any:
         """A subscriber on ``key``'s rmw_zenoh key whose newest ``capacity`` samples wait in
-        Zenoh (a ring channel, read with ``try_recv``); skip the ones ``is_mirror`` names."""
+        Zenoh (a ring channel); its ``try_recv`` skips the dp-hil mirrors."""
         import zenoh
 
         sub = self._session.declare_subscriber(topic_key(self._domain, key, ros_type, type_hash),
                                                zenoh.handlers.RingChannel(capacity))  # fmt: skip
         self._subs.append(sub)
         self._token("MS", key, ros_type, type_hash)
-        return sub
+        return _ForeignQueue(sub, self._graph)
 
     def close(self) -> None:
+        self._graph.close()
         for s in self._subs:
             s.undeclare()
         for t in self._tokens:
