@@ -7,6 +7,7 @@ process exit) with generous timeouts, never fixed sleeps.
 
 from __future__ import annotations
 
+import signal
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -26,6 +27,20 @@ def _compiled_kernels() -> None:
     from hil.run import warm_kernels
 
     warm_kernels()
+
+
+@pytest.fixture(autouse=True)
+def _own_signal_handlers() -> Iterator[None]:
+    """Each test starts with Python's own SIGINT handler (KeyboardInterrupt) and leaves the
+    handlers as it found them. A suite started in the background by a non-interactive shell
+    inherits SIGINT ignored, and Python then installs no handler: a test that sends itself a
+    Ctrl-C got nothing. A command run in process (``main(argv)``) may install its own too."""
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    for s, handler in saved.items():
+        if handler is not None:  # None: set from C, not restorable from Python
+            signal.signal(s, handler)
 
 
 @pytest.fixture
