@@ -115,8 +115,11 @@ class BridgeCore:
     ``wrench_timeout`` -> neutral; else active. Entering neutral sends neutral at once; the
     current command is re-sent whenever ``1 / rate_hz`` passed without a send (1.5 / rate_hz
     after a wrench's own send: wrenches at the stream's rate make the stream, a late one is
-    covered by a re-send, and the two do not both go out each period). A dry run decides the
-    same but sends nothing. Not thread-safe: the service holds a lock around every call.
+    covered by a re-send, and the two do not both go out each period). Wrenches go out at least
+    half a period apart: one that comes sooner after the last wrench sent (a stream bunched by a
+    starved process on the way) is held and goes out when the half period is up, a newer one
+    replacing it, so the vehicle never gets wrenches at more than twice ``rate_hz``. A dry run
+    decides the same but sends nothing. Not thread-safe: the service holds a lock around every call.
     """
 
     def __init__(self, *, mapper: Mapper, output: OutputSettings, heartbeat_timeout: float,
@@ -144,6 +147,9 @@ class BridgeCore:
         self._rx_ns: int | None = None
         self._last_send_ns: int | None = None
         self._resend_ns = self._period_ns  # re-send after this long without a send
+        self._min_gap_ns = self._period_ns // 2
+        self._wrench_sent_ns: int | None = None
+        self._held: ThrusterCommand | None = None  # the record of a wrench held by the gap
         self._state_stamp_ns = 0
         self._state_pub_ns: int | None = None
         self.output, self.reason = OutputState.STOPPED, Reason.NO_LINK
@@ -206,6 +212,10 @@ class BridgeCore:
         changed = self._transition(out, reason, now)
         if out is OutputState.ACTIVE:
             record = cmd.thruster_command(stamp_ns, dry_run=self.dry_run)
+            if self._wrench_sent_ns is not None and now - self._wrench_sent_ns < self._min_gap_ns:
+                self._held = record
+                return Step(status_changed=changed)
+            self._wrench_sent_ns = now
             step = self._send(cmd, now, publish=record, changed=changed)
             # the next wrench is due one period on: re-send only if it is half a period late
             # (not twice per period, the re-send racing the wrench)
@@ -264,6 +274,11 @@ class BridgeCore:
         self.states_published += 1
 
     @property
+    def holding(self) -> bool:
+        """A wrench waits for the half period since the last one sent (``deadline`` says when)."""
+        return self._held is not None
+
+    @property
     def publishing_states(self) -> bool:
         """States go out once set-up is done and while the link is up."""
         return self.ready and self.link is LinkState.UP and not self._shutdown
@@ -273,6 +288,8 @@ class BridgeCore:
         t = now + self._period_ns
         if self.output is not OutputState.STOPPED and self._last_send_ns is not None:
             t = min(t, self._last_send_ns + self._resend_ns)
+            if self._held is not None and self._wrench_sent_ns is not None:
+                t = min(t, self._wrench_sent_ns + self._min_gap_ns)
         if self.output is OutputState.ACTIVE and self._rx_ns is not None:
             t = min(t, self._rx_ns + self._timeout_ns + 1)
         if self.link is LinkState.UP and self._hb_ns is not None:
@@ -351,6 +368,8 @@ class BridgeCore:
         was = self.output
         out, reason = self._decide(now)
         changed = self._transition(out, reason, now) or changed
+        if out is not OutputState.ACTIVE:
+            self._held, self._wrench_sent_ns = None, None  # a stream anew when active again
         if out is OutputState.STOPPED:
             return Step(status_changed=changed)
         if out is OutputState.NEUTRAL:
@@ -361,6 +380,12 @@ class BridgeCore:
         else:
             assert self._cmd is not None
             cmd = self._cmd
+            held = self._held
+            if held is not None and now - (self._wrench_sent_ns or 0) >= self._min_gap_ns:
+                self._held, self._wrench_sent_ns = None, now
+                step = self._send(cmd, now, publish=held, changed=changed)
+                self._resend_ns = self._period_ns + self._period_ns // 2
+                return step
         if self._last_send_ns is None or now - self._last_send_ns >= self._resend_ns:
             return self._send(cmd, now, publish=None, changed=changed)
         return Step(status_changed=changed)

@@ -202,6 +202,7 @@ class BridgeService:
         self._position_said = False
         self._threads: list[threading.Thread] = []
         self._halt = threading.Event()  # stops the output and housekeeping threads
+        self._wake = threading.Event()  # the output thread's deadline moved earlier
         self._rx_halt = threading.Event()
         self._warn = {k: _Throttle() for k in ("wrench", "telemetry", "send", "disarmed",
                                                 "foreign")}  # fmt: skip
@@ -268,6 +269,8 @@ class BridgeService:
         with self._lock:
             step = self.core.on_wrench(w.stamp_ns, cmd, self.clock.now_ns())
             self._apply(step)
+            if self.core.holding:
+                self._wake.set()
         if step.send and len(self.stats.latencies_ns) < _MAX_LATENCIES:
             self.stats.latencies_ns.append(self.clock.now_ns() - rx)
 
@@ -437,8 +440,8 @@ class BridgeService:
             with self._lock:
                 self._apply(self.core.tick(now))
                 deadline = self.core.deadline(now)
-            if self.clock.sleep_until(deadline, self._halt):
-                return
+            self.clock.sleep_until(deadline, self._wake)
+            self._wake.clear()
 
     def _housekeeping_loop(self) -> None:
         hb_period = int(1e9 / self.cfg.mavlink.heartbeat_rate_hz)
@@ -687,6 +690,7 @@ class BridgeService:
                 if self.core.link is LinkState.UP:  # again, in case a datagram was lost
                     self._apply(Step(send=step.send))
         self._halt.set()
+        self._wake.set()
         code = 0
         if self._armed_by_us:
             with self._lock:
@@ -727,6 +731,7 @@ class BridgeService:
             self._wrench_sub.undeclare()
             t_wrench.join(5.0)
             self._halt.set()
+            self._wake.set()
             for t in self._threads:
                 t.join(5.0)
             with self._lock:

@@ -18,6 +18,7 @@ import multiprocessing as mp
 import os
 import signal
 import tempfile
+import threading
 import time
 import traceback
 from collections.abc import Callable
@@ -326,8 +327,9 @@ class LocalPool:
         attempts: dict[int, int] = {}
         deaths: list[str] = []
         while True:
+            stop = stopping()
             for w in self.workers:
-                if w.task is None and queue and not stopping():
+                if w.task is None and queue and not stop:
                     w.task = queue.pop()
                     # a worker that died idle fails here or shows below as dying with this run
                     with contextlib.suppress(OSError):
@@ -389,6 +391,33 @@ def _crashed_row(task: RunTask, why: str) -> dict[str, Any]:
     return row
 
 
+class _CtrlC:
+    """SIGINT while a local campaign runs (in the main thread, where the default handler is
+    set): the first asks for no new runs (``count``), the second raises KeyboardInterrupt.
+
+    A flag and not an exception, so that the first Ctrl-C cannot land in the middle of a
+    result being stored or in a finalizer that would swallow it."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self._old: Any = None
+
+    def __enter__(self) -> _CtrlC:
+        if (threading.current_thread() is threading.main_thread()
+                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):  # fmt: skip
+            self._old = signal.signal(signal.SIGINT, self._on_sigint)
+        return self
+
+    def _on_sigint(self, signum: int, frame: Any) -> None:
+        self.count += 1
+        if self.count > 1:
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc: object) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+
 def run_campaign(camp: Campaign, *, workers: int = 1, scheduler: str | None = None,
                  separate_processes: bool = False, record_failures: bool = False,
                  progress_out: TextIO | None = None,
@@ -414,36 +443,52 @@ def run_campaign(camp: Campaign, *, workers: int = 1, scheduler: str | None = No
     try:
         if scheduler:
             _run_dask(scheduler, tasks, on_row, progress, stop)
-        elif workers <= 1:
-            for t in tasks:
-                on_row(run_task(t))
         else:
-            pool = LocalPool(min(workers, len(tasks)))
-            try:
-                if on_pool is not None:
-                    on_pool(pool)
-                try:
-                    out.worker_deaths = pool.run(tasks, on_row, progress,
-                                                 lambda: stop["requested"])
-                except KeyboardInterrupt:
-                    stop["requested"] = True
-                    in_flight = sum(w.task is not None for w in pool.workers)
-                    progress.note(f"  Ctrl-C: no new runs; waiting for the {in_flight} in flight "
-                                  "(Ctrl-C again to stop them too)")  # fmt: skip
-                    out.interrupted = True
-                    try:
-                        out.worker_deaths = pool.run([], on_row, progress, lambda: True)
-                    except KeyboardInterrupt:
-                        pool.close(kill=True)
-                        raise
-            finally:
-                pool.close()
+            with _CtrlC() as ctrl_c:
+                _run_local(tasks, workers, on_row, progress, on_pool, ctrl_c, out)
     except KeyboardInterrupt:
         out.interrupted = True
     out.interrupted = out.interrupted or stop["requested"]
     progress.close()
     out.wall_s = time.monotonic() - t0
     return out
+
+
+def _run_local(tasks: list[RunTask], workers: int, on_row: Callable[[dict[str, Any]], None],
+               progress: Progress, on_pool: Callable[[LocalPool], None] | None, ctrl_c: _CtrlC,
+               out: Outcome) -> None:  # fmt: skip
+    """In this process (``workers`` <= 1) or on a local pool; the first Ctrl-C stops new runs."""
+    pool: LocalPool | None = None
+
+    def stopping() -> bool:
+        if ctrl_c.count and not out.interrupted:
+            out.interrupted = True
+            if pool is None:  # seen between runs: the one it came during has finished
+                progress.note("  Ctrl-C: no new runs")
+            else:
+                in_flight = sum(w.task is not None for w in pool.workers)
+                progress.note(f"  Ctrl-C: no new runs; waiting for the {in_flight} in flight "
+                              "(Ctrl-C again to stop them too)")  # fmt: skip
+        return out.interrupted
+
+    if workers <= 1:
+        for t in tasks:
+            if stopping():
+                return
+            on_row(run_task(t))
+        stopping()  # a Ctrl-C during the last run
+        return
+    pool = LocalPool(min(workers, len(tasks)))
+    try:
+        if on_pool is not None:
+            on_pool(pool)
+        try:
+            out.worker_deaths = pool.run(tasks, on_row, progress, stopping)
+        except KeyboardInterrupt:
+            pool.close(kill=True)
+            raise
+    finally:
+        pool.close()
 
 
 def _run_dask(address: str, tasks: list[RunTask], on_row: Callable[[dict[str, Any]], None],

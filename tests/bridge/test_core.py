@@ -100,6 +100,31 @@ def test_the_stream_keeps_its_rate_with_or_without_wrenches(
     assert core.tick(1050 * MS).send == cmd.messages
 
 
+def test_a_bunched_stream_goes_out_at_most_every_half_period_newest_first(
+    cfg: BridgeConfig, pilot: PilotMapper
+) -> None:
+    core = _serving(cfg, pilot)
+    cmds = [pilot.command(np.array([float(k + 1), 0, 0, 0, 0, 0])) for k in range(5)]
+    first = core.on_wrench(1, cmds[0], 100 * MS)
+    assert first.send == cmds[0].messages
+    # four more within 4 ms (a starved process on the way let them queue): none goes out now
+    held = [core.on_wrench(k + 1, cmds[k], (100 + k) * MS) for k in range(1, 5)]
+    assert all(s.send == () and s.publish is None for s in held) and core.holding
+    assert core.deadline(104 * MS) == 110 * MS  # half a period after the last send
+    assert core.tick(109 * MS).send == ()
+    s = core.tick(110 * MS)
+    assert s.send == cmds[4].messages and core.commands_sent == 3  # neutral, first, newest
+    assert s.publish is not None and (s.publish.stamp_ns, s.publish.tau_requested[0]) == (5, 5.0)
+    assert not core.holding and core.tick(130 * MS).send == ()  # then as after a wrench:
+    assert core.tick(140 * MS).send == cmds[4].messages  # re-sent half a period late
+    # a held wrench is dropped, not sent, when the output leaves active first
+    core.on_wrench(6, cmds[0], 112 * MS)
+    assert core.holding
+    gone = core.on_controller(False, 113 * MS)
+    assert gone.send == pilot.neutral().messages and not core.holding
+    assert all(step.send != cmds[0].messages for _, step in _run(core, 113 * MS, 300 * MS))
+
+
 def test_wrench_timeout_gives_neutral_at_once(cfg: BridgeConfig, pilot: PilotMapper) -> None:
     core = _serving(cfg, pilot)
     cmd = pilot.command(np.array([15.0, 0, 0, 0, 0, 0]))
@@ -198,9 +223,9 @@ def test_a_wrench_older_than_the_last_is_dropped(cfg: BridgeConfig, pilot: Pilot
     a = pilot.command(np.array([15.0, 0, 0, 0, 0, 0]))
     b = pilot.command(np.array([-15.0, 0, 0, 0, 0, 0]))
     core.on_wrench(20, a, 0)
-    assert core.on_wrench(10, b, 1 * MS).send == ()
+    assert core.on_wrench(10, b, 10 * MS).send == ()
     assert core.rejects.count("stale_wrench") == 1
-    assert core.on_wrench(20, b, 2 * MS).send == b.messages  # the same stamp again is fine
+    assert core.on_wrench(20, b, 20 * MS).send == b.messages  # the same stamp again is fine
 
 
 def test_a_wrench_for_an_old_state_is_dropped(cfg: BridgeConfig, pilot: PilotMapper) -> None:

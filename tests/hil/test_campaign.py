@@ -227,6 +227,41 @@ def test_cli_writes_table_figure_failures_and_stops_cleanly_on_ctrl_c(
     assert f"results: {out / 'results.parquet'}" in stdout
 
 
+class _CtrlCs(io.StringIO):
+    """stderr that sends this process ``n`` SIGINTs when the first progress line comes."""
+
+    def __init__(self, n: int) -> None:
+        super().__init__()
+        self.n = n
+
+    def write(self, s: str) -> int:
+        if "[1/400]" in s:
+            for _ in range(self.n):
+                os.kill(os.getpid(), signal.SIGINT)
+        return super().write(s)
+
+
+@pytest.mark.parametrize(("workers", "signals", "note"), [
+    ("1", 1, "Ctrl-C: no new runs\n"),  # in this process: the next run does not start
+    ("2", 2, None),  # twice: the run in flight is stopped too
+])  # fmt: skip
+def test_ctrl_c_between_runs_or_twice_keeps_exactly_the_finished_run(
+        folder: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, workers: str,
+        signals: int, note: str | None, capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    out = tmp_path / "out"
+    err = _CtrlCs(signals)
+    monkeypatch.setattr(sys, "stderr", err)
+    code = main(["campaign", str(folder / "tiny_campaign.toml"), "--runs", "400", "--workers",
+                 workers, "-o", str(out)])  # fmt: skip
+    stderr = err.getvalue()
+    capsys.readouterr()
+    assert code == 130, stderr
+    if note is not None:
+        assert note in stderr
+    assert len(pq.read_table(out / "results.parquet").to_pylist()) == 1
+    assert "interrupted: 1 of 400 runs finished and are kept" in stderr
+
+
 BAD = [
     ("runs = 8", "runs = 0", "runs: expected an integer in [1, 1000000], got 0"),
     ("seed = 7", "seed = 7\nworkers = 3", "workers: unknown key"),
