@@ -37,7 +37,9 @@ def test_thirty_noisy_minutes_keep_the_estimates_bounded_and_physical() -> None:
         e_q = attitude_errors_deg(r.eta[k], r.eta_d[k])
         print(f"{name}: {seconds:g} s, theta_hat min {r.theta_hat.min(axis=0).round(3).tolist()}"
               f" max {r.theta_hat.max(axis=0).round(3).tolist()}; final "
-              f"{r.theta_hat[-1].round(3).tolist()}; position RMS {np.sqrt(np.mean(e_p**2)):.4f}"
+              f"{r.theta_hat[-1].round(3).tolist()}; tau_d_hat final "
+              f"{r.tau_d_hat[-1].round(2).tolist()} (max |.| {np.abs(r.tau_d_hat).max():.2f});"
+              f" position RMS {np.sqrt(np.mean(e_p**2)):.4f}"
               f" m, attitude RMS {np.sqrt(np.mean(e_q**2)):.3f} deg")  # fmt: skip
     r = runs["projected"]
     assert tether.theta_min is not None and tether.theta_max is not None
