@@ -14,14 +14,21 @@ __all__ = ["RunMetrics", "attitude_errors_deg", "position_errors", "settling_tim
 
 
 def position_errors(eta: npt.NDArray[np.float64], eta_d: npt.NDArray[np.float64]) -> Vec:
-    """|p - p_d| in m per sample; eta and eta_d are (N, 7)."""
-    e_p: Vec = np.linalg.norm(eta[:, :3] - eta_d[:, :3], axis=1)
+    """|p - p_d| in m per sample; eta and eta_d are (N, 7).
+
+    Written out column by column: numpy's reductions (``norm``, ``einsum``) may sum in an order
+    that depends on the arrays' memory alignment, and a run must score the same to the last bit
+    wherever its states were computed."""
+    d = eta[:, :3] - eta_d[:, :3]
+    e_p: Vec = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
     return e_p
 
 
 def attitude_errors_deg(eta: npt.NDArray[np.float64], eta_d: npt.NDArray[np.float64]) -> Vec:
     """Smallest rotation angle between q and q_d in deg per sample (sign-invariant)."""
-    d: Vec = np.abs(np.einsum("ij,ij->i", eta[:, 3:], eta_d[:, 3:]))
+    q, q_d = eta[:, 3:], eta_d[:, 3:]  # column by column, as in position_errors
+    d: Vec = np.abs(q[:, 0] * q_d[:, 0] + q[:, 1] * q_d[:, 1] + q[:, 2] * q_d[:, 2]
+                    + q[:, 3] * q_d[:, 3])  # fmt: skip
     return np.degrees(2.0 * np.arccos(np.clip(d, 0.0, 1.0)))
 
 

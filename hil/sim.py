@@ -26,7 +26,7 @@ from interfaces.actuation import Actuator
 from interfaces.link import channels
 from interfaces.scenario import Scenario
 from interfaces.vehicle import VehicleParams, load_vehicle
-from plant_service.integrate import integrate
+from plant_service.integrate import PeriodStepper
 
 __all__ = ["SimResult", "simulate"]
 
@@ -91,6 +91,8 @@ def simulate(
                                    scenario.seed)  # fmt: skip
     period_ns = round(1e9 / scenario.rate_hz)
     actuator = Actuator(scenario.actuation, veh, period_ns / 1e9)
+    # one period as plant-service steps it (its period from the integer ns one)
+    plant_step = PeriodStepper(veh, scenario.current, period_ns / 1e9, h=scenario.plant_step)
     k_last = -1
     n_pred = predictor_periods(cfg.predictor_delay, scenario.rate_hz)
     sent: deque[npt.NDArray[np.float64]] = deque([np.zeros(6)] * n_pred, maxlen=n_pred or 1)
@@ -121,7 +123,7 @@ def simulate(
         tau[k] = tau_applied
         saturated[k] |= cut
         if k + 1 < n:
-            x = integrate(x, tau_applied, veh, scenario.current, dt, h=scenario.plant_step)
+            x = np.array(plant_step.advance(x, tau_applied))
     return SimResult(
         scenario=scenario, t=t, eta=eta, nu=nu, eta_d=eta_d, tau=tau, theta_hat=theta_hat,
         tau_d_hat=tau_d_hat, singular=singular, saturated=saturated,

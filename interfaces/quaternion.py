@@ -103,7 +103,8 @@ def quat_angle(q_a: Vec, q_b: Vec) -> float:
 def check_unit_quaternion(q: Vec, name: str) -> Vec:
     """Return q normalised, or raise ValueError naming ``name`` if it is zero or far from unit
     norm."""
-    n = math.sqrt(float(np.dot(q, q)))
+    # summed in a fixed order: np.dot goes to BLAS, whose order (and last bit) varies by build
+    n = math.sqrt(float(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]))
     if abs(n - 1.0) > QUAT_NORM_TOLERANCE:
         msg = (
             f"{name}: expected a unit quaternion [w, x, y, z] (norm within "
