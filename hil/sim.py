@@ -123,7 +123,7 @@ def simulate(
         tau[k] = tau_applied
         saturated[k] |= cut
         if k + 1 < n:
-            x = np.array(plant_step.advance(x, tau_applied))
+            x = np.asarray(plant_step.advance(x, tau_applied), dtype=np.float64)
     return SimResult(
         scenario=scenario, t=t, eta=eta, nu=nu, eta_d=eta_d, tau=tau, theta_hat=theta_hat,
         tau_d_hat=tau_d_hat, singular=singular, saturated=saturated,

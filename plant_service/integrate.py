@@ -150,7 +150,7 @@ class PeriodStepper:
         lo, hi = as_vector(tau_min, 6, "tau_min"), as_vector(tau_max, 6, "tau_max")
         return kernel.lockstep_constants(self._c, lo, hi, self._n, self._h, self._h_last), self._K
 
-    def advance(self, x: Sequence[float] | Vec, tau: Sequence[float]) -> list[float]:
+    def advance(self, x: Sequence[float] | Vec, tau: Sequence[float] | Vec) -> list[float]:
         """The state one period later as 13 new floats. ``x`` (13 floats, |q| = 1) and ``tau``
         (6 finite floats, body frame N and N m) are trusted: the caller checked them (decoders
         do)."""
