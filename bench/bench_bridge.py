@@ -24,7 +24,7 @@ and the mapping alone in process (``mapper.command``). The last line is JSON for
 p50 against 100 us and the large wrenches' p99 against one 50 Hz period, both anchored
 "absolute"; the bridge's end-to-end p99 over the relay's against 1.5).
 
-Run: .venv/bin/python bench/bench_bridge.py [--count N] [--rate HZ]
+Run: .venv/bin/python bench/bench_bridge.py [--count N] [--rate HZ] [--profile DIR]
 """
 
 from __future__ import annotations
@@ -60,6 +60,7 @@ from interfaces.keys import Keys, Role  # noqa: E402
 from interfaces.messages import Wrench  # noqa: E402
 from interfaces.session import SessionSettings, free_tcp_port, zenoh_config  # noqa: E402
 
+PROFILER = ROOT / "bench" / "profile_service.py"
 SIGMA = np.array([15.0, 15.0, 15.0, 0.8, 0.8, 0.8])
 """Typical DP wrench spread, N and N m (B+ tau stays within the limits for nearly all)."""
 
@@ -151,7 +152,10 @@ def key_of(messages: Sequence[Any]) -> tuple[int, ...]:
     return tuple(out)
 
 
-def run_case(name: str, mode_args: list[str], taus: np.ndarray, rate: float) -> dict[str, Any]:
+def run_case(name: str, mode_args: list[str], taus: np.ndarray, rate: float,
+             profile: Path | None = None) -> dict[str, Any]:  # fmt: skip
+    """One case through the bridge process; with ``profile``, its ``_on_wrench`` runs under
+    cProfile (bench/profile_service.py) and the stats go to that file."""
     import zenoh
 
     port = free_tcp_port()
@@ -190,8 +194,10 @@ def run_case(name: str, mode_args: list[str], taus: np.ndarray, rate: float) -> 
         sub = session.liveliness().declare_subscriber(
             keys.alive(Role.BRIDGE), lambda s: ready.set(), history=True)
         token = session.liveliness().declare_token(keys.alive(Role.CONTROLLER))
+        launch = ([sys.executable, "-m", "bridge"] if profile is None
+                  else [sys.executable, str(PROFILER), str(profile), "bridge"])  # fmt: skip
         proc = subprocess.Popen(
-            [sys.executable, "-m", "bridge", "--connection", f"udpout:127.0.0.1:{udp}",
+            [*launch, "--connection", f"udpout:127.0.0.1:{udp}",
              "--namespace", keys.namespace, "--connect", ep, "--summary", str(summary),
              *mode_args],
             cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=log, text=True,
@@ -320,12 +326,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--count", type=int, default=1000, help="wrenches per case (default 1000)")
     parser.add_argument("--rate", type=float, default=50.0, help="wrench rate, Hz (default 50)")
+    parser.add_argument("--profile", type=Path, default=None, metavar="DIR",
+                        help="run the bridge's wrench callback under cProfile; DIR/<case>.prof")
     args = parser.parse_args(argv)
     rng = np.random.default_rng(7)
     typical = rng.normal(size=(args.count, 6)) * SIGMA
     large = rng.normal(size=(args.count, 6)) * SIGMA * 6.0
     cases = [("pilot (ArduSub 4.6: MANUAL_CONTROL with s, t), typical wrenches", [], typical),
              ("pilot, large wrenches (most saturate)", [], large)]  # fmt: skip
+    if args.profile is not None:
+        args.profile.mkdir(parents=True, exist_ok=True)
     print(f"mavlink-bridge latency: {args.count} wrenches per case at {args.rate:g} Hz; "
           f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
     print("  end to end = Zenoh put of the wrench -> last MAVLink datagram of its command received")
@@ -336,8 +346,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"  end to end       p50 {pct(anchor, 50):7.0f} us  p99 {relay_p99:7.0f} us  "
           f"max {max(anchor):7.0f} us")  # fmt: skip
     results = []
-    for name, mode_args, taus in cases:
-        r = run_case(name, mode_args, taus, args.rate)
+    for case, (name, mode_args, taus) in enumerate(cases):
+        prof = None if args.profile is None else args.profile / f"case{case}.prof"
+        r = run_case(name, mode_args, taus, args.rate, prof)
         results.append(r)
         lat = r["lat"]
         print(f"{r['name']}: {r['matched']}/{r['sent']} matched, "

@@ -1,9 +1,10 @@
 """Run a service with its Zenoh callbacks under cProfile, in place (``bench_hil_loop --profile``).
 
-``python bench/profile_service.py OUT.prof plant_service|dp_service ARGS...`` runs the service as
-``python -m`` would, with the callbacks that carry the lockstep loop (plant-service's
-``_on_wrench``, dp-service's ``_on_state``) each profiled on the Zenoh thread it runs on; at exit
-the stats of every call are written to OUT.prof (read it with ``pstats``).
+``python bench/profile_service.py OUT.prof plant_service|dp_service|bridge ARGS...`` runs the
+service as ``python -m`` would, with the callbacks that carry its loop (plant-service's
+``_on_wrench``, dp-service's ``_on_state``, mavlink-bridge's ``_on_wrench``) each profiled on the
+thread it runs on; at exit the stats of every call are written to OUT.prof (read it with
+``pstats``).
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 CALLBACKS = {"plant_service": ("plant_service.service", "PlantService", "_on_wrench"),
-             "dp_service": ("dp_service.service", "DpService", "_on_state")}  # fmt: skip
+             "dp_service": ("dp_service.service", "DpService", "_on_state"),
+             "bridge": ("bridge.service", "BridgeService", "_on_wrench")}  # fmt: skip
 
 
 def main() -> None:

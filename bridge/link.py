@@ -16,6 +16,7 @@ from bridge.mappers import (
     ActuatorMessage,
     ManualControlOut,
 )
+from bridge.mavlink_frames import manual_control_frame, rc_channels_override_frame
 from bridge.mavlink_ids import (
     MAV_AUTOPILOT_INVALID,
     MAV_STATE_ACTIVE,
@@ -82,7 +83,9 @@ the previous one: this process was stopped or starved, and what queued meanwhile
 class MavlinkLink:
     """A pymavlink connection (udpin, udpout, tcp, serial) speaking MAVLink 2 as a GCS.
 
-    Sends are serialised by a lock (pymavlink's encoder is not thread-safe); ``receive`` is
+    Sends are serialised by a lock (pymavlink's encoder is not thread-safe); MANUAL_CONTROL
+    and RC_CHANNELS_OVERRIDE are packed by ``bridge.mavlink_frames`` (the same bytes, sequence
+    numbers and counters as pymavlink's ``*_send``) unless the link signs; ``receive`` is
     called from one thread only. After a stall of the process (``STALL_S``: SIGSTOP, a frozen
     VM, swapping) ``receive`` drops every message queued meanwhile instead of returning it:
     seconds-old heartbeats and telemetry would otherwise come out in a burst, published as
@@ -149,13 +152,34 @@ class MavlinkLink:
 
     def send_actuators(self, target: tuple[int, int], messages: Sequence[ActuatorMessage]) -> None:
         system, component = target
+        mav = self._mav
         with self._lock:
+            if mav.signing.sign_outgoing or mav.send_callback is not None:
+                self._send_actuators_pymavlink(system, component, messages)
+                return
             for m in messages:
                 if isinstance(m, ManualControlOut):
-                    self._mav.manual_control_send(system, m.x, m.y, m.z, m.r, 0, 0,
-                                                  m.extensions, m.s, m.t)
+                    buf = manual_control_frame(mav.seq, mav.srcSystem, mav.srcComponent, system,
+                                               m.x, m.y, m.z, m.r, 0, 0, m.extensions, m.s,
+                                               m.t)  # fmt: skip
                 else:
-                    self._mav.rc_channels_override_send(system, component, *m.channels)
+                    buf = rc_channels_override_frame(mav.seq, mav.srcSystem, mav.srcComponent,
+                                                     system, component, m.channels)  # fmt: skip
+                # what pymavlink's MAVLink.send does with the bytes it packs
+                mav.file.write(buf)
+                mav.seq = (mav.seq + 1) % 256
+                mav.total_packets_sent += 1
+                mav.total_bytes_sent += len(buf)
+
+    def _send_actuators_pymavlink(self, system: int, component: int,
+                                  messages: Sequence[ActuatorMessage]) -> None:  # fmt: skip
+        """pymavlink's own encoder: signed links and send callbacks (the lock is held)."""
+        for m in messages:
+            if isinstance(m, ManualControlOut):
+                self._mav.manual_control_send(system, m.x, m.y, m.z, m.r, 0, 0, m.extensions,
+                                              m.s, m.t)  # fmt: skip
+            else:
+                self._mav.rc_channels_override_send(system, component, *m.channels)
 
     def send_command(self, target: tuple[int, int], command: int, params: Sequence[float],
                      confirmation: int) -> None:  # fmt: skip
