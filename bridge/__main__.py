@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import sys
 from collections.abc import Sequence
 from typing import Any
 
 from bridge.config import BridgeConfig, OutputMode, load_bridge_config
+from bridge.link import mavutil_v2
 from bridge.service import BridgeService, status_key
 from interfaces import cli, realtime
 from interfaces.cli import setup_logging, stop_on_signals
@@ -94,6 +96,17 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
                               dry_run=args.dry_run or args.check, arm=args.arm)  # fmt: skip
 
 
+def freeze_start_up_objects() -> None:
+    """Move everything start-up made (numba, pymavlink's dialect, zenoh, numpy: some 10^5
+    objects) out of the collector's reach (``gc.freeze``). A full collection over them takes
+    0.1-0.25 s, a stall of the wrench path whenever one comes, and the interpreter's last
+    collections at exit cost as much; the per-wrench objects that remain are few and short-lived.
+    """
+    mavutil_v2()  # imported now, before the freeze, not when the link opens
+    gc.collect()
+    gc.freeze()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging("mavlink-bridge", args.verbose)
@@ -124,6 +137,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     realtime.apply(rt)
     with session:
         svc = BridgeService(cfg, session)
+        freeze_start_up_objects()
         svc.check_only = args.check
         code = svc.run(stop)
         if args.summary:

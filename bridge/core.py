@@ -93,11 +93,25 @@ def heartbeat_of(m: Any) -> VehicleHeartbeat:
 
 @dataclass(frozen=True, slots=True)
 class Step:
-    """What to do after one core event: messages to send now, a record to publish, status."""
+    """What to do after one core event: messages to send now, a record to publish, status.
+
+    The record (``publish``) is built from ``recorded`` when read, so that the service sends
+    the messages before it spends time on the record.
+    """
 
     send: tuple[ActuatorMessage, ...] = ()
-    publish: ThrusterCommand | None = None
+    recorded: ActuatorCommand | None = None
+    """The command to record (None: nothing to publish), stamped ``record_stamp_ns``."""
+    record_stamp_ns: int = 0
+    dry_run: bool = False
     status_changed: bool = False
+
+    @property
+    def publish(self) -> ThrusterCommand | None:
+        """The ThrusterCommand to publish, or None."""
+        if self.recorded is None:
+            return None
+        return self.recorded.thruster_command(self.record_stamp_ns, dry_run=self.dry_run)
 
 
 _NOTHING: Final = Step()
@@ -205,8 +219,7 @@ class BridgeCore:
         out, reason = self._decide(now)
         changed = self._transition(out, reason, now)
         if out is OutputState.ACTIVE:
-            record = cmd.thruster_command(stamp_ns, dry_run=self.dry_run)
-            step = self._send(cmd, now, publish=record, changed=changed)
+            step = self._send(cmd, now, record=(cmd, stamp_ns), changed=changed)
             # the next wrench is due one period on: re-send only if it is half a period late
             # (not twice per period, the re-send racing the wrench)
             self._resend_ns = self._period_ns + self._period_ns // 2
@@ -250,7 +263,7 @@ class BridgeCore:
         self._transition(OutputState.STOPPED, Reason.SHUTDOWN, now)
         if was is OutputState.STOPPED:
             return Step(status_changed=True)
-        return self._send(self._neutral, now, publish=self._neutral_record(), changed=True)
+        return self._send(self._neutral, now, record=self._neutral_record(), changed=True)
 
     def tick(self, now: int) -> Step:
         """Periodic: timeouts, the lost link, and re-sending at ``rate_hz``."""
@@ -355,24 +368,28 @@ class BridgeCore:
             return Step(status_changed=changed)
         if out is OutputState.NEUTRAL:
             if was is not OutputState.NEUTRAL:  # entering neutral: at once, and recorded
-                return self._send(self._neutral, now, publish=self._neutral_record(),
+                return self._send(self._neutral, now, record=self._neutral_record(),
                                   changed=changed)  # fmt: skip
             cmd = self._neutral
         else:
             assert self._cmd is not None
             cmd = self._cmd
         if self._last_send_ns is None or now - self._last_send_ns >= self._resend_ns:
-            return self._send(cmd, now, publish=None, changed=changed)
+            return self._send(cmd, now, record=None, changed=changed)
         return Step(status_changed=changed)
 
-    def _neutral_record(self) -> ThrusterCommand:
-        return self._neutral.thruster_command(self._state_stamp_ns, dry_run=self.dry_run)
+    def _neutral_record(self) -> tuple[ActuatorCommand, int]:
+        return self._neutral, self._state_stamp_ns
 
-    def _send(self, cmd: ActuatorCommand, now: int, *, publish: ThrusterCommand | None,
+    def _send(self, cmd: ActuatorCommand, now: int, *, record: tuple[ActuatorCommand, int] | None,
               changed: bool) -> Step:  # fmt: skip
+        """Send ``cmd`` (unless a dry run) and record ``record`` (a command and its stamp)."""
         self._last_send_ns = now
         self._resend_ns = self._period_ns
+        recorded, stamp = record if record is not None else (None, 0)
         if self.dry_run:
-            return Step(publish=publish, status_changed=changed)
+            return Step(recorded=recorded, record_stamp_ns=stamp, dry_run=True,
+                        status_changed=changed)  # fmt: skip
         self.commands_sent += 1
-        return Step(send=cmd.messages, publish=publish, status_changed=changed)
+        return Step(send=cmd.messages, recorded=recorded, record_stamp_ns=stamp, dry_run=False,
+                    status_changed=changed)  # fmt: skip

@@ -426,8 +426,9 @@ class BridgeService:
                 self.stats.send_errors += 1
                 if self._warn["send"].ok(self.clock.now_ns()):
                     log.error("sending to the vehicle failed: %s", e)
-        if step.publish is not None:
-            self._thrusters_pub.put(step.publish.to_bytes())
+        record = step.publish  # built now, after the send
+        if record is not None:
+            self._thrusters_pub.put(record.to_bytes())
         if step.status_changed:
             self._status_pub.put(self.core.status(self.clock.now_ns()).to_bytes())
 

@@ -41,8 +41,9 @@ def test_the_checksum_is_crc16_mcrf4xx() -> None:
 
 def test_manual_control_frames_are_pymavlinks_bytes() -> None:
     rng = random.Random(3)
-    cases = [(0, 0, 500, 0, 0, 0, 0), (0, 0, 0, 0, 0, 0, 0), (-1000, 1000, 1000, -1000, 3, -400, 400),
-             (12, 0, 500, 0, 3, 0, 0), (0, 0, 500, 0, 0, 0, 1)]  # fmt: skip
+    cases = [(0, 0, 500, 0, 0, 0, 0), (0, 0, 0, 0, 0, 0, 0),
+             (-1000, 1000, 1000, -1000, 3, -400, 400), (12, 0, 500, 0, 3, 0, 0),
+             (0, 0, 500, 0, 0, 0, 1)]  # fmt: skip
     cases += [(rng.randint(-1000, 1000), rng.randint(-1000, 1000), rng.randint(0, 1000),
                rng.randint(-1000, 1000), rng.choice((0, 3)), rng.randint(-400, 400),
                rng.randint(-400, 400)) for _ in range(300)]  # fmt: skip
