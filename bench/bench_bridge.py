@@ -18,11 +18,12 @@ The anchor, in the same run: a raw relay (``--relay``, its own process like the 
 Zenoh subscriber that sends one MANUAL_CONTROL per wrench with no mapping (x, y carry the
 wrench's stamp). Target: bridge p99 <= 1.5 x relay p99, and the mapping alone p50 < 100 us.
 
-Also printed: the bridge's own figure (wrench receipt -> last send returned, from its --summary)
-and the mapping alone in process (``mapper.command``). The last line is JSON for ``make bench``:
-``{"rows": [{"figure", "anchor", "value", "ratio", "target", "pass"}, ...]}`` (the mapping's
-p50 against 100 us and the large wrenches' p99 against one 50 Hz period, both anchored
-"absolute"; the bridge's end-to-end p99 over the relay's against 1.5).
+Also printed: the bridge's own figures (wrench receipt -> last send returned, and its
+``mapper.command``, from its --summary) and the mapping alone in this process, wrench after
+wrench (``mapper.command``, caches warm: the figure the target is for). The last line is JSON
+for ``make bench``: ``{"rows": [{"figure", "anchor", "value", "ratio", "target", "pass"},
+...]}`` (the mapping's p50 against 100 us and the large wrenches' p99 against one 50 Hz period,
+both anchored "absolute"; the bridge's end-to-end p99 over the relay's against 1.5).
 
 Run: .venv/bin/python bench/bench_bridge.py [--count N] [--rate HZ] [--profile DIR]
 """
@@ -247,6 +248,8 @@ def run_case(name: str, mode_args: list[str], taus: np.ndarray, rate: float,
     return {"name": name, "matched": len(lat), "sent": len(taus), "lat": lat,
             "bridge_p50": fig.get("wrench_to_send_us_p50"),
             "bridge_p99": fig.get("wrench_to_send_us_p99"),
+            "bridge_map_p50": fig.get("mapping_us_p50"),
+            "bridge_map_p99": fig.get("mapping_us_p99"),
             "compute_mean": compute_us, "compute_p50": statistics.median(single),
             "compute_p99": pct(single, 99), "saturated": saturated}  # fmt: skip
 
@@ -361,6 +364,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                   "  (wrench callback entry -> send returned)")  # fmt: skip
         print(f"  mapping alone    p50 {r['compute_p50']:7.0f} us  p99 {r['compute_p99']:7.0f} us"
               f"  mean {r['compute_mean']:.0f} us (in this process)")  # fmt: skip
+        if r["bridge_map_p50"] is not None:
+            print(f"  mapping in bridge p50 {r['bridge_map_p50']:6.0f} us  p99 "
+                  f"{r['bridge_map_p99']:7.0f} us  (one wrench per period: caches cold)")
         if lat:
             print(f"  bridge p99 / relay p99 = {pct(lat, 99) / relay_p99:.2f} (target <= 1.5); "
                   f"mapping p50 {r['compute_p50']:.0f} us (target < 100)")  # fmt: skip

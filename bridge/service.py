@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any, Final
 
 import numpy as np
+import numpy.typing as npt
 
 from bridge.config import (
     BridgeConfig,
@@ -124,21 +125,25 @@ def status_key(keys: Keys) -> str:
 @dataclass(slots=True)
 class _Stats:
     latencies_ns: list[int] = field(default_factory=list)
+    mapping_ns: list[int] = field(default_factory=list)
+    """``mapper.command`` per wrench, in the wrench thread (after its wait for the wrench)."""
     send_errors: int = 0
     started_ns: int = 0
 
     def as_dict(self, core: BridgeCore, fusion: TelemetryFusion, now: int) -> dict[str, Any]:
         lat = np.array(self.latencies_ns, dtype=np.float64) / 1e3
+        mapping = np.array(self.mapping_ns, dtype=np.float64) / 1e3
 
-        def pct(p: float) -> float | None:
-            return float(np.percentile(lat, p)) if lat.size else None
+        def pct(p: float, a: npt.NDArray[np.float64] = lat) -> float | None:
+            return float(np.percentile(a, p)) if a.size else None
 
         return {
             "states_published": core.states_published, "wrenches": core.wrenches,
             "commands_sent": core.commands_sent, "link_losses": core.link_losses,
             "send_errors": self.send_errors, "autopilot_reboots": fusion.reboots,
             "wrench_to_send_us_p50": pct(50), "wrench_to_send_us_p99": pct(99),
-            "wrench_to_send_us_max": pct(100), "wall_time_s": (now - self.started_ns) / 1e9,
+            "wrench_to_send_us_max": pct(100), "mapping_us_p50": pct(50, mapping),
+            "mapping_us_p99": pct(99, mapping), "wall_time_s": (now - self.started_ns) / 1e9,
             "rejected_total": core.rejects.total,
             "rejected": dict(zip(*core.rejects.as_lists(), strict=True)),
         }  # fmt: skip
@@ -256,7 +261,9 @@ class BridgeService:
             log.info("realising the wrenches of %s", source or "a source without id")
         try:
             w = Wrench.from_bytes(bytes(sample.payload))
+            t_map = self.clock.now_ns()
             cmd = self.mapper.command(w.tau)
+            t_mapped = self.clock.now_ns()
         except (EncodingError, ValueError) as e:
             reason = e.reason if isinstance(e, EncodingError) else "bad_command"
             with self._lock:
@@ -270,6 +277,7 @@ class BridgeService:
             self._apply(step)
         if step.send and len(self.stats.latencies_ns) < _MAX_LATENCIES:
             self.stats.latencies_ns.append(self.clock.now_ns() - rx)
+            self.stats.mapping_ns.append(t_mapped - t_map)
 
     def _on_controller_source(self, sample: Any) -> None:
         import zenoh
