@@ -190,6 +190,7 @@ _realize_inputs: Callable[..., int] = pilot_kernel.realize_inputs
 _channel_offsets: Callable[..., None] = channel_offsets
 _manual_control_fields: Callable[..., None] = manual_control_fields
 _kernel_forward: Callable[..., None] = pilot_kernel.forward
+_kernel_manual_control: Callable[..., None] = pilot_kernel.manual_control_command
 
 
 class _Forward:
@@ -198,15 +199,17 @@ class _Forward:
 
     def __init__(self, mixer: Mixer, curve: T200Curve, B: np.ndarray) -> None:
         f = mixer.factors
-        self._args = tuple(np.array(a, dtype=np.float64) for a in (  # writable: one signature
+        # writable and C-ordered copies: the kernels' one signature (the values index alike)
+        self.args = tuple(np.array(a, dtype=np.float64, order="C") for a in (
             f[:, [ROLL, PITCH, THROTTLE]], f[:, [YAW, FORWARD, LATERAL]], mixer.sense,
             curve.pwm, curve.force, B))  # fmt: skip
-        self._n = int(f.shape[0])
+        """The mixer and curve arguments of ``pilot_kernel.forward`` (after the inputs)."""
+        self.n = int(f.shape[0])
 
     def __call__(self, u: list[float]) -> tuple[Vec, Vec, Vec6]:
         """PWM (whole us), force along each e_i (N) and wrench of pilot inputs ``u``."""
-        pwm, force, tau = np.empty(self._n), np.empty(self._n), np.empty(6)
-        _kernel_forward(np.array(u, dtype=np.float64), *self._args, pwm, force, tau)
+        pwm, force, tau = np.empty(self.n), np.empty(self.n), np.empty(6)
+        _kernel_forward(np.array(u, dtype=np.float64), *self.args, pwm, force, tau)
         return pwm, force, tau
 
 
@@ -351,6 +354,22 @@ class PilotMapper(_Mapper):
         d = self._offsets(u)
         out = np.empty(10)
         _manual_control_fields(d, self._gain, self._thr_gain, out)
+        return self._manual_control_messages(d, out), self._sent(out.tolist()[4:])
+
+    def _manual_control_record(self, u: Vec6) -> tuple[tuple[ActuatorMessage, ...], Vec, Vec,
+                                                       Vec6]:  # fmt: skip
+        """``_manual_control`` then ``_forward`` in one compiled call
+        (``pilot_kernel.manual_control_command``): the messages, pwm, force and wrench."""
+        d, out = np.empty(6), np.empty(10)
+        n = self._forward.n
+        pwm, force, tau = np.empty(n), np.empty(n), np.empty(6)
+        _kernel_manual_control(np.array(u, dtype=np.float64), float(self._yaw_scale),
+                               float(self._gain), float(self._thr_gain), *self._forward.args, d,
+                               out, pwm, force, tau)  # fmt: skip
+        return self._manual_control_messages(d, out), pwm, force, tau
+
+    def _manual_control_messages(self, d: Vec6, out: Vec) -> tuple[ActuatorMessage, ...]:
+        """The messages of channel offsets ``d`` and ``manual_control_fields``' ``out``."""
         x, y, z, r, *ch = out.tolist()
         msgs: tuple[ActuatorMessage, ...]
         if self._st:
@@ -362,7 +381,7 @@ class PilotMapper(_Mapper):
             # the override right after it then replaces.
             msgs = (ManualControlOut(x=int(x), y=int(y), z=int(z), r=int(r)),
                     _rc({1: int(ch[PITCH]), 2: int(ch[ROLL])}))  # fmt: skip
-        return msgs, self._sent(ch)
+        return msgs
 
     def _rc_override(self, u: list[float]) -> tuple[tuple[ActuatorMessage, ...], list[float]]:
         ch = (self._offsets(u) + PWM_NEUTRAL).tolist()
@@ -371,9 +390,12 @@ class PilotMapper(_Mapper):
 
     def _build(self, u: Vec6, tau: Vec6, saturated: tuple[bool, ...], *,
                neutral: bool = False) -> ActuatorCommand:  # fmt: skip
-        msgs, sent = self._encode([min(max(v, -1.0), 1.0) for v in u.tolist()])
+        if self._transport is PilotTransport.MANUAL_CONTROL:
+            msgs, pwm, force, tau_achieved = self._manual_control_record(u)
+        else:
+            msgs, sent = self._encode([min(max(v, -1.0), 1.0) for v in u.tolist()])
+            pwm, force, tau_achieved = self._forward(sent)
         check_actuator_messages(msgs)
-        pwm, force, tau_achieved = self._forward(sent)
         tau_req = np.array(tau, dtype=np.float64)
         _read_only(pwm, force, tau_achieved, tau_req)
         return ActuatorCommand(messages=msgs, force=force, pwm=pwm, tau_requested=tau_req,

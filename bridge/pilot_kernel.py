@@ -28,8 +28,12 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-__all__ = ["EXACT", "GAUSS_NEWTON", "LONG_WALK", "NOT_EXACT", "WALK", "forward", "nearest_outputs",
-           "realize_inputs", "warm"]
+from bridge.ardusub import PWM_RANGE, YAW
+from bridge.joystick import channel_offsets, manual_control_fields
+from interfaces.t200 import PWM_NEUTRAL
+
+__all__ = ["EXACT", "GAUSS_NEWTON", "LONG_WALK", "NOT_EXACT", "WALK", "forward",
+           "manual_control_command", "nearest_outputs", "realize_inputs", "warm"]
 
 F64 = npt.NDArray[np.float64]
 
@@ -254,13 +258,34 @@ def forward(sent: F64, vertical: F64, horizontal: F64, sense: F64, pwm_tab: F64,
         tau[r] = s
 
 
+@njit(cache=True)
+def manual_control_command(u: F64, yaw_scale: float, gain: float, throttle_gain: float,
+                           vertical: F64, horizontal: F64, sense: F64, pwm_tab: F64,
+                           force_tab: F64, B: F64, d: F64, out: F64, pwm: F64, force: F64,
+                           tau: F64) -> None:  # fmt: skip
+    """The MANUAL_CONTROL transport from the pilot inputs ``u`` (6,) on, in one call: u clamped
+    to [-1, 1] -> ``joystick.channel_offsets`` into ``d`` -> ``joystick.manual_control_fields``
+    into ``out`` -> the inputs MANUAL mode makes of those channels, (channel - 1500) / 400 with
+    yaw times ``yaw_scale`` -> ``forward`` into ``pwm``, ``force``, ``tau``. The operations of
+    the mapper's step-by-step path (``PilotMapper._manual_control``, ``_Forward``) in their
+    order, without a return to the interpreter between them."""
+    uc = np.empty(6)
+    for a in range(6):
+        uc[a] = min(max(u[a], -1.0), 1.0)
+    channel_offsets(uc, yaw_scale, d)
+    manual_control_fields(d, gain, throttle_gain, out)
+    sent = np.empty(6)
+    for a in range(6):
+        sent[a] = (out[4 + a] - PWM_NEUTRAL) / PWM_RANGE
+    sent[YAW] *= yaw_scale
+    forward(sent, vertical, horizontal, sense, pwm_tab, force_tab, B, pwm, force, tau)
+
+
 def warm() -> None:
     """Compile (or load from the on-disk cache) the kernels now rather than on first use (and
     ``bridge.joystick``'s, which the pilot mapper calls beside them)."""
-    from bridge import joystick
-
-    joystick.channel_offsets(np.zeros(6), 1.0, np.zeros(6))
-    joystick.manual_control_fields(np.zeros(6), 1.0, 1.0, np.zeros(10))
+    channel_offsets(np.zeros(6), 1.0, np.zeros(6))
+    manual_control_fields(np.zeros(6), 1.0, 1.0, np.zeros(10))
     n = 8
     tab = (np.array([-1.0, 0.0, 1.0]), np.array([-1.0, 0.0, 1.0]), np.array([1.0, 1.0]))
     realize_inputs(np.zeros(n), np.zeros((1, 4), dtype=np.int64), np.ones((1, 4)),
@@ -273,6 +298,10 @@ def warm() -> None:
     forward(np.zeros(6), np.zeros((n, 3)), np.zeros((n, 3)), np.ones(n),
             np.array([1100.0, 1500.0, 1900.0]), np.zeros(3), np.zeros((6, n)), np.zeros(n),
             np.zeros(n), np.zeros(6))  # fmt: skip
+    manual_control_command(np.zeros(6), 1.0, 1.0, 1.0, np.zeros((n, 3)), np.zeros((n, 3)),
+                           np.ones(n), np.array([1100.0, 1500.0, 1900.0]), np.zeros(3),
+                           np.zeros((6, n)), np.zeros(6), np.zeros(10), np.zeros(n), np.zeros(n),
+                           np.zeros(6))  # fmt: skip
 
 
 @njit(cache=True)

@@ -84,3 +84,35 @@ def test_the_bounded_least_squares_lands_about_where_the_global_search_does(
     assert len(costs) >= 20
     new, old = np.array(costs).T
     assert np.sqrt(new.mean()) <= 1.1 * np.sqrt(old.mean()) + 0.5  # N, root mean square
+
+
+@pytest.mark.parametrize(("generation", "params"), [
+    ("4.6", {"JS_GAIN_DEFAULT": 1.0}), ("4.6", {"JS_GAIN_DEFAULT": 0.5, "ACRO_YAW_P": 3.0}),
+    ("4.1", {"JS_GAIN_DEFAULT": 0.7, "JS_THR_GAIN": 0.8})])  # fmt: skip
+def test_the_one_call_manual_control_path_is_the_step_by_step_one(
+    generation: str, params: dict[str, float], cfg: BridgeConfig
+) -> None:
+    """``manual_control_command`` (messages and record in one compiled call) gives the bits of
+    the joystick kernels, the interpreted clamp and ``(channel - 1500) / 400``, then ``forward``;
+    on the 4.6 transport (s, t) and the 4.1 one (MANUAL_CONTROL and an override), inputs
+    beyond [-1, 1] included. It calls ``bridge.joystick``'s kernels from another file: numba's
+    cache does not see their edits (``bridge/__pycache__`` must then be cleared), this does."""
+    from ardusub_sim import firmware as fw
+    from bridge.mappers import PilotMapper, make_mapper
+    from bridge.vehicle_setup import assess
+
+    gen = fw.Generation(generation)
+    pre = assess(fw.flight_sw_version(gen), fw.default_params(gen) | params, cfg)
+    assert pre.ok, pre.report()
+    mapper = make_mapper(cfg.vehicle, cfg.output, pre.setup)
+    assert isinstance(mapper, PilotMapper)
+    rng = np.random.default_rng(9)
+    inputs = [rng.uniform(-1.2, 1.2, 6) for _ in range(400)] + [np.zeros(6), np.ones(6)]
+    for m in (mapper, mapper.with_gain(0.35)):
+        for u in inputs:
+            msgs, pwm, force, tau = m._manual_control_record(u)
+            step_msgs, sent = m._manual_control([min(max(v, -1.0), 1.0) for v in u.tolist()])
+            step_pwm, step_force, step_tau = m._forward(sent)
+            assert msgs == step_msgs
+            for a, b in ((pwm, step_pwm), (force, step_force), (tau, step_tau)):
+                assert a.tobytes() == b.tobytes()
