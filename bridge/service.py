@@ -106,7 +106,7 @@ from bridge.vehicle_setup import (
 from interfaces.clock import Clock, MonotonicClock
 from interfaces.errors import EncodingError
 from interfaces.keys import Keys, Role
-from interfaces.messages import Wrench
+from interfaces.messages import unpack_wrench
 from interfaces.sources import SourceFollower, sample_source, source_info
 
 __all__ = [
@@ -261,9 +261,9 @@ class BridgeService:
                 return
             log.info("realising the wrenches of %s", source or "a source without id")
         try:
-            w = Wrench.from_bytes(bytes(sample.payload))
+            stamp_ns, tau = unpack_wrench(sample.payload.to_bytes())
             t_map = self.clock.now_ns()
-            cmd = self.mapper.command(w.tau)
+            cmd = self.mapper.command(np.array(tau))
             t_mapped = self.clock.now_ns()
         except (EncodingError, ValueError) as e:
             reason = e.reason if isinstance(e, EncodingError) else "bad_command"
@@ -274,7 +274,7 @@ class BridgeService:
                 log.warning("rejected wrench (%d rejected so far): %s", total, e)
             return
         with self._lock:
-            step = self.core.on_wrench(w.stamp_ns, cmd, self.clock.now_ns())
+            step = self.core.on_wrench(stamp_ns, cmd, self.clock.now_ns())
             self._apply(step)
             if self.core.holding:
                 self._wake.set()
