@@ -44,7 +44,7 @@ soak: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python scripts/check_layers.py
-	$(BIN)/mypy interfaces dp_service plant_service ardusub_sim bridge recordings hil
+	$(BIN)/mypy interfaces runtime physics dp_service plant_service ardusub_sim bridge recordings hil
 
 clean:
 	rm -rf $(VENV) build *.egg-info

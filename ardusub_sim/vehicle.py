@@ -56,14 +56,14 @@ import numpy as np
 
 from ardusub_sim import firmware as fw
 from interfaces.arrays import Vec, Vec6
-from interfaces.cli import setup_logging, stop_on_signals
-from interfaces.clock import Clock, MonotonicClock
 from interfaces.errors import ConfigError
-from interfaces.quaternion import rotation_matrix
-from interfaces.scenario import load_scenario
-from interfaces.t200 import T200Curve, t200_curve
-from interfaces.vehicle import VehicleParams, load_vehicle
+from physics.quaternion import rotation_matrix
+from physics.scenario import load_scenario
+from physics.t200 import T200Curve, t200_curve
+from physics.vehicle import VehicleParams, load_vehicle
 from plant_service.integrate import PeriodStepper
+from runtime.cli import setup_logging, stop_on_signals
+from runtime.clock import Clock, MonotonicClock
 
 __all__ = [
     "ArduSubSim",

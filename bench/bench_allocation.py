@@ -25,9 +25,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 from bridge.ardusub import Mixer, mix
 from bridge.joystick import rc_override_from_inputs
 from bridge.pilot_inverse import pilot_inputs_for_thrusts, realizable_forces
-from interfaces.allocation import Allocator, allocate
-from interfaces.t200 import t200_curve
-from interfaces.vehicle import load_vehicle
+from physics.allocation import Allocator, allocate
+from physics.t200 import t200_curve
+from physics.vehicle import load_vehicle
 
 
 def per_call_us(fn: Callable[[], object], calls: int, repeats: int) -> float:

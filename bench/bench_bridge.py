@@ -55,10 +55,10 @@ from bridge.config import load_bridge_config  # noqa: E402
 from bridge.link import mavutil_v2  # noqa: E402
 from bridge.mappers import ManualControlOut, RcOverrideOut, make_mapper  # noqa: E402
 from bridge.vehicle_setup import assess  # noqa: E402
-from interfaces.clock import MonotonicClock  # noqa: E402
 from interfaces.keys import Keys, Role  # noqa: E402
 from interfaces.messages import Wrench  # noqa: E402
-from interfaces.session import SessionSettings, free_tcp_port, zenoh_config  # noqa: E402
+from runtime.clock import MonotonicClock  # noqa: E402
+from runtime.session import SessionSettings, free_tcp_port, zenoh_config  # noqa: E402
 
 SIGMA = np.array([15.0, 15.0, 15.0, 0.8, 0.8, 0.8])
 """Typical DP wrench spread, N and N m (B+ tau stays within the limits for nearly all)."""

@@ -11,7 +11,7 @@ import statistics
 import sys
 
 from hil.sim import simulate
-from interfaces.scenario import load_scenario
+from physics.scenario import load_scenario
 
 
 def main(argv: list[str]) -> int:

@@ -16,7 +16,7 @@ import numpy as np
 
 from dp_service.config import DEFAULT_CONFIG_PATH
 from dp_service.controller import ControllerConfig, Estimates, step, step_values
-from interfaces.quaternion import quat_from_euler
+from physics.quaternion import quat_from_euler
 
 
 def _inputs(rng: np.random.Generator, n: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:

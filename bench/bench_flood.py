@@ -37,7 +37,7 @@ def flood(connect: str, namespace: str) -> None:
 
     from interfaces.keys import Keys
     from interfaces.messages import Setpoint
-    from interfaces.session import SessionSettings, zenoh_config
+    from runtime.session import SessionSettings, zenoh_config
 
     keys = Keys(namespace)
     with zenoh.open(zenoh_config(SessionSettings(connect=(connect,), listen=()))) as s:

@@ -40,8 +40,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench import procstat
 from bench.raw_zenoh import STATE_BYTES, WRENCH_BYTES, ping_pong
-from interfaces.scenario import Mode, load_scenario
-from interfaces.session import free_tcp_port
+from physics.scenario import Mode, load_scenario
+from runtime.session import free_tcp_port
 
 RAW = Path(__file__).resolve().parent / "raw_zenoh.py"
 PROFILER = Path(__file__).resolve().parent / "profile_service.py"

@@ -18,8 +18,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout, no install
 
-from interfaces.quaternion import quat_from_euler
-from interfaces.vehicle import load_vehicle
+from physics.quaternion import quat_from_euler
+from physics.vehicle import load_vehicle
 from plant_service import kernel
 from plant_service.integrate import PeriodStepper, integrate, rk4_step
 from plant_service.model import derivative, plant_model, state_vector

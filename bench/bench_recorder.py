@@ -27,7 +27,7 @@ import uuid
 from pathlib import Path
 
 from hil.run import RunOptions, run_scenario
-from interfaces.scenario import load_scenario
+from physics.scenario import load_scenario
 
 
 def _rate(recording: Path | None, logs: Path, duration: float, rate_hz: float,

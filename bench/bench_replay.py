@@ -40,16 +40,16 @@ from dp_service.configs import load_controller_config
 from dp_service.loop import ControllerLoop, LoopSettings
 from interfaces.keys import Keys
 from interfaces.messages import BridgeStatus, ControllerInput, Setpoint
-from interfaces.quaternion import quat_from_euler
-from interfaces.scenario import load_scenario
-from interfaces.vehicle import load_vehicle
-from interfaces.wirekernel import odometry_bytes
+from physics.quaternion import quat_from_euler
+from physics.scenario import load_scenario
+from physics.vehicle import load_vehicle
 from plant_service import kernel as plant_kernel
 from plant_service.integrate import MAX_STEP, PeriodStepper
 from recordings.batch import decode_state_arrays
 from recordings.metadata import RunFiles, build_metadata
 from recordings.recorder import Recorder, RecorderConfig
 from recordings.replay import format_result, replay
+from runtime.wirekernel import odometry_bytes
 
 TARGET = 3.0
 RATE_HZ = 50.0

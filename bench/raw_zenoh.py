@@ -33,7 +33,7 @@ if str(HERE.parent) not in sys.path:
 
 from bench.procstat import cpu_s  # noqa: E402
 from interfaces.messages import VehicleState, Wrench  # noqa: E402
-from interfaces.session import SessionSettings, free_tcp_port, zenoh_config  # noqa: E402
+from runtime.session import SessionSettings, free_tcp_port, zenoh_config  # noqa: E402
 
 MAX_BEHIND = 5
 """As plant-service's realtime loop: more periods behind than this (the process was starved) and
@@ -51,7 +51,7 @@ def _put_options() -> dict[str, Any]:
 
 def _realtime(priority: int | None) -> None:
     if priority is not None:
-        from interfaces import realtime
+        from runtime import realtime
 
         realtime.apply(realtime.RealtimeSettings(priority=priority))
 
@@ -139,8 +139,8 @@ def ping_pong(n: int) -> dict[str, float]:
 def paced(rate_hz: float, seconds: float, priority: int | None = None) -> dict[str, float]:
     """The raw paced loop at ``rate_hz`` for ``seconds`` (both sides in SCHED_FIFO at
     ``priority`` if given): periods, late ones, answer latency p50/p99 (us)."""
-    from interfaces.clock import MonotonicClock
-    from interfaces.histogram import LatencyHistogram
+    from runtime.clock import MonotonicClock
+    from runtime.histogram import LatencyHistogram
 
     far = _Far(priority)
     try:

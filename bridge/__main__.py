@@ -10,11 +10,11 @@ from typing import Any
 
 from bridge.config import BridgeConfig, OutputMode, load_bridge_config
 from bridge.service import BridgeService, status_key
-from interfaces import cli, realtime
-from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
 from interfaces.keys import DEFAULT_NAMESPACE, Keys
-from interfaces.session import add_zenoh_arguments, open_session, settings_from_args, zenoh_config
+from runtime import cli, realtime
+from runtime.cli import setup_logging, stop_on_signals
+from runtime.session import add_zenoh_arguments, open_session, settings_from_args, zenoh_config
 
 log = logging.getLogger("mavlink-bridge")
 

@@ -31,7 +31,7 @@ Sign conventions (all body frame, x forward, y starboard, z down):
   f_i = sense_i * T200(PWM_i); the bridge's ``thrusters`` mode (``sense = "ardusub"``) and the
   simulated vehicle use the same.
 
-The T200 curve (``interfaces.t200``) maps PWM to thrust, positive for PWM > 1500. Motors are
+The T200 curve (``physics.t200``) maps PWM to thrust, positive for PWM > 1500. Motors are
 asymmetric (forward 5.245 kgf, reverse 4.069 kgf at 16 V), so along e_i a BlueROV2 Heavy motor
 gives [-T200 max, -T200 min] = [-51.4, +39.9] N at 16 V (``Mixer.force_limits``), not the
 vehicle file's [f_min, f_max]: build the bridge's allocator with these limits.
@@ -50,7 +50,7 @@ import numpy.typing as npt
 
 from interfaces.arrays import Vec, Vec6, as_vector
 from interfaces.errors import ConfigError
-from interfaces.t200 import PWM_NEUTRAL, T200Curve
+from physics.t200 import PWM_NEUTRAL, T200Curve
 
 __all__ = [
     "FORWARD",

@@ -32,8 +32,8 @@ from typing import Any
 from bridge.ardusub import Mixer
 from interfaces.errors import ConfigError
 from interfaces.keys import Keys
-from interfaces.t200 import t200_curve
-from interfaces.vehicle import BUILTIN_VEHICLES, VehicleParams, load_vehicle, vehicle_path
+from physics.t200 import t200_curve
+from physics.vehicle import BUILTIN_VEHICLES, VehicleParams, load_vehicle, vehicle_path
 
 __all__ = [
     "ARDUSUB_MANUAL",

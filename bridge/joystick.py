@@ -24,7 +24,7 @@ from bridge.ardusub import (
     _check_inputs,
 )
 from interfaces.arrays import Vec, Vec6, as_vector
-from interfaces.t200 import PWM_NEUTRAL
+from physics.t200 import PWM_NEUTRAL
 
 __all__ = [
     "ManualControl",

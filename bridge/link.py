@@ -21,7 +21,7 @@ from bridge.mavlink_ids import (
     MAV_STATE_ACTIVE,
     MAV_TYPE_GCS,
 )
-from interfaces.clock import Clock, MonotonicClock
+from runtime.clock import Clock, MonotonicClock
 
 __all__ = [
     "STALL_S",

@@ -49,11 +49,11 @@ from bridge.pilot_inverse import (
 from bridge.vehicle_setup import (
     VehicleSetup,
 )
-from interfaces.allocation import Allocator, allocate
 from interfaces.arrays import Vec, Vec6, as_vector
 from interfaces.messages import ThrusterCommand
-from interfaces.t200 import PWM_NEUTRAL, T200Curve, t200_curve
-from interfaces.vehicle import VehicleParams
+from physics.allocation import Allocator, allocate
+from physics.t200 import PWM_NEUTRAL, T200Curve, t200_curve
+from physics.vehicle import VehicleParams
 
 __all__ = [
     "MAPPERS",

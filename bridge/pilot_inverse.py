@@ -32,7 +32,7 @@ from bridge.ardusub import (
     motor_pwm,
 )
 from interfaces.arrays import Vec, Vec6, as_matrix, as_vector
-from interfaces.t200 import PWM_NEUTRAL, T200Curve
+from physics.t200 import PWM_NEUTRAL, T200Curve
 
 __all__ = [
     "PilotInverse",

@@ -30,7 +30,7 @@ so commands leave in the order they were decided.
 Time: everything runs on the injected monotonic Clock (never wall-clock time for decisions).
 
 One controller per namespace: only the wrenches of the source it follows are realised, by the
-rules of :mod:`interfaces.sources` (a source is live while its ``{ns}/alive/controller/<zid>``
+rules of :mod:`runtime.sources` (a source is live while its ``{ns}/alive/controller/<zid>``
 token is there); another source's are refused, counted under ``foreign_wrench_source`` and
 logged, and the summary names them (``wrench_sources``). Its own states carry its source id and
 it declares ``{ns}/alive/bridge/<zid>`` next to ``{ns}/alive/bridge``.
@@ -102,11 +102,11 @@ from bridge.vehicle_setup import (
     parameters_to_read,
     version_text,
 )
-from interfaces.clock import Clock, MonotonicClock
 from interfaces.errors import EncodingError
 from interfaces.keys import Keys, Role
 from interfaces.messages import Wrench
-from interfaces.sources import SourceFollower, sample_source, source_info
+from runtime.clock import Clock, MonotonicClock
+from runtime.sources import SourceFollower, sample_source, source_info
 
 __all__ = [
     "BridgeService",

@@ -21,7 +21,8 @@ from bridge.mavlink_ids import (
     MAV_FRAME_LOCAL_NED,
 )
 from interfaces.messages import VehicleState
-from interfaces.quaternion import QUAT_NORM_TOLERANCE, rotation_matrix
+from interfaces.validation import QUAT_NORM_TOLERANCE
+from physics.quaternion import rotation_matrix
 
 __all__ = [
     "Attitude",

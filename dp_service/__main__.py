@@ -11,13 +11,14 @@ from dp_service.config import ControllerConfig
 from dp_service.configs import controller_config_path
 from dp_service.loop import LoopSettings, SetpointLimits
 from dp_service.service import DpService, DpServiceConfig
-from interfaces import cli, realtime
-from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
 from interfaces.keys import DEFAULT_NAMESPACE, Keys
-from interfaces.ros2 import add_ros2_argument, ros2_domain
-from interfaces.scenario import load_scenario
-from interfaces.session import add_zenoh_arguments, open_session, settings_from_args, zenoh_config
+from interfaces.validation import MAX_RATE_HZ
+from physics.scenario import load_scenario
+from runtime import cli, realtime
+from runtime.cli import setup_logging, stop_on_signals
+from runtime.ros2_node import add_ros2_argument, ros2_domain
+from runtime.session import add_zenoh_arguments, open_session, settings_from_args, zenoh_config
 
 log = logging.getLogger("dp-service")
 
@@ -34,7 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario name or .toml: its controller config and setpoint schedule")
     p.add_argument("--rate", type=cli.rate_hz, help="nominal state rate, Hz, for the first dt "
                    "and the dt clamp (default: scenario's, else 100)")
-    p.add_argument("--status-rate", type=cli.number(0.0, cli.MAX_RATE_HZ, what="rate in Hz"),
+    p.add_argument("--status-rate", type=cli.number(0.0, MAX_RATE_HZ, what="rate in Hz"),
                    default=50.0, metavar="HZ",
                    help="publish {ns}/controller/status at about this rate "
                    "(every round(rate/HZ)-th state; default 50 Hz; 0: every state)")

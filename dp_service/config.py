@@ -2,7 +2,7 @@
 
 A ``ControllerConfig`` is built either from keyword arguments or from a TOML file
 (``dp_service/configs/bluerov2_heavy.toml`` documents the layout). The inertia matrix M comes from
-the vehicle description (``interfaces.vehicle``), so the plant and the controller share one source
+the vehicle description (``physics.vehicle``), so the plant and the controller share one source
 of truth, unless the file overrides it.
 
 Every guard is off unless configured; with none configured ``dp_service.controller.step`` is the
@@ -24,7 +24,7 @@ from dp_service.kernel import PARAMETERS
 from dp_service.predictor import MAX_PREDICTOR_DELAY_S
 from interfaces.arrays import Mat6, Vec, Vec6
 from interfaces.errors import ConfigError, load_toml
-from interfaces.vehicle import BUILTIN_VEHICLES, VehicleParams, load_vehicle, vehicle_path
+from physics.vehicle import BUILTIN_VEHICLES, VehicleParams, load_vehicle, vehicle_path
 
 __all__ = ["DEFAULT_CONFIG_PATH", "DEFAULT_ETA_E_MIN", "ControllerConfig"]
 

@@ -21,7 +21,7 @@ D(nu) nu = -Y(nu) Theta and Theta_hat estimates the physical (positive) damping 
 [d_lin_1, d_quad_1, ..., d_lin_6, d_quad_6] (compare ``VehicleParams.theta_star``).
 
 C(nu) is Fossen 2021 Thm 3.2 (Eq. 3.46) built from the full M = M_rb + M_a
-(``interfaces.kinetics``). The original C++ implementation's C(nu) is rigid-body only, drops the
+(``physics.kinetics``). The original C++ implementation's C(nu) is rigid-body only, drops the
 m w x v term and flips the gyroscopic sign; ours follows Fossen, which is what makes
 nu^T C(nu) nu = 0 and the Lyapunov argument of docs/control-law.md hold.
 
@@ -55,7 +55,8 @@ import numpy.typing as npt
 from dp_service import kernel
 from dp_service.config import ControllerConfig
 from interfaces.arrays import Vec, Vec6, as_vector
-from interfaces.quaternion import QUAT_NORM_TOLERANCE, check_unit_quaternion
+from interfaces.validation import QUAT_NORM_TOLERANCE
+from physics.quaternion import check_unit_quaternion
 
 __all__ = [
     "ControllerConfig",

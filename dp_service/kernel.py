@@ -25,9 +25,9 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-from interfaces import wirekernel
 from interfaces.layouts import Fields
-from interfaces.wirekernel import UNIT_EPS, odometry_values, wrench_bytes
+from runtime import wirekernel
+from runtime.wirekernel import UNIT_EPS, odometry_values, wrench_bytes
 
 __all__ = ["ALPHA", "ALPHA_DOT", "D_SIZE", "ESTIMATES", "ETA_D", "ETA_E", "FROZEN", "INPUTS",
            "LOOP", "LOOP_SIZE", "MAX_POSITION_SQ", "MAX_RATE_SQ", "MAX_SPEED_SQ", "N_OUT",

@@ -35,9 +35,9 @@ from interfaces.messages import (
     pack_wrench,
     unpack_state,
 )
-from interfaces.quaternion import QUAT_NORM_TOLERANCE
-from interfaces.scenario import SetpointStep, due_steps, is_due
-from interfaces.wirekernel import ODOMETRY_SIZE
+from interfaces.validation import QUAT_NORM_TOLERANCE
+from physics.scenario import SetpointStep, due_steps, is_due
+from runtime.wirekernel import ODOMETRY_SIZE
 
 __all__ = ["ControllerLoop", "LoopSettings", "SetpointLimits", "StepOutput"]
 

@@ -18,8 +18,8 @@ from scipy.linalg import block_diag
 
 from dp_service.config import ControllerConfig
 from interfaces.arrays import Mat6, Vec, Vec3, as_vector
-from interfaces.kinetics import coriolis_matrix
-from interfaces.quaternion import (
+from physics.kinetics import coriolis_matrix
+from physics.quaternion import (
     check_unit_quaternion,
     quat_conj,
     quat_multiply,

@@ -8,7 +8,7 @@ neutral or stopped (``ControllerLoop.on_bridge_status``). Those inputs take effe
 state, and each is published on ``{ns}/controller/input`` as it does (``DpService``).
 
 One plant per namespace: it follows one source of ``{ns}/state`` by the rules of
-:mod:`interfaces.sources`. A source is live while its ``{ns}/alive/plant/<zid>`` or
+:mod:`runtime.sources`. A source is live while its ``{ns}/alive/plant/<zid>`` or
 ``{ns}/alive/bridge/<zid>`` token is there. The first state's source is followed (if it is live,
 or if no source is live at all); another source's states are refused, counted under
 ``foreign_state_source`` in the status' reject counts and logged (its first state, then at most
@@ -43,9 +43,10 @@ from interfaces.messages import (
     VehicleState,
     Wrench,
 )
-from interfaces.ros2 import TYPE_HASHES, Ros2Node
-from interfaces.sources import SourceFollower, sample_source, source_info, token_zid
-from interfaces.throttle import ThrottledLog
+from interfaces.ros2 import TYPE_HASHES
+from runtime.ros2_node import Ros2Node
+from runtime.sources import SourceFollower, sample_source, source_info, token_zid
+from runtime.throttle import ThrottledLog
 
 __all__ = ["DpService", "DpServiceConfig"]
 

@@ -10,12 +10,13 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from interfaces import cli, realtime
 from interfaces.errors import ConfigError, EncodingError
 from interfaces.keys import DEFAULT_NAMESPACE
-from interfaces.ros2 import add_ros2_argument, ros2_domain
-from interfaces.scenario import MAX_ANGLE_DEG, MAX_POSITION_M, Scenario
-from interfaces.session import add_zenoh_arguments
+from interfaces.validation import MAX_DURATION_S
+from physics.scenario import MAX_ANGLE_DEG, MAX_POSITION_M, Scenario
+from runtime import cli, realtime
+from runtime.ros2_node import add_ros2_argument, ros2_domain
+from runtime.session import add_zenoh_arguments
 
 __all__ = ["main"]
 
@@ -27,7 +28,7 @@ def _fmt_s(v: float | None) -> str:
 def cmd_sim(args: argparse.Namespace) -> int:
     """In-process closed loop of a scenario; prints the summary."""
     from hil.sim import simulate
-    from interfaces.scenario import check_steps, load_scenario
+    from physics.scenario import check_steps, load_scenario
 
     sc = load_scenario(args.scenario)
     if args.duration is not None:
@@ -57,7 +58,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     """Separate-process run over Zenoh; prints progress and the summary."""
     from hil.run import EXIT_NOT_SETTLED, EXIT_PROCESS_DIED, RunFailed, RunOptions, run_scenario
-    from interfaces.scenario import Mode, check_steps, load_scenario
+    from physics.scenario import Mode, check_steps, load_scenario
 
     rt = realtime.settings_from_args(args).args()  # both services, not this launcher
     sc = load_scenario(args.scenario)
@@ -172,8 +173,8 @@ def _start_viewer(namespace: str, port: int, log_dir: Path) -> tuple[Any, str] |
     run connect to it), once its server is up: (process, endpoint), or why it did not start."""
     import subprocess
 
-    from interfaces.session import free_tcp_port
     from recordings.view import view_command
+    from runtime.session import free_tcp_port
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     log = (log_dir / "foxglove-view.log").open("w")
@@ -248,8 +249,8 @@ def cmd_setpoint(args: argparse.Namespace) -> int:
 
     from interfaces.keys import Keys
     from interfaces.messages import ControllerInput, Setpoint
-    from interfaces.quaternion import quat_from_euler
-    from interfaces.session import (
+    from physics.quaternion import quat_from_euler
+    from runtime.session import (
         declare_publishers,
         linger,
         open_session,
@@ -323,7 +324,7 @@ def _check_files(sc: Scenario) -> None:
     """The services' vehicle and controller files, read here: a bad one is a ConfigError now
     rather than a service that dies at start."""
     from dp_service.configs import load_controller_config
-    from interfaces.vehicle import load_vehicle
+    from physics.vehicle import load_vehicle
 
     load_vehicle(sc.vehicle)
     load_controller_config(sc.controller)
@@ -335,7 +336,7 @@ def _with_duration(sc: Scenario, duration: float) -> Scenario:
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
     """List built-in scenarios with their descriptions."""
-    from interfaces.scenario import builtin_scenarios, load_scenario
+    from physics.scenario import builtin_scenarios, load_scenario
 
     for name in builtin_scenarios():
         sc = load_scenario(name)
@@ -345,7 +346,7 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 def _add_run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=_DURATION, help="override the scenario's duration, s "
-                   f"(at most {cli.MAX_DURATION_S:g})")
+                   f"(at most {MAX_DURATION_S:g})")
     p.add_argument("--mode", choices=("lockstep", "realtime"), help="override the scenario's mode")
     p.add_argument("--rate", type=cli.rate_hz, help="override the scenario's state rate, Hz")
     p.add_argument("--port", type=cli.port, default=7447,
@@ -372,7 +373,7 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
     realtime.add_realtime_arguments(p)
 
 
-_DURATION = cli.seconds(hi=cli.MAX_DURATION_S)
+_DURATION = cli.seconds(hi=MAX_DURATION_S)
 _ANGLE = cli.number(-MAX_ANGLE_DEG, MAX_ANGLE_DEG, what="angle in deg")
 _POSITION = cli.number(-MAX_POSITION_M, MAX_POSITION_M, what="position in m")
 

@@ -34,7 +34,7 @@ from typing import Any, Final
 import numpy as np
 
 from interfaces.errors import ConfigError, load_toml
-from interfaces.scenario import Scenario, scenario_path
+from physics.scenario import Scenario, scenario_path
 
 __all__ = [
     "MAX_RUNS",

@@ -9,8 +9,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from interfaces import cli
 from interfaces.errors import ConfigError
+from interfaces.validation import MAX_DURATION_S
+from runtime import cli
 
 __all__ = ["DESCRIPTION", "add_arguments", "run_args"]
 
@@ -48,7 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="override the campaign's number of runs")
     p.add_argument("--seed", type=cli.integer(0, 2**63 - 1, what="a seed"),
                    help="override the campaign's seed")
-    p.add_argument("--duration", type=cli.seconds(hi=cli.MAX_DURATION_S),
+    p.add_argument("--duration", type=cli.seconds(hi=MAX_DURATION_S),
                    help="override the runs' duration, s")
     p.add_argument("-o", "--out", type=cli.nonempty, metavar="DIR",
                    help="where the results go (default campaigns/<time>-<name>)")

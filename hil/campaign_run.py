@@ -32,9 +32,9 @@ from dp_service.configs import load_controller_config
 from dp_service.controller import ControllerConfig
 from hil.campaign import Campaign, Draw, dump_toml
 from interfaces.errors import ConfigError, load_toml
-from interfaces.quaternion import euler_from_quat
-from interfaces.scenario import Scenario
-from interfaces.vehicle import VehicleParams, vehicle_path
+from physics.quaternion import euler_from_quat
+from physics.scenario import Scenario
+from physics.vehicle import VehicleParams, vehicle_path
 
 __all__ = [
     "MAX_ATTEMPTS",

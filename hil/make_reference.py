@@ -33,7 +33,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import dataclasses
 
     from hil.run import RunFailed, RunOptions, run_scenario
-    from interfaces.scenario import load_scenario
+    from physics.scenario import load_scenario
 
     p = argparse.ArgumentParser(prog="python -m hil.make_reference", description=__doc__)
     p.add_argument(

@@ -29,9 +29,9 @@ from dataclasses import dataclass
 from dp_service.config import ControllerConfig
 from dp_service.configs import load_controller_config
 from dp_service.predictor import MAX_PREDICTOR_DELAY_S
-from interfaces import cli
-from interfaces.link import QUANTITIES, LinkSpec, PathSpec, SensorSpec
-from interfaces.scenario import Scenario, load_scenario
+from physics.link import QUANTITIES, LinkSpec, PathSpec, SensorSpec
+from physics.scenario import Scenario, load_scenario
+from runtime import cli
 
 __all__ = ["Margin", "delay_margin", "find_margins", "rate_margin", "settles"]
 

@@ -25,9 +25,9 @@ import time
 from collections.abc import Sequence
 from typing import Any, Final
 
-from interfaces import cli
 from interfaces.errors import ConfigError
-from interfaces.session import DEFAULT_LEASE_MS, SessionSettings, open_session, zenoh_config
+from runtime import cli
+from runtime.session import DEFAULT_LEASE_MS, SessionSettings, open_session, zenoh_config
 
 __all__ = [
     "DEFAULT_BLOCK_TIMEOUT_MS",
@@ -226,7 +226,7 @@ def build_parser(prog: str = "python -m hil.router") -> argparse.ArgumentParser:
 
 def run_args(args: argparse.Namespace) -> int:
     """Route as the parsed flags say (logging already set up); bad flags exit 2."""
-    from interfaces.cli import stop_on_signals
+    from runtime.cli import stop_on_signals
 
     try:
         listen = args.listen or (DEFAULT_ROUTER_LISTEN,)
@@ -252,7 +252,7 @@ def router_command(listen: Sequence[str], *, connect: Sequence[str] = (),
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m hil.router``."""
-    from interfaces.cli import setup_logging
+    from runtime.cli import setup_logging
 
     args = build_parser().parse_args(argv)
     setup_logging("router", args.verbose)

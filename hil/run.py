@@ -29,8 +29,8 @@ from hil.metrics import RunMetrics
 from interfaces.errors import ConfigError, EncodingError
 from interfaces.keys import DEFAULT_NAMESPACE, Keys, Role
 from interfaces.messages import ControllerStatus, VehicleState
-from interfaces.scenario import Scenario
-from interfaces.session import SessionSettings, free_tcp_port, zenoh_config
+from physics.scenario import Scenario
+from runtime.session import SessionSettings, free_tcp_port, zenoh_config
 
 __all__ = ["RunFailed", "RunOptions", "RunResult", "run_scenario"]
 
@@ -272,7 +272,7 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
     keys = Keys(opts.namespace)
     secure = None
     if opts.secure:
-        from interfaces.security import SecureSettings, check_cert_files
+        from runtime.security import SecureSettings, check_cert_files
 
         secure = SecureSettings(opts.secure, "operator", keys.namespace)
         check_cert_files(secure)
@@ -390,7 +390,7 @@ def recorder_priority_flags(scenario: Scenario) -> list[str]:
     """The recorder runs nicer than the loop in lockstep, where the loop waits for nothing but
     the CPU; in realtime at normal priority, so that it reads at once and never holds the
     publishers back (see ``recordings.recorder.LOCKSTEP_RECEIVE_NICE``)."""
-    from interfaces.scenario import Mode
+    from physics.scenario import Mode
     from recordings.recorder import LOCKSTEP_RECEIVE_NICE
 
     if scenario.mode is Mode.LOCKSTEP:
@@ -401,7 +401,7 @@ def recorder_priority_flags(scenario: Scenario) -> list[str]:
 def recorder_time_flags(scenario: Scenario) -> list[str]:
     """A lockstep run is recorded on its simulated time (log times, /clock); a realtime run on
     the receive time (see ``recordings.recorder``)."""
-    from interfaces.scenario import Mode
+    from physics.scenario import Mode
 
     return ["--sim-time"] if scenario.mode is Mode.LOCKSTEP else []
 

@@ -2,9 +2,9 @@
 
 This is the reference the separate-process run is checked against, and the fastest way to try
 gains. The plant holds each wrench over one control period (zero-order hold) and applies only what
-the thrusters can give (``interfaces.actuation``: the vehicle's per-axis wrench limits, or thruster
+the thrusters can give (``physics.actuation``: the vehicle's per-axis wrench limits, or thruster
 by thruster with a motor lag). Between the two lie the scenario's
-sensors and link (``interfaces.link``), the same objects plant-service uses: the controller sees
+sensors and link (``physics.link``), the same objects plant-service uses: the controller sees
 the measured, delayed state, skips the steps whose state is lost, and its commands reach the
 vehicle through the wrench path.
 """
@@ -22,10 +22,10 @@ from dp_service.configs import load_controller_config
 from dp_service.controller import ControllerConfig, Estimates, step
 from dp_service.predictor import predict, predictor_periods
 from hil.metrics import RunMetrics
-from interfaces.actuation import Actuator
-from interfaces.link import channels
-from interfaces.scenario import Scenario
-from interfaces.vehicle import VehicleParams, load_vehicle
+from physics.actuation import Actuator
+from physics.link import channels
+from physics.scenario import Scenario
+from physics.vehicle import VehicleParams, load_vehicle
 from plant_service.integrate import integrate
 
 __all__ = ["SimResult", "simulate"]

@@ -14,7 +14,7 @@
 | alive(role) | {ns}/alive/{role} | liveliness token of a plant, controller, bridge or recorder |
 | alive_source(role, zid) | {ns}/alive/{role}/{zid} | the same token naming the Zenoh session |
 | alive_any | {ns}/alive/* | every liveliness token of the namespace |
-| alive_sources | {ns}/alive/*/* | every token that names its session (interfaces.sources) |
+| alive_sources | {ns}/alive/*/* | every token that names its session (runtime.sources) |
 | all | {ns}/** | everything of the namespace (what the recorder subscribes to) |
 """
 
@@ -131,7 +131,7 @@ class Keys:
     @property
     def truth(self) -> str:
         """The simulated plant's true state, published by plant-service with the stamp of the
-        state of the same step when its sensors or link are not ideal (``interfaces.link``):
+        state of the same step when its sensors or link are not ideal (``physics.link``):
         then ``state`` is what the controller gets, this what the vehicle did."""
         return f"{self.namespace}/plant/truth"
 
@@ -161,7 +161,7 @@ class Keys:
     def alive_source(self, role: Role | str, zid: object) -> str:
         """The token ``{ns}/alive/{role}/{zid}`` that ties ``role`` to one Zenoh session (zid: a
         ``zenoh.ZenohId`` or its hex), declared next to ``alive(role)`` by the processes whose
-        samples others follow (see :mod:`interfaces.sources`).
+        samples others follow (see :mod:`runtime.sources`).
 
         Raises:
             ValueError: naming the roles if ``role`` is not one of them, or if ``zid`` is not hex.

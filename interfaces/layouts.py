@@ -3,20 +3,17 @@
 ``nav_msgs/msg/Odometry`` and ``geometry_msgs/msg/WrenchStamped`` are, in CDR, the encapsulation
 header, ``header.stamp`` (int32 sec, uint32 nanosec), some strings, then only float64.
 :data:`ODOMETRY` and :data:`WRENCH` name those float64 fields in wire order; every reader and
-writer of the two messages (``interfaces.messages``, ``interfaces.wirekernel``,
+writer of the two messages (``interfaces.messages``, ``runtime.wirekernel``,
 ``recordings.batch``, ``recordings.tf``, ``recordings.channels``) takes its offsets from here.
 
-``interfaces.wirekernel`` is compiled by numba, whose on-disk cache sees only that file: it holds
-the byte offsets of the default-frame layouts as literals in a block this module writes
-(``python -m interfaces.layouts`` rewrites it; a test checks that it is current).
+``runtime.wirekernel`` is compiled by numba, whose on-disk cache sees only that file: it holds
+the byte offsets of the default-frame layouts as literals, in a block ``runtime.codegen`` writes
+from these declarations (``python -m runtime.codegen``; a test checks that it is current).
 """
 
 from __future__ import annotations
 
-import re
-import sys
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Final
 
 from interfaces.cdr import HEADER_SIZE
@@ -30,8 +27,6 @@ __all__ = [
     "WRENCH",
     "Fields",
     "FlatMessage",
-    "literal_block",
-    "wirekernel_literals",
 ]
 
 WORLD_FRAME: Final = "ned"
@@ -150,63 +145,3 @@ WRENCH: Final = FlatMessage(
     (BODY_FRAME.encode() + b"\0",),
 )
 """geometry_msgs/msg/WrenchStamped: force, then torque."""
-
-
-def _blob(message: FlatMessage) -> bytes:
-    """The bytes from STRINGS_AT to the float block in the default layout, as encoders write."""
-    out = bytearray()
-    at = STRINGS_AT
-    for raw in message.default_strings:
-        pad = -at % 4
-        out += bytes(pad) + len(raw).to_bytes(4, "little") + raw
-        at += pad + 4 + len(raw)
-    out += bytes(message.floats_at(message.default_strings) - at)
-    return bytes(out)
-
-
-def wirekernel_literals() -> str:
-    """The literal block of ``interfaces/wirekernel.py`` for today's declarations."""
-    o, w = ODOMETRY, WRENCH
-    pose, cov1 = o.default_at("pose.pose.position"), o.default_at("pose.covariance")
-    twist, cov2 = o.default_at("twist.twist.linear"), o.default_at("twist.covariance")
-    lines = [
-        _BEGIN,
-        f"ODOMETRY_SIZE = {o.size(o.default_strings)}",
-        f"ODOMETRY_BLOB = np.frombuffer(\n    {_blob(o)!r},\n    dtype=np.uint8,\n)",
-        f"_ODOM_POSE, _ODOM_COV1, _ODOM_TWIST, _ODOM_COV2 = {pose}, {cov1}, {twist}, {cov2}",
-        f"WRENCH_SIZE = {w.size(w.default_strings)}",
-        f"WRENCH_BLOB = np.frombuffer(\n    {_blob(w)!r},\n    dtype=np.uint8,\n)",
-        f"_WRENCH_TAU = {w.default_at('wrench.force')}",
-        f"_BLOB_AT = {STRINGS_AT}",
-        _END,
-    ]
-    return "\n".join(lines) + "\n"
-
-
-_BEGIN: Final = "# BEGIN layouts: written by `python -m interfaces.layouts` from interfaces.layouts"
-_END: Final = "# END layouts"
-WIREKERNEL: Final = Path(__file__).with_name("wirekernel.py")
-
-
-def literal_block(text: str) -> str:
-    """The literal block of a wirekernel.py text (empty if it has none)."""
-    m = re.search(rf"^{re.escape(_BEGIN)}\n.*?^{re.escape(_END)}\n", text, re.M | re.S)
-    return m.group(0) if m else ""
-
-
-def main() -> int:
-    """Rewrite the literal block of interfaces/wirekernel.py."""
-    text = WIREKERNEL.read_text()
-    old = literal_block(text)
-    if not old:
-        print(f"{WIREKERNEL}: no block between {_BEGIN!r} and {_END!r}", file=sys.stderr)
-        return 1
-    new = wirekernel_literals()
-    if new != old:
-        WIREKERNEL.write_text(text.replace(old, new))
-        print(f"{WIREKERNEL}: layout literals rewritten")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

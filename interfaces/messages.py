@@ -48,7 +48,6 @@ from interfaces.cdr import (
 )
 from interfaces.errors import EncodingError, RejectCounter, RejectReason
 from interfaces.layouts import BODY_FRAME, ODOMETRY, WORLD_FRAME, WRENCH
-from interfaces.quaternion import QUAT_NORM_TOLERANCE
 from interfaces.schemas import (
     BRIDGE_STATUS_MSG,
     BRIDGE_STATUS_SCHEMA,
@@ -68,6 +67,7 @@ from interfaces.schemas import (
     THRUSTER_COMMAND_SCHEMA,
     WRENCH_STAMPED_SCHEMA,
 )
+from interfaces.validation import QUAT_NORM_TOLERANCE
 from interfaces.validation import UNIT_EPS as _UNIT_EPS
 from interfaces.validation import array as _array
 from interfaces.validation import finite as _finite

@@ -2,7 +2,9 @@
 ValueError naming the field (``name``) and what was expected.
 
 Arrays come back new, aligned, float64 and read-only; quaternions are normalised unless unit to
-machine precision (UNIT_EPS), and refused beyond ``QUAT_NORM_TOLERANCE``.
+machine precision (UNIT_EPS), and refused beyond ``QUAT_NORM_TOLERANCE``. The limits every
+input shares (run length, waits, rates) are here too: scenario files and command-line flags both
+check against them.
 """
 
 from __future__ import annotations
@@ -17,11 +19,23 @@ import numpy as np
 
 from interfaces.arrays import Vec, as_vector
 from interfaces.cdr import MAX_STAMP_NS, MAX_UINT64, encode_string
-from interfaces.quaternion import QUAT_NORM_TOLERANCE
 
-__all__ = ["MAX_UINT32", "UNIT_EPS", "array", "finite", "flag", "flags", "floats", "frame",
+__all__ = ["MAX_DURATION_S", "MAX_RATE_HZ", "MAX_UINT32", "MAX_WAIT_S", "QUAT_NORM_TOLERANCE",
+           "UNIT_EPS", "array", "finite", "flag", "flags", "floats", "frame",
            "integer", "pose7", "read_only", "sequence", "stamp", "uint32", "uint64", "vector"]
 
+MAX_DURATION_S: Final = 86_400.0
+"""The longest run any command accepts, s (24 h): longer than any trial or soak of a DP
+controller in one sitting, and short enough that what grows with a run stays bounded (with the
+scenario files' ``MAX_STEPS``)."""
+MAX_WAIT_S: Final = 86_400.0
+"""The longest timeout or wait a flag accepts, s; Python's waits overflow past about 2.9e5 years,
+and no wait of a run is meant to outlast the run itself."""
+MAX_RATE_HZ: Final = 2000.0
+"""The highest state (control) rate, Hz: the plant's RK4 and the loop's latency budget."""
+
+QUAT_NORM_TOLERANCE: Final = 1e-3
+"""A quaternion whose norm differs from 1 by more than this is rejected as far from unit."""
 UNIT_EPS: Final = 4e-15
 """|q.q - 1| below this is unit to machine precision and left as is (exact round trips)."""
 

@@ -9,23 +9,23 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from interfaces import cli, realtime
-from interfaces.actuation import ActuationSpec, Actuator
-from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
 from interfaces.keys import DEFAULT_NAMESPACE, Keys
-from interfaces.link import LinkSpec, SensorSpec
-from interfaces.ros2 import add_ros2_argument, ros2_domain
-from interfaces.scenario import Mode, load_scenario
-from interfaces.session import (
+from physics.actuation import ActuationSpec, Actuator
+from physics.link import LinkSpec, SensorSpec
+from physics.scenario import Mode, load_scenario
+from physics.vehicle import load_vehicle
+from plant_service.service import PlantConfig, PlantService
+from runtime import cli, realtime
+from runtime.cli import setup_logging, stop_on_signals
+from runtime.ros2_node import add_ros2_argument, ros2_domain
+from runtime.session import (
     add_zenoh_arguments,
     linger,
     open_session,
     settings_from_args,
     zenoh_config,
 )
-from interfaces.vehicle import load_vehicle
-from plant_service.service import PlantConfig, PlantService
 
 log = logging.getLogger("plant-service")
 

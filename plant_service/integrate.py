@@ -16,8 +16,8 @@ import numpy as np
 import numpy.typing as npt
 
 from interfaces.arrays import Vec, as_vector
-from interfaces.quaternion import check_unit_quaternion
-from interfaces.vehicle import VehicleParams
+from physics.quaternion import check_unit_quaternion
+from physics.vehicle import VehicleParams
 from plant_service import kernel
 from plant_service.model import STATE_SIZE, PlantModel, Q, plant_model
 

@@ -20,8 +20,8 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-from interfaces import wirekernel
-from interfaces.wirekernel import odometry_bytes, wrench_bytes, wrench_values
+from runtime import wirekernel
+from runtime.wirekernel import odometry_bytes, wrench_bytes, wrench_values
 
 __all__ = ["K_SIZE", "L_SIZE", "R_CLIPPED", "R_SIZE", "R_TAU", "derivative",
            "lockstep_constants", "lockstep_period", "rk4_period", "warm"]
@@ -167,7 +167,7 @@ def lockstep_period(data: bytes, s: _F64, L: _F64, K: _F64, stamp: int,
                     next_stamp: int) -> tuple[_F64, _U8]:  # fmt: skip  # pragma: no cover
     """One lockstep period from the wrench payload to the next state's payload.
 
-    The wrench must be in the fixed layout (``interfaces.wirekernel``) and stamped ``stamp``.
+    The wrench must be in the fixed layout (``runtime.wirekernel``) and stamped ``stamp``.
     It is clipped axis by axis to [tau_min, tau_max] (``min(max(t, lo), hi)``, as the service's
     ``_apply``), held over one period of n RK4 steps from s (13,) as ``rk4_period``, and the
     state at the end is encoded with ``next_stamp``.

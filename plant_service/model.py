@@ -42,9 +42,9 @@ import numpy as np
 import numpy.typing as npt
 
 from interfaces.arrays import Mat6, Vec, Vec3, Vec6, as_vector
-from interfaces.kinetics import coriolis_matrix
-from interfaces.quaternion import check_unit_quaternion, quat_multiply, rotation_matrix
-from interfaces.vehicle import VehicleParams
+from physics.kinetics import coriolis_matrix
+from physics.quaternion import check_unit_quaternion, quat_multiply, rotation_matrix
+from physics.vehicle import VehicleParams
 from plant_service import kernel
 
 __all__ = [

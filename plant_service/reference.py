@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from interfaces.arrays import Vec
-from interfaces.quaternion import rotation_matrix
-from interfaces.vehicle import VehicleParams
+from physics.quaternion import rotation_matrix
+from physics.vehicle import VehicleParams
 from plant_service.model import (
     NU,
     Q,

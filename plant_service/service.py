@@ -9,13 +9,13 @@ It is the clock of a simulated run. It publishes ``{ns}/state`` at a fixed rate 
   ``wrench_timeout`` means zero thrust.
 
 One controller per namespace: it applies the wrenches of one source only, by the rules of
-:mod:`interfaces.sources` (a source is live while its ``{ns}/alive/controller/<zid>`` token is
+:mod:`runtime.sources` (a source is live while its ``{ns}/alive/controller/<zid>`` token is
 there). Another source's wrenches are refused, counted under ``foreign_wrench_source`` and
 logged (its first wrench, then at most a line per 10 s); the summary names the source followed
 and what was refused (``wrench_sources``). Its own states carry its source id, next to
 ``{ns}/alive/plant`` it declares ``{ns}/alive/plant/<zid>``.
 
-Sensors and link (``interfaces.link``, set by the scenario's ``[sensors]`` and ``[link]``): the
+Sensors and link (``physics.link``, set by the scenario's ``[sensors]`` and ``[link]``): the
 state published is the measured, delayed one, stamped with the step it goes out at; a lost state
 is not published (in lockstep the plant then steps on at once, the vehicle holding its last
 command); each command reaches the vehicle through the wrench path. The true state then goes out
@@ -34,13 +34,9 @@ from typing import Any
 
 import numpy as np
 
-from interfaces.actuation import ActuationSpec, Actuator
 from interfaces.arrays import Vec
-from interfaces.clock import Clock, MonotonicClock
 from interfaces.errors import EncodingError
-from interfaces.histogram import LatencyHistogram
 from interfaces.keys import Keys, Role
-from interfaces.link import LinkSpec, SensorSpec, channels
 from interfaces.messages import (
     RejectCounter,
     VehicleState,
@@ -49,13 +45,18 @@ from interfaces.messages import (
     pack_wrench,
     unpack_wrench,
 )
-from interfaces.ros2 import TYPE_HASHES, Ros2Node
-from interfaces.scenario import Mode
-from interfaces.sources import SourceFollower, sample_source, source_info
-from interfaces.throttle import ThrottledLog
-from interfaces.vehicle import VehicleParams
+from interfaces.ros2 import TYPE_HASHES
+from physics.actuation import ActuationSpec, Actuator
+from physics.link import LinkSpec, SensorSpec, channels
+from physics.scenario import Mode
+from physics.vehicle import VehicleParams
 from plant_service import kernel
 from plant_service.integrate import PeriodStepper
+from runtime.clock import Clock, MonotonicClock
+from runtime.histogram import LatencyHistogram
+from runtime.ros2_node import Ros2Node
+from runtime.sources import SourceFollower, sample_source, source_info
+from runtime.throttle import ThrottledLog
 
 __all__ = ["PlantConfig", "PlantService", "PlantStats"]
 
@@ -85,9 +86,9 @@ class PlantConfig:
         wait_for_controller: realtime: start the clock only once the controller is live
             (lockstep always waits).
         keys: the key expressions of this vehicle's namespace.
-        ros2_domain: also a ROS 2 node on rmw_zenoh in this domain (interfaces.ros2); None: not.
-        link, sensors, seed: between the vehicle and the controller (``interfaces.link``).
-        actuation: what the thrusters give of a wrench (``interfaces.actuation``).
+        ros2_domain: also a ROS 2 node on rmw_zenoh in this domain (runtime.ros2_node); None: not.
+        link, sensors, seed: between the vehicle and the controller (``physics.link``).
+        actuation: what the thrusters give of a wrench (``physics.actuation``).
     """
 
     vehicle: VehicleParams
@@ -197,7 +198,7 @@ class PlantService:
                            else session.declare_publisher(keys.truth, **reliable))  # fmt: skip
         self._sub = session.declare_subscriber(keys.wrench, self._on_wrench)
         self.ros2 = None
-        if config.ros2_domain is not None:  # also the ROS 2 node plant_service (interfaces.ros2)
+        if config.ros2_domain is not None:  # also the ROS 2 node plant_service (runtime.ros2_node)
             node = Ros2Node(session, keys, "plant_service", config.ros2_domain)
             odom, wrench = VehicleState.ros_type, Wrench.ros_type
             self._pub = node.publisher(self._pub, keys.state, odom, TYPE_HASHES[odom], **reliable)

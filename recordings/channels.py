@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
-from typing import Final
+from typing import Final, cast
 
 from interfaces.cdr import CdrReader, CdrWriter, encode_string
 from interfaces.errors import EncodingError
@@ -276,9 +276,7 @@ def stamp_ns_of(data: bytes, default: int) -> int:
     """
     if len(data) < STAMP_AT + 8 or data[1] != 1:  # too short, or not little-endian CDR
         return default
-    sec: int
-    nanosec: int
-    sec, nanosec = _TIME.unpack_from(data, STAMP_AT)
+    sec, nanosec = cast("tuple[int, int]", _TIME.unpack_from(data, STAMP_AT))
     if sec < 0 or nanosec >= _MAX_NANOSEC:
         return default
     return sec * _MAX_NANOSEC + nanosec

@@ -28,8 +28,8 @@ from pathlib import Path
 from typing import Final
 
 from interfaces.errors import ConfigError
-from interfaces.scenario import Scenario, scenario_path
-from interfaces.vehicle import BUILTIN_VEHICLES, vehicle_path
+from physics.scenario import Scenario, scenario_path
+from physics.vehicle import BUILTIN_VEHICLES, vehicle_path
 
 __all__ = [
     "CONTROLLER_CONFIG",

@@ -32,13 +32,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
-from interfaces import cli
 from interfaces.errors import EncodingError
 from interfaces.keys import Keys, Role
-from interfaces.session import declare_publishers, linger, unmatched, wait_for_subscribers
 from recordings import metadata as meta
 from recordings.channels import DERIVED, RAW_SAMPLE, ZENOH_KEY, decode_raw_sample, key_of_topic
 from recordings.mcap_scan import ChannelInfo, McapContents, McapScanError, Sink, scan_mcap
+from runtime import cli
+from runtime.session import declare_publishers, linger, unmatched, wait_for_subscribers
 
 __all__ = ["PlayStats", "add_arguments", "load_plan", "play", "run_args"]
 
@@ -47,7 +47,7 @@ log = logging.getLogger("play")
 EXIT_UNUSABLE: Final = 2
 PLAY_BLOCK_WAIT_US: Final = 5_000_000
 """How long a put may wait on a subscriber that is behind before Zenoh closes its link: Zenoh's
-own default. The services' 50 ms (``interfaces.session.BLOCK_WAIT_US``) keeps a hung recorder from
+own default. The services' 50 ms (``runtime.session.BLOCK_WAIT_US``) keeps a hung recorder from
 holding a control loop back; playback has no loop to protect, and a short wait would lose messages
 to any subscriber that pauses for longer."""
 
@@ -160,7 +160,7 @@ def play(
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Flags of ``hil play``."""
-    from interfaces.session import add_zenoh_arguments
+    from runtime.session import add_zenoh_arguments
 
     p.add_argument("recording", metavar="FILE.mcap", help="a recording made by the recorder")
     p.add_argument(
@@ -236,9 +236,9 @@ def _wait_token(session: Any, key: str, timeout: float) -> bool:
 
 def run_args(args: argparse.Namespace) -> int:
     """``hil play`` with parsed flags."""
-    from interfaces.cli import stop_on_signals
     from interfaces.errors import ConfigError
-    from interfaces.session import open_session, settings_from_args, zenoh_config
+    from runtime.cli import stop_on_signals
+    from runtime.session import open_session, settings_from_args, zenoh_config
 
     if not args.rate > 0:
         print(
@@ -331,7 +331,7 @@ def run_args(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m recordings.play FILE.mcap``."""
-    from interfaces.cli import setup_logging
+    from runtime.cli import setup_logging
 
     p = cli.ArgumentParser(prog="python -m recordings.play", description=DESCRIPTION)
     add_arguments(p)

@@ -49,7 +49,7 @@ from typing import IO, Any, Final
 from interfaces.errors import EncodingError
 from interfaces.keys import Keys, Role
 from interfaces.messages import Setpoint, VehicleState
-from interfaces.scenario import SetpointStep, due_steps
+from physics.scenario import SetpointStep, due_steps
 from recordings import metadata as meta
 from recordings.channels import (
     CDR,

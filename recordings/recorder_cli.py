@@ -15,10 +15,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Final
 
-from interfaces import cli
 from interfaces.errors import ConfigError
 from interfaces.keys import DEFAULT_NAMESPACE, Keys
-from interfaces.scenario import SetpointStep
+from physics.scenario import SetpointStep
 from recordings.metadata import RecordingSetupError, RunFiles, build_metadata
 from recordings.priority import lower_priority
 from recordings.recorder import (
@@ -31,6 +30,7 @@ from recordings.recorder import (
     RecorderConfig,
     default_output,
 )
+from runtime import cli
 
 __all__ = ["DESCRIPTION", "add_arguments", "build_parser", "config_from_args", "main", "run",
            "run_args"]  # fmt: skip
@@ -60,7 +60,7 @@ def _nice(text: str) -> int:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The recorder's flags (``python -m recordings.recorder`` and ``hil record``)."""
-    from interfaces.session import add_zenoh_arguments
+    from runtime.session import add_zenoh_arguments
 
     p.add_argument(
         "-o",
@@ -217,7 +217,7 @@ def config_from_args(args: argparse.Namespace) -> RecorderConfig:
     output = Path(args.output) if args.output else default_output(Path(args.dir), args.label)
     schedule: tuple[SetpointStep, ...] = ()
     if args.scenario:
-        from interfaces.scenario import load_scenario
+        from physics.scenario import load_scenario
 
         schedule = load_scenario(args.scenario).setpoints
     return RecorderConfig(
@@ -241,7 +241,7 @@ def run(config: RecorderConfig, conf: Any, stop: threading.Event) -> int:
     Raises:
         RecordingSetupError: the output cannot be created or written at start.
     """
-    from interfaces.session import open_session
+    from runtime.session import open_session
 
     rec = Recorder(config)
     rec.start()
@@ -273,8 +273,8 @@ def run(config: RecorderConfig, conf: Any, stop: threading.Event) -> int:
 
 def run_args(args: argparse.Namespace) -> int:
     """Record as the parsed flags say (logging already set up); set-up errors exit 2."""
-    from interfaces.cli import stop_on_signals
-    from interfaces.session import settings_from_args, zenoh_config
+    from runtime.cli import stop_on_signals
+    from runtime.session import settings_from_args, zenoh_config
 
     os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)  # read when Zenoh starts its runtimes
     try:
@@ -291,7 +291,7 @@ def run_args(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m recordings.recorder``."""
-    from interfaces.cli import setup_logging
+    from runtime.cli import setup_logging
 
     args = build_parser().parse_args(argv)
     setup_logging("recorder", args.verbose)

@@ -48,18 +48,18 @@ import numpy.typing as npt
 
 from dp_service.controller import ControllerConfig
 from dp_service.loop import ControllerLoop, LoopSettings
-from interfaces.cli import number
 from interfaces.errors import ConfigError, EncodingError
 from interfaces.keys import Keys
 from interfaces.messages import BridgeStatus, ControllerInput, Setpoint, VehicleState
-from interfaces.scenario import Scenario
-from interfaces.vehicle import VehicleParams
+from physics.scenario import Scenario
+from physics.vehicle import VehicleParams
 from recordings import metadata as meta
 from recordings import replay_kernel
 from recordings.batch import StateArrays, decode_state_arrays, decode_wrench_taus
 from recordings.channels import topic_of_key
 from recordings.mcap_scan import BulkSink, ChannelInfo, McapContents, McapScanError, scan_mcap
 from recordings.replay_kernel import BY_STAMP, BY_STEPS, NO_INPUT, answer_run
+from runtime.cli import number
 
 __all__ = [
     "AXES",

@@ -25,7 +25,7 @@ from numba import njit
 
 from dp_service import kernel
 from dp_service.kernel import ESTIMATES, N_OUT, TAU, law
-from interfaces import wirekernel
+from runtime import wirekernel
 
 __all__ = ["BY_STAMP", "BY_STEPS", "NO_INPUT", "answer_run", "warm"]
 

@@ -42,13 +42,13 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
-from interfaces import cli
 from interfaces.errors import ConfigError
-from interfaces.quaternion import quat_conj, quat_multiply
-from interfaces.scenario import Scenario, SetpointStep, due_steps
+from physics.quaternion import quat_conj, quat_multiply
+from physics.scenario import Scenario, SetpointStep, due_steps
 from recordings import metadata as meta
 from recordings.mcap_scan import McapScanError
 from recordings.recording import Recording, load_recording
+from runtime import cli
 
 __all__ = [
     "ERROR_AXES",

@@ -27,7 +27,6 @@ from typing import Any, Final
 import foxglove
 from foxglove.websocket import ServerListener
 
-from interfaces import cli
 from interfaces.errors import EncodingError
 from interfaces.keys import DEFAULT_NAMESPACE, Keys
 from interfaces.messages import VehicleState
@@ -45,6 +44,7 @@ from recordings.tf import (
     static_transforms,
     tf_from_odometry,
 )
+from runtime import cli
 
 __all__ = ["DEFAULT_PORT", "Viewer", "add_arguments", "main", "run_args", "view_command"]
 
@@ -175,7 +175,7 @@ DESCRIPTION: Final = (
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The viewer's flags (also those of ``hil view``)."""
-    from interfaces.session import add_zenoh_arguments
+    from runtime.session import add_zenoh_arguments
 
     p.add_argument("-n", "--namespace", type=cli.namespace, default=DEFAULT_NAMESPACE,
                    help=f"namespace to show (default {DEFAULT_NAMESPACE})")  # fmt: skip
@@ -191,9 +191,9 @@ def run_args(args: argparse.Namespace) -> int:
     """Serve until SIGINT/SIGTERM; exit 2 if the server or the session cannot start."""
     import zenoh
 
-    from interfaces.cli import stop_on_signals
     from interfaces.errors import ConfigError
-    from interfaces.session import settings_from_args, zenoh_config, zenoh_reason
+    from runtime.cli import stop_on_signals
+    from runtime.session import settings_from_args, zenoh_config, zenoh_reason
 
     stop = stop_on_signals()
     try:
@@ -239,7 +239,7 @@ def build_parser(prog: str = "python -m recordings.view") -> argparse.ArgumentPa
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from interfaces.cli import setup_logging
+    from runtime.cli import setup_logging
 
     args = build_parser().parse_args(argv)
     setup_logging("view", args.verbose)

@@ -1,8 +1,9 @@
 """The import contracts of docs/design-notes.md (Layers), checked on the source: every import
 statement, at any depth (imports inside functions count too).
 
-- ``interfaces`` (the wire contract and, for now, the shared physics and runtime) imports no
-  other package of the project;
+- ``interfaces`` (the wire contract) imports no other package of the project;
+- ``physics`` (shared physics) and ``runtime`` (shared runtime) import only ``interfaces``, so
+  none of the three bottom packages imports a service, ``recordings`` or ``hil``;
 - ``dp_service``, ``plant_service`` and ``bridge`` never import one another;
 - ``recordings`` never imports ``hil``.
 
@@ -18,18 +19,36 @@ from collections.abc import Iterator
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PROJECT = ("interfaces", "dp_service", "plant_service", "ardusub_sim", "bridge", "recordings",
-           "hil")  # fmt: skip
+PROJECT = (
+    "interfaces",
+    "runtime",
+    "physics",
+    "dp_service",
+    "plant_service",
+    "ardusub_sim",
+    "bridge",
+    "recordings",
+    "hil",
+)
 SERVICES = ("dp_service", "plant_service", "bridge")
+
+
+def _all_but(*allowed: str) -> tuple[str, ...]:
+    return tuple(p for p in PROJECT if p not in allowed)
+
 
 # (importing package, packages it must not import, the contract's name)
 CONTRACTS: tuple[tuple[str, tuple[str, ...], str], ...] = (
-    ("interfaces", tuple(p for p in PROJECT if p != "interfaces"),
-     "the contract package imports nothing of the project"),
-    *((s, tuple(o for o in SERVICES if o != s), "dp_service, plant_service and bridge never "
-       "import each other") for s in SERVICES),
+    ("interfaces", _all_but("interfaces"), "the contract package imports nothing of the project"),
+    ("physics", _all_but("physics", "interfaces"), "physics imports only interfaces"),
+    ("runtime", _all_but("runtime", "interfaces"), "runtime imports only interfaces"),
+    *(
+        (s, tuple(o for o in SERVICES if o != s), "dp_service, plant_service and bridge never "
+         "import each other")
+        for s in SERVICES
+    ),
     ("recordings", ("hil",), "recordings never imports hil"),
-)  # fmt: skip
+)
 
 
 def imported(path: Path) -> Iterator[tuple[int, str]]:

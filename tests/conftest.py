@@ -17,7 +17,7 @@ import pytest
 from support import Alive, Inbox, Net, Service
 
 from interfaces.keys import Keys
-from interfaces.session import SessionSettings, free_tcp_port, zenoh_config
+from runtime.session import SessionSettings, free_tcp_port, zenoh_config
 
 
 @pytest.fixture(scope="session", autouse=True)

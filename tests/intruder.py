@@ -20,8 +20,8 @@ import time
 
 from interfaces.keys import Keys, Role
 from interfaces.messages import VehicleState, Wrench
-from interfaces.session import SessionSettings, zenoh_config
-from interfaces.sources import sample_source, source_info
+from runtime.session import SessionSettings, zenoh_config
+from runtime.sources import sample_source, source_info
 
 
 def main() -> int:

@@ -393,11 +393,11 @@ def observer_argv(connect: str, namespace: str) -> list[str]:
 def _observe(args: argparse.Namespace) -> int:
     import zenoh
 
-    from interfaces.cli import stop_on_signals
     from interfaces.errors import EncodingError
     from interfaces.keys import Keys
     from interfaces.messages import VehicleState, Wrench
-    from interfaces.session import SessionSettings, zenoh_config
+    from runtime.cli import stop_on_signals
+    from runtime.session import SessionSettings, zenoh_config
 
     keys = Keys(args.namespace)
     out = sys.stdout

@@ -8,7 +8,7 @@ import math
 from hypothesis import strategies as st
 
 from interfaces.cdr import MAX_STAMP_NS
-from interfaces.quaternion import quat_from_euler
+from physics.quaternion import quat_from_euler
 
 finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False)
 stamps = st.integers(min_value=0, max_value=MAX_STAMP_NS)

@@ -18,7 +18,7 @@ import pytest
 
 from ardusub_sim.vehicle import SimMonitor
 from interfaces.keys import Keys
-from interfaces.session import free_tcp_port
+from runtime.session import free_tcp_port
 
 
 def _slack() -> float:

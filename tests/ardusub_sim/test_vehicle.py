@@ -30,8 +30,8 @@ from ardusub_sim.vehicle import (
 from bridge.config import config_from_dict
 from bridge.link import mavutil_v2
 from bridge.mappers import ManualControlOut, PilotMapper, RcOverrideOut, make_mapper
-from interfaces.t200 import t200_curve
-from interfaces.vehicle import load_vehicle
+from physics.t200 import t200_curve
+from physics.vehicle import load_vehicle
 
 NEW = fw.FEATURES[fw.Generation.V4_6]
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 
 from bridge.ardusub import Mixer
-from interfaces.allocation import Allocator
-from interfaces.t200 import T200Curve, t200_curve
-from interfaces.vehicle import VehicleParams, load_vehicle
+from physics.allocation import Allocator
+from physics.t200 import T200Curve, t200_curve
+from physics.vehicle import VehicleParams, load_vehicle
 
 
 @pytest.fixture(scope="session")

@@ -24,8 +24,9 @@ from bridge.ardusub import (
     motor_pwm,
 )
 from interfaces.errors import ConfigError
-from interfaces.t200 import KGF, T200Curve
-from interfaces.vehicle import Thruster, VehicleParams
+from physics.allocation import Allocator, allocate
+from physics.t200 import KGF, T200Curve
+from physics.vehicle import Thruster, VehicleParams
 
 F_MAX = 5.245 * KGF  # T200 forward at 16 V, N
 
@@ -177,3 +178,13 @@ def test_force_limits_through_ardusub(mixer: Mixer, curve: T200Curve) -> None:
     lo1, hi1 = Mixer(sense=np.ones(8)).force_limits(curve)
     np.testing.assert_allclose(lo1, [-F_REV] * 8, rtol=1e-12)
     np.testing.assert_allclose(hi1, [F_MAX] * 8, rtol=1e-12)
+
+
+def test_ardusub_limits_move_the_heave_edge(ardusub_alloc: Allocator, alloc: Allocator) -> None:
+    # Up (-Z) needs +f along e = up: 4 x 51.44 N with the file's limits, 4 x 39.90 N via ArduSub.
+    up_file = allocate([0, 0, -250.0, 0, 0, 0], alloc).tau_achieved[2]
+    up_ardusub = allocate([0, 0, -250.0, 0, 0, 0], ardusub_alloc).tau_achieved[2]
+    assert up_file == pytest.approx(-4 * F_MAX, rel=1e-9)
+    assert up_ardusub == pytest.approx(-4 * F_REV, rel=1e-9)
+    down = allocate([0, 0, 250.0, 0, 0, 0], ardusub_alloc).tau_achieved[2]
+    assert down == pytest.approx(4 * F_MAX, rel=1e-9)

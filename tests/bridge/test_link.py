@@ -10,7 +10,7 @@ import pytest
 from ardusub_sim.vehicle import free_udp_port
 from bridge.config import BridgeConfig, config_from_dict
 from bridge.link import STALL_S, MavlinkLink, mavutil_v2
-from interfaces.clock import ManualClock
+from runtime.clock import ManualClock
 
 
 @pytest.fixture(scope="module")

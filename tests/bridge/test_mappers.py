@@ -29,8 +29,8 @@ from bridge.mappers import (
 )
 from bridge.mavlink_ids import RC_IGNORE
 from bridge.pilot_inverse import pilot_inputs_for_thrusts, realizable_forces
-from interfaces.allocation import allocate
-from interfaces.t200 import t200_curve
+from physics.allocation import allocate
+from physics.t200 import t200_curve
 
 
 @pytest.fixture(scope="module")

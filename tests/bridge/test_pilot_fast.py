@@ -36,9 +36,9 @@ from bridge.mappers import (
     make_mapper,
 )
 from bridge.pilot_inverse import PilotInverse, pilot_inputs_for_thrusts, realizable_forces
-from interfaces.allocation import Allocator, allocate
 from interfaces.arrays import Vec, Vec6, as_matrix, as_vector
-from interfaces.t200 import PWM_NEUTRAL, T200Curve, t200_curve
+from physics.allocation import Allocator, allocate
+from physics.t200 import PWM_NEUTRAL, T200Curve, t200_curve
 
 Arr = npt.NDArray[np.float64]
 

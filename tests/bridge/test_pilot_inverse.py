@@ -20,9 +20,9 @@ from bridge.ardusub import (
     motor_forces,
 )
 from bridge.pilot_inverse import pilot_inputs_for_thrusts, realizable_forces
-from interfaces.allocation import Allocator, allocate
-from interfaces.t200 import T200Curve, t200_curve
-from interfaces.vehicle import VehicleParams
+from physics.allocation import Allocator, allocate
+from physics.t200 import T200Curve, t200_curve
+from physics.vehicle import VehicleParams
 
 
 def wrench(

@@ -11,8 +11,8 @@ from bridge import pilot_kernel
 from bridge.ardusub import Mixer, mix, motor_pwm
 from bridge.config import BridgeConfig, config_from_dict
 from bridge.pilot_inverse import PilotInverse, pilot_inputs_for_thrusts
-from interfaces.allocation import Allocator, allocate
-from interfaces.t200 import t200_curve
+from physics.allocation import Allocator, allocate
+from physics.t200 import t200_curve
 
 SIGMA = np.array([15.0, 15.0, 15.0, 0.8, 0.8, 0.8])
 

@@ -23,7 +23,7 @@ from bridge.mappers import (
 from bridge.service import BridgeService, status_key
 from interfaces.keys import Keys, Role
 from interfaces.messages import BridgeStatus, ThrusterCommand, Wrench
-from interfaces.session import SessionSettings, free_tcp_port, zenoh_config
+from runtime.session import SessionSettings, free_tcp_port, zenoh_config
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ from bridge.telemetry import (
     TelemetryFusion,
     odometry_of,
 )
-from interfaces.quaternion import quat_from_euler, rotation_matrix
+from physics.quaternion import quat_from_euler, rotation_matrix
 
 MS = 1_000_000  # ns
 

@@ -15,7 +15,7 @@ from bridge.core import BridgeCore, Reason
 from bridge.core import VehicleHeartbeat as Hb
 from bridge.mappers import ManualControlOut, PilotMapper, RcOverrideOut
 from bridge.vehicle_setup import Preflight, assess
-from interfaces.t200 import t200_curve
+from physics.t200 import t200_curve
 
 G = fw.Generation
 MIXED = (1.0, -1.0, 1.0, 1.0, 1.0, 1.0, -1.0, 1.0)

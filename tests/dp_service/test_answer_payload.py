@@ -31,9 +31,9 @@ from interfaces.messages import (
     pack_wrench,
     unpack_state,
 )
-from interfaces.quaternion import quat_from_euler
-from interfaces.scenario import SetpointStep
-from interfaces.vehicle import load_vehicle
+from physics.quaternion import quat_from_euler
+from physics.scenario import SetpointStep
+from physics.vehicle import load_vehicle
 
 T = 1_000_000  # 1 kHz, ns
 

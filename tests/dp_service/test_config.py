@@ -12,7 +12,7 @@ import pytest
 
 from dp_service.config import DEFAULT_CONFIG_PATH, DEFAULT_ETA_E_MIN, ControllerConfig
 from interfaces.errors import ConfigError
-from interfaces.vehicle import load_vehicle, vehicle_path
+from physics.vehicle import load_vehicle, vehicle_path
 
 HEAVY = load_vehicle("bluerov2_heavy")
 WU = load_vehicle("bluerov2_heavy_wu2018")

@@ -35,8 +35,8 @@ from dp_service.reference import (
     reference_step,
     regressor,
 )
-from interfaces.kinetics import coriolis_matrix
-from interfaces.quaternion import (
+from physics.kinetics import coriolis_matrix
+from physics.quaternion import (
     quat_angle,
     quat_conj,
     quat_from_euler,
@@ -44,7 +44,7 @@ from interfaces.quaternion import (
     rotation_matrix,
     skew,
 )
-from interfaces.vehicle import VehicleParams, load_vehicle
+from physics.vehicle import VehicleParams, load_vehicle
 
 Arr = npt.NDArray[np.float64]
 VEHICLES = ("bluerov2_heavy", "bluerov2_heavy_wu2018")  # diagonal M and M with r_g != 0

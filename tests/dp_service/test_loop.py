@@ -13,8 +13,8 @@ from dp_service.configs import load_controller_config
 from dp_service.loop import ControllerLoop, LoopSettings, SetpointLimits
 from interfaces.errors import ConfigError
 from interfaces.messages import BridgeStatus, Setpoint, VehicleState
-from interfaces.quaternion import quat_from_euler
-from interfaces.scenario import SetpointStep
+from physics.quaternion import quat_from_euler
+from physics.scenario import SetpointStep
 
 T = 10_000_000  # 100 Hz, ns
 LEVEL = [1.0, 0.0, 0.0, 0.0]

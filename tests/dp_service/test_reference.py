@@ -7,8 +7,8 @@ import numpy as np
 from dp_service.config import ControllerConfig
 from dp_service.controller import Estimates, step
 from dp_service.reference import error_jacobian, error_quaternion, reference_step, regressor
-from interfaces.quaternion import quat_multiply, rotation_matrix
-from interfaces.vehicle import load_vehicle
+from physics.quaternion import quat_multiply, rotation_matrix
+from physics.vehicle import load_vehicle
 
 
 def _config() -> ControllerConfig:

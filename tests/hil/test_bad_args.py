@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from interfaces.messages import ControllerStatus, Setpoint, VehicleState, Wrench
-from interfaces.vehicle import vehicle_path
+from physics.vehicle import vehicle_path
 
 HIL, PLANT, DP, BRIDGE = "hil.__main__", "plant_service.__main__", "dp_service.__main__", \
     "bridge.__main__"  # fmt: skip

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from interfaces.vehicle import vehicle_path
+from physics.vehicle import vehicle_path
 
 HEAVY = vehicle_path("bluerov2_heavy").read_text()
 
@@ -80,7 +80,7 @@ def test_hil_run_refuses_a_bad_scenario(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("module", ["hil run", "plant_service"])
 def test_a_bad_ros2_table_is_refused_at_start(tmp_path: Path, module: str) -> None:
-    from interfaces.scenario import scenario_path
+    from physics.scenario import scenario_path
 
     bad = tmp_path / "s.toml"
     bad.write_text(scenario_path("pitch90").read_text() + "\n[ros2]\ndomain_id = 300\n")

@@ -219,7 +219,7 @@ def test_cli_writes_table_figure_failures_and_stops_cleanly_on_ctrl_c(
     written = sorted(p.name for p in (out / "failures").glob("run-??????.toml")) if failed else []
     assert written == [f"run-{r:06d}.toml" for r in sorted(failed)]
     if failed:  # a failed run's scenario file is a scenario hil sim takes
-        from interfaces.scenario import load_scenario
+        from physics.scenario import load_scenario
 
         sc = load_scenario(out / "failures" / written[0])
         assert sc.duration == 1.5 and sc.position_tol_m == 0.2
@@ -277,7 +277,7 @@ def test_builtin_campaigns_load_and_draw_what_they_say(name: str) -> None:
         if name == "random_goals":
             import numpy as np
 
-            from interfaces.quaternion import euler_from_quat
+            from physics.quaternion import euler_from_quat
 
             goal = sc.setpoints[0].eta_d
             assert abs(goal[0]) <= 5 and abs(goal[1]) <= 5 and 0.5 <= goal[2] <= 3

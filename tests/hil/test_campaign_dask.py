@@ -23,7 +23,7 @@ from support import deadline
 
 from hil.campaign import load_campaign
 from hil.campaign_run import run_campaign
-from interfaces.session import free_tcp_port
+from runtime.session import free_tcp_port
 
 distributed = pytest.importorskip("distributed")
 

@@ -26,12 +26,12 @@ from support import deadline, start_sim_and_controller, within
 from ardusub_sim.vehicle import SimMonitor, free_udp_port
 from bridge.service import status_key
 from interfaces.messages import BridgeStatus, ThrusterCommand, VehicleState
-from interfaces.quaternion import quat_angle, quat_from_euler
+from physics.quaternion import quat_angle, quat_from_euler
 
 pytestmark = pytest.mark.integration
 
 LEASE_S = 1.0
-"""The Zenoh transport lease of every process (interfaces.session.DEFAULT_LEASE_MS)."""
+"""The Zenoh transport lease of every process (runtime.session.DEFAULT_LEASE_MS)."""
 FS_PILOT_TIMEOUT_S = 3.0
 """The sim's FS_PILOT_TIMEOUT and RC_OVERRIDE_TIME (ArduSub's defaults)."""
 RATE_HZ = 50.0

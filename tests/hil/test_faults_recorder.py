@@ -9,7 +9,7 @@ end, its late and zero-thrust periods. The recorded keys are reliable with conge
 BLOCK, so a recorder that stops reading could hold the publishers' puts back: the SIGSTOP case
 measures that the loop does not stall (the 1 s lease closes the link to the stopped recorder
 long before the publishers' queues and socket buffers fill at this traffic: 1 MiB each way,
-``interfaces.session.SOCKET_BUFFER_BYTES``; Linux's loopback defaults filled in about 0.6 s).
+``runtime.session.SOCKET_BUFFER_BYTES``; Linux's loopback defaults filled in about 0.6 s).
 Each test prints the figures it measured.
 """
 
@@ -28,7 +28,7 @@ import pytest
 from support import SLACK, Alive, Inbox, Net, Service, within
 
 from interfaces.messages import Setpoint, VehicleState, Wrench
-from interfaces.session import free_tcp_port
+from runtime.session import free_tcp_port
 
 pytestmark = pytest.mark.integration
 

@@ -28,7 +28,7 @@ from support import SLACK, within
 from dp_service.service import RESET_PAYLOADS
 from interfaces.errors import EncodingError
 from interfaces.messages import ControllerStatus, Setpoint, VehicleState, Wrench
-from interfaces.vehicle import load_vehicle
+from physics.vehicle import load_vehicle
 
 pytestmark = pytest.mark.integration
 

@@ -12,9 +12,9 @@ import pytest
 
 from hil.run import RunOptions, run_scenario
 from hil.sim import simulate
-from interfaces.actuation import ActuationSpec
-from interfaces.link import LinkSpec, PathSpec, QuantitySpec, SensorSpec
-from interfaces.scenario import load_scenario
+from physics.actuation import ActuationSpec
+from physics.link import LinkSpec, PathSpec, QuantitySpec, SensorSpec
+from physics.scenario import load_scenario
 from recordings.recording import load_recording
 
 pytestmark = pytest.mark.integration

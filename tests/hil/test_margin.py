@@ -9,7 +9,7 @@ import pytest
 from dp_service.configs import load_controller_config
 from hil.__main__ import main
 from hil.margin import _largest, with_loop_delay, with_state_hold
-from interfaces.scenario import load_scenario
+from physics.scenario import load_scenario
 
 
 @pytest.mark.parametrize(("lo", "edge", "expected"),
@@ -61,7 +61,7 @@ def test_a_bad_scenario_or_config_is_exit_2_naming_it(tmp_path, capsys) -> None:
 
 def test_both_searches_together_never_make_the_same_run_twice(monkeypatch) -> None:  # type: ignore[no-untyped-def]
     from hil import margin
-    from interfaces.scenario import Scenario
+    from physics.scenario import Scenario
 
     sc = Scenario.from_dict({
         "name": "t", "duration": 3.0, "rate_hz": 50.0,

@@ -19,8 +19,8 @@ from ardusub_sim.vehicle import SimMonitor, free_udp_port, motor_sense, thruster
 from bridge.service import status_key
 from interfaces.keys import Role
 from interfaces.messages import BridgeStatus, ThrusterCommand, VehicleState, Wrench
-from interfaces.t200 import t200_curve
-from interfaces.vehicle import load_vehicle
+from physics.t200 import t200_curve
+from physics.vehicle import load_vehicle
 
 pytestmark = pytest.mark.integration
 

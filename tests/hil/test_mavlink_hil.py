@@ -17,7 +17,7 @@ from support import start_sim_and_controller, within
 from ardusub_sim.vehicle import SimMonitor, free_udp_port
 from bridge.service import status_key
 from interfaces.messages import BridgeStatus, ThrusterCommand, VehicleState
-from interfaces.quaternion import quat_angle, quat_from_euler
+from physics.quaternion import quat_angle, quat_from_euler
 
 pytestmark = pytest.mark.integration
 

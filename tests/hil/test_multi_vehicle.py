@@ -22,7 +22,7 @@ import pytest
 from netns_support import Procs, procs
 
 from interfaces.messages import VehicleState, Wrench
-from interfaces.session import SessionSettings, free_tcp_port, zenoh_config
+from runtime.session import SessionSettings, free_tcp_port, zenoh_config
 
 pytestmark = pytest.mark.integration
 

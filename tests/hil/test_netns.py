@@ -46,8 +46,8 @@ from netns_support import (
 )
 from support import within
 
-from interfaces.quaternion import quat_angle
-from interfaces.scenario import load_scenario
+from physics.quaternion import quat_angle
+from physics.scenario import load_scenario
 
 pytestmark = pytest.mark.integration
 

@@ -19,7 +19,7 @@ from support import Net, Service
 
 from interfaces.messages import VehicleState
 from interfaces.ros2 import TYPE_HASHES, dds_type_name, mangle, topic_key
-from interfaces.scenario import scenario_path
+from physics.scenario import scenario_path
 
 pytestmark = pytest.mark.integration
 

@@ -20,7 +20,7 @@ from hil.router import (
     router_config,
     router_settings,
 )
-from interfaces.session import DEFAULT_LEASE_MS, SessionSettings, free_tcp_port, zenoh_config
+from runtime.session import DEFAULT_LEASE_MS, SessionSettings, free_tcp_port, zenoh_config
 
 
 def test_router_settings_are_router_mode_multicast_off_loopback_by_default() -> None:

@@ -15,7 +15,7 @@ import pytest
 from support import Alive
 
 from hil.run import RunOptions, run_scenario
-from interfaces.scenario import load_scenario
+from physics.scenario import load_scenario
 
 pytestmark = pytest.mark.integration
 
@@ -74,7 +74,7 @@ def test_a_killed_service_makes_hil_run_fail_naming_it(
     import zenoh
 
     from interfaces.keys import Keys
-    from interfaces.session import SessionSettings, free_tcp_port, zenoh_config
+    from runtime.session import SessionSettings, free_tcp_port, zenoh_config
 
     keys = Keys(f"test/t{uuid.uuid4().hex[:10]}")
     port = free_tcp_port()

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from hil.sim import simulate
-from interfaces.quaternion import quat_angle, quat_from_euler
-from interfaces.scenario import Scenario, load_scenario
+from physics.quaternion import quat_angle, quat_from_euler
+from physics.scenario import Scenario, load_scenario
 
 
 def _scenario(rpy0: list[float], rpy_d: list[float], *, p0: list[float] | None = None,
@@ -34,7 +34,7 @@ def test_headline_pitch90_meets_the_issue_targets() -> None:
     assert np.all(res.theta_hat[0] == 0.0)
     assert np.abs(res.theta_hat[-1]).max() > 0.0
     # and the thrusters were the limit: applied wrench never outside them
-    from interfaces.vehicle import load_vehicle
+    from physics.vehicle import load_vehicle
 
     v = load_vehicle("bluerov2_heavy")
     assert (res.tau >= v.tau_min - 1e-12).all() and (res.tau <= v.tau_max + 1e-12).all()

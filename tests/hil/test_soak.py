@@ -21,7 +21,7 @@ import pytest
 from support import SLACK
 
 from hil.run import RunOptions, run_scenario
-from interfaces.scenario import Mode, load_scenario
+from physics.scenario import Mode, load_scenario
 
 pytestmark = [pytest.mark.soak, pytest.mark.integration]
 

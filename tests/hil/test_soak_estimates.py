@@ -18,7 +18,7 @@ import pytest
 from dp_service.configs import load_controller_config
 from hil.metrics import attitude_errors_deg, position_errors
 from hil.sim import simulate
-from interfaces.scenario import load_scenario
+from physics.scenario import load_scenario
 
 pytestmark = pytest.mark.soak
 

@@ -15,7 +15,7 @@ import pytest
 
 from hil.metrics import attitude_errors_deg, position_errors
 from hil.sim import simulate
-from interfaces.scenario import builtin_scenarios, load_scenario
+from physics.scenario import builtin_scenarios, load_scenario
 
 VARIANTS = ("current", "schedule", "wu_mismatch")
 

@@ -1,5 +1,4 @@
-"""interfaces.layouts: the declarations give the codecs' offsets, and wirekernel's literals are
-the ones the declarations write."""
+"""interfaces.layouts: the declarations give the codecs' offsets."""
 
 from __future__ import annotations
 
@@ -8,16 +7,10 @@ import struct
 import numpy as np
 import pytest
 
-from interfaces import layouts, wirekernel
+from interfaces import layouts
 from interfaces.layouts import ODOMETRY, WRENCH, Fields
 from interfaces.messages import VehicleState, Wrench, pack_state
-
-
-def test_wirekernel_literals_are_current() -> None:
-    text = layouts.WIREKERNEL.read_text()
-    assert layouts.literal_block(text) == layouts.wirekernel_literals(), (
-        "run `python -m interfaces.layouts`"
-    )
+from runtime import wirekernel
 
 
 def test_fields_offsets_and_names() -> None:

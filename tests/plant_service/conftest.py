@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from interfaces.vehicle import VehicleParams, load_vehicle
+from physics.vehicle import VehicleParams, load_vehicle
 
 
 @pytest.fixture(scope="session")

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from interfaces.quaternion import quat_from_euler, rotation_matrix
-from interfaces.vehicle import VehicleParams
+from physics.quaternion import quat_from_euler, rotation_matrix
+from physics.vehicle import VehicleParams
 from plant_service.integrate import DEFAULT_STEP, MAX_STEP, integrate, rk4_step, step_count
 from plant_service.model import NU, Q, derivative, kinetic_energy, plant_model, state_vector
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from interfaces.messages import Wrench, pack_state, pack_wrench, unpack_wrench
-from interfaces.vehicle import load_vehicle
+from physics.vehicle import load_vehicle
 from plant_service import kernel
 from plant_service.integrate import PeriodStepper
 

@@ -13,13 +13,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from interfaces.clock import Clock
 from interfaces.keys import Keys
 from interfaces.messages import pack_wrench, unpack_state
-from interfaces.scenario import Mode
-from interfaces.vehicle import load_vehicle
+from physics.scenario import Mode
+from physics.vehicle import load_vehicle
 from plant_service import kernel
 from plant_service.service import PlantConfig, PlantService
+from runtime.clock import Clock
 
 
 @dataclass

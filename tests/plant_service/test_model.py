@@ -10,9 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from interfaces.kinetics import coriolis_matrix
-from interfaces.quaternion import quat_from_euler, quat_multiply, rotation_matrix
-from interfaces.vehicle import VehicleParams
+from physics.kinetics import coriolis_matrix
+from physics.quaternion import quat_from_euler, quat_multiply, rotation_matrix
+from physics.vehicle import VehicleParams
 from plant_service.model import (
     NU,
     P_N,

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from interfaces.vehicle import load_vehicle
+from physics.vehicle import load_vehicle
 from plant_service.model import derivative
 from plant_service.reference import reference_derivative
 

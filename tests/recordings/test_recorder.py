@@ -21,7 +21,7 @@ import pytest
 from support import Alive, Net
 
 from interfaces.messages import ControllerStatus, Setpoint, ThrusterCommand, VehicleState, Wrench
-from interfaces.quaternion import quat_from_euler
+from physics.quaternion import quat_from_euler
 from recordings.channels import QOS_RELIABLE, QOS_TRANSIENT_LOCAL, RAW_SAMPLE, TYPE_HASHES
 from recordings.recorder import RecorderConfig, default_output
 
@@ -259,7 +259,7 @@ def test_each_sample_is_stored_as_received_and_decodes_independently(
         tr = t.transform.translation
         assert [tr.x, tr.y, tr.z] == st.eta[:3].tolist()
         assert [r.w, r.x, r.y, r.z] == st.eta[3:].tolist()
-    from interfaces.scenario import load_scenario
+    from physics.scenario import load_scenario
 
     sched = load_scenario("pitch90").setpoints[0].eta_d
     ((_, pub_t, m),) = d.on(ns + "/setpoint/scheduled")
@@ -307,7 +307,7 @@ def test_each_sample_is_stored_as_received_and_decodes_independently(
     assert run["git_commit"] == "unknown" or len(run["git_commit"]) == 40
     assert run["package_version"] == "0.1.0"
     from dp_service.configs import controller_config_path
-    from interfaces.scenario import scenario_path
+    from physics.scenario import scenario_path
 
     assert d.metadata["scenario"]["text"] == scenario_path("pitch90").read_text()
     cc = d.metadata["controller_config"]
@@ -621,7 +621,7 @@ def test_hil_run_makes_only_a_lockstep_run_s_recorder_nicer() -> None:
     import dataclasses
 
     from hil.run import recorder_priority_flags
-    from interfaces.scenario import Mode, load_scenario
+    from physics.scenario import Mode, load_scenario
 
     sc = load_scenario("pitch90")
     lockstep = dataclasses.replace(sc, mode=Mode.LOCKSTEP)

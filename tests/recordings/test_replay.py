@@ -14,9 +14,9 @@ from dp_service.loop import ControllerLoop, LoopSettings
 from hil.__main__ import main as hil_main
 from interfaces.keys import Keys
 from interfaces.messages import BridgeStatus, ControllerInput, Setpoint, VehicleState
-from interfaces.quaternion import quat_from_euler
-from interfaces.scenario import load_scenario
-from interfaces.vehicle import load_vehicle
+from physics.quaternion import quat_from_euler
+from physics.scenario import load_scenario
+from physics.vehicle import load_vehicle
 from plant_service.integrate import integrate
 from recordings.metadata import CONTROLLER_CONFIG, RunFiles, build_metadata
 from recordings.recorder import Recorder, RecorderConfig

@@ -15,9 +15,9 @@ from dp_service.configs import load_controller_config
 from dp_service.loop import ControllerLoop, LoopSettings
 from interfaces.keys import Keys
 from interfaces.messages import BridgeStatus, ControllerInput, Setpoint, VehicleState, Wrench
-from interfaces.quaternion import quat_from_euler
-from interfaces.scenario import SetpointStep, load_scenario
-from interfaces.vehicle import load_vehicle
+from physics.quaternion import quat_from_euler
+from physics.scenario import SetpointStep, load_scenario
+from physics.vehicle import load_vehicle
 from plant_service.integrate import PeriodStepper
 from recordings.mcap_scan import BulkSink, by_topic, scan_mcap
 from recordings.metadata import RunFiles, build_metadata

@@ -24,12 +24,12 @@ import pytest
 from hil.run import RunOptions, RunResult, run_scenario
 from interfaces.keys import Keys, Role
 from interfaces.messages import BridgeStatus, ControllerInput, Setpoint
-from interfaces.quaternion import quat_from_euler
-from interfaces.scenario import Mode, load_scenario
-from interfaces.session import SessionSettings, free_tcp_port, zenoh_config
+from physics.quaternion import quat_from_euler
+from physics.scenario import Mode, load_scenario
 from recordings import metadata as meta
 from recordings.replay import AS_APPLIED, replay
 from recordings.replay import format_result as format_replay
+from runtime.session import SessionSettings, free_tcp_port, zenoh_config
 
 pytestmark = pytest.mark.integration
 

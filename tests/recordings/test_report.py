@@ -17,7 +17,7 @@ NS = "/hil/bluerov2"
 
 
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product, scalar first (written out here, independent of interfaces)."""
+    """Hamilton product, scalar first (written out here, independent of physics)."""
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
     return np.array(

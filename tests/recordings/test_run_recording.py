@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from hil.run import RunFailed, RunOptions, run_scenario
-from interfaces.scenario import load_scenario
+from physics.scenario import load_scenario
 from recordings.recording import load_recording
 from recordings.replay import replay
 from recordings.report import compute_report

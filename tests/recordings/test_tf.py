@@ -10,7 +10,7 @@ from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 
 from interfaces.messages import VehicleState
-from interfaces.quaternion import quat_from_euler, rotation_matrix
+from physics.quaternion import quat_from_euler, rotation_matrix
 from recordings.tf import (
     FLU_BODY_FRAME,
     MAP_FRAME,

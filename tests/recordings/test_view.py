@@ -23,7 +23,7 @@ import pytest
 from support import Alive, Inbox, Net, Service, deadline, within
 
 from interfaces.messages import VehicleState, Wrench
-from interfaces.session import free_tcp_port
+from runtime.session import free_tcp_port
 
 pytestmark = pytest.mark.integration
 

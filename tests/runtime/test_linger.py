@@ -1,4 +1,4 @@
-"""interfaces.session.linger and unsent_tcp_bytes on real loopback sockets (what Zenoh's are)."""
+"""runtime.session.linger and unsent_tcp_bytes on real loopback sockets (what Zenoh's are)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import threading
 
 import pytest
 
-from interfaces.session import linger, unsent_tcp_bytes
+from runtime.session import linger, unsent_tcp_bytes
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="SIOCOUTQ via /proc is Linux's")
 

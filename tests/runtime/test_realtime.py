@@ -1,4 +1,4 @@
-"""interfaces.realtime: the flags, and a service whose every thread runs in SCHED_FIFO (read back
+"""runtime.realtime: the flags, and a service whose every thread runs in SCHED_FIFO (read back
 from the OS), or says once that it may not and runs as usual."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from netns_support import Procs, procs
 
-from interfaces.realtime import (
+from runtime.realtime import (
     RealtimeSettings,
     add_realtime_arguments,
     cpu_list,
@@ -114,7 +114,7 @@ def test_the_clock_sleeps_to_the_deadline_in_sched_fifo_too() -> None:
     import threading
     import time
 
-    from interfaces.clock import MonotonicClock
+    from runtime.clock import MonotonicClock
 
     got: list[int] = []
 

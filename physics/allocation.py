@@ -1,6 +1,6 @@
 """Control allocation: a body wrench tau -> thruster forces f within their limits.
 
-Solves B f = tau (B the 6 x n configuration matrix, ``interfaces.effectiveness``) for forces
+Solves B f = tau (B the 6 x n configuration matrix, ``physics.effectiveness``) for forces
 f_min <= f <= f_max, N along each thruster's direction e_i. Two paths:
 
 1. Fast path: the minimum-norm solution f = B+ tau (the unconstrained least-squares allocation
@@ -31,9 +31,9 @@ import numpy as np
 import numpy.typing as npt
 
 from interfaces.arrays import Vec, Vec6, as_vector
-from interfaces.effectiveness import Effectiveness
 from interfaces.errors import ConfigError
-from interfaces.vehicle import VehicleParams
+from physics.effectiveness import Effectiveness
+from physics.vehicle import VehicleParams
 
 __all__ = [
     "AXES",

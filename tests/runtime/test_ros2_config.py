@@ -9,8 +9,9 @@ from pathlib import Path
 import pytest
 
 from interfaces.errors import ConfigError
-from interfaces.ros2 import Ros2Spec, add_ros2_argument, gid, ros2_domain, ros2_from_dict
-from interfaces.scenario import Scenario, scenario_path
+from interfaces.ros2 import Ros2Spec, gid, ros2_from_dict
+from physics.scenario import Scenario, scenario_path
+from runtime.ros2_node import add_ros2_argument, ros2_domain
 
 PITCH90 = scenario_path("pitch90").read_text()
 

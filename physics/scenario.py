@@ -1,6 +1,6 @@
 """Scenario files: what a run does (initial state, setpoint schedule, current, mismatch, mode).
 
-A scenario is TOML; see ``interfaces/scenarios/pitch90.toml`` for an annotated example. Names of the
+A scenario is TOML; see ``physics/scenarios/pitch90.toml`` for an annotated example. Names of the
 built-in scenarios resolve to that folder, so ``hil run pitch90`` works from anywhere.
 """
 
@@ -15,13 +15,13 @@ from typing import Any
 
 import numpy as np
 
-from interfaces.actuation import ActuationSpec, actuation_from_dict
 from interfaces.arrays import Vec
-from interfaces.cli import MAX_DURATION_S, MAX_RATE_HZ, MAX_WAIT_S
 from interfaces.errors import ConfigError, load_toml
-from interfaces.link import QUANTITIES, LinkSpec, SensorSpec, link_from_dict, sensors_from_dict
-from interfaces.quaternion import check_unit_quaternion, quat_from_euler
 from interfaces.ros2 import Ros2Spec, ros2_from_dict
+from interfaces.validation import MAX_DURATION_S, MAX_RATE_HZ, MAX_WAIT_S
+from physics.actuation import ActuationSpec, actuation_from_dict
+from physics.link import QUANTITIES, LinkSpec, SensorSpec, link_from_dict, sensors_from_dict
+from physics.quaternion import check_unit_quaternion, quat_from_euler
 
 __all__ = ["MAX_ANGLE_DEG", "MAX_POSITION_M", "MAX_STEPS", "Mode", "Scenario", "SetpointStep",
            "builtin_scenarios", "check_steps", "due_steps", "is_due", "load_scenario",
@@ -56,7 +56,7 @@ def check_steps(duration: float, rate_hz: float, where: str) -> None:
     steps = round(duration * rate_hz)
     if steps > MAX_STEPS:
         msg = (f"{where}: expected at most {MAX_STEPS} control periods (duration x rate), got "
-               f"{duration:g} s at {rate_hz:g} Hz = {steps} (see interfaces.scenario.MAX_STEPS)")
+               f"{duration:g} s at {rate_hz:g} Hz = {steps} (see physics.scenario.MAX_STEPS)")
         raise ConfigError(msg)
 
 
@@ -94,9 +94,9 @@ class Scenario:
         attitude_tol_deg, position_tol_m: the bands used for settling times in the summary.
         wrench_timeout: realtime mode: a wrench older than this means zero thrust, s.
         link, sensors: delays, dropouts, sensor rates and noise between the vehicle and the
-            controller (``interfaces.link``); the defaults are ideal: the exact state at once.
+            controller (``physics.link``); the defaults are ideal: the exact state at once.
         actuation: per-axis limits (the default) or thruster by thruster with a motor lag
-            (``interfaces.actuation``).
+            (``physics.actuation``).
         seed: seeds every random draw of the run (noise, jitter, dropouts), an int >= 0.
         ros2: the ``[ros2]`` table: also ROS 2 nodes on rmw_zenoh (``interfaces.ros2``).
         path: the file it came from ("" for one built in code).
@@ -347,8 +347,8 @@ class Scenario:
 
 
 def builtin_scenarios() -> list[str]:
-    """Names of the scenarios shipped in ``interfaces/scenarios/``."""
-    folder = resources.files("interfaces") / "scenarios"
+    """Names of the scenarios shipped in ``physics/scenarios/``."""
+    folder = resources.files("physics") / "scenarios"
     return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
@@ -356,7 +356,7 @@ def scenario_path(name_or_path: str | Path) -> Path:
     """Resolve a built-in scenario name or a path."""
     s = str(name_or_path)
     if not s.endswith(".toml") and s in builtin_scenarios():
-        return Path(str(resources.files("interfaces") / "scenarios" / f"{s}.toml"))
+        return Path(str(resources.files("physics") / "scenarios" / f"{s}.toml"))
     return Path(s)
 
 

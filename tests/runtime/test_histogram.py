@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from interfaces.histogram import LatencyHistogram
+from runtime.histogram import LatencyHistogram
 
 
 def test_percentiles_match_the_samples_to_one_microsecond() -> None:

@@ -39,7 +39,7 @@ import numpy as np
 
 from interfaces.arrays import Vec
 from interfaces.errors import ConfigError
-from interfaces.quaternion import quat_multiply
+from physics.quaternion import quat_multiply
 
 __all__ = ["LinkSpec", "PathSpec", "QuantitySpec", "SensorSpec", "StateChannel", "WrenchChannel",
            "channels", "link_from_dict", "sensors_from_dict"]  # fmt: skip

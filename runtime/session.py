@@ -4,7 +4,7 @@ Defaults keep a run private to this machine: peer mode, multicast scouting off, 
 endpoints only. ``--connect``/``--listen`` and a JSON5 config file open it up to routers and
 other hosts (in that order of precedence: file, then flags).
 
-``--secure DIR`` adds the secure profile of :mod:`interfaces.security` on top of all of that:
+``--secure DIR`` adds the secure profile of :mod:`runtime.security` on top of all of that:
 TLS links only (a ``tcp/`` endpoint is refused), mutual TLS with the CA and this process's own
 certificate in DIR, and Zenoh access control by certificate name. Each program names its
 identity (the certificate it presents) with ``add_zenoh_arguments(parser, identity=...)``;
@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Final, overload
 
 from interfaces.errors import ConfigError
-from interfaces.security import (
+from runtime.security import (
     IDENTITIES,
     SecureSettings,
     check_cert_files,
@@ -88,7 +88,7 @@ DEFAULT_LISTEN = "tcp/127.0.0.1:0"
 DEFAULT_SECURE_LISTEN = "tls/127.0.0.1:0"
 """The same with ``--secure``: a loopback TLS listener."""
 
-log = logging.getLogger("interfaces.session")
+log = logging.getLogger("runtime.session")
 
 
 @dataclass(frozen=True, slots=True)
@@ -277,7 +277,7 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, identity: str | None
         identity: the certificate this program presents with ``--secure`` (its role, e.g.
             ``"controller"``); None: the user must give ``--identity``.
     """
-    from interfaces import cli
+    from runtime import cli
 
     g = parser.add_argument_group("zenoh")
     g.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",

@@ -1,11 +1,11 @@
-"""The source-following rules of interfaces.sources, on token and sample events."""
+"""The source-following rules of runtime.sources, on token and sample events."""
 
 from __future__ import annotations
 
 import pytest
 
 from interfaces.keys import Keys, Role
-from interfaces.sources import ANONYMOUS, SourceFollower, token_zid
+from runtime.sources import ANONYMOUS, SourceFollower, token_zid
 
 K = Keys("lab/rov")
 A, B = "a1", "b2"

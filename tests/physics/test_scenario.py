@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from interfaces.errors import ConfigError
-from interfaces.scenario import (
+from physics.scenario import (
     Mode,
     Scenario,
     SetpointStep,

@@ -26,7 +26,7 @@ So a second publisher can never take a live plant's or controller's place; a res
 new zid with a token) takes over once the old token is gone, after the Zenoh lease at most.
 Without ``--secure`` this is a rule for well-meaning mistakes and naive intruders: nothing stops
 a peer from declaring someone else's token and source id. With ``--secure`` access control
-decides who may put at all (:mod:`interfaces.security`).
+decides who may put at all (:mod:`runtime.security`).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""interfaces.link: delays exact in steps, noise and bias statistics, sensor rates, dropouts."""
+"""physics.link: delays exact in steps, noise and bias statistics, sensor rates, dropouts."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from interfaces.errors import ConfigError
-from interfaces.link import (
+from physics.link import (
     LinkSpec,
     PathSpec,
     QuantitySpec,
@@ -19,8 +19,8 @@ from interfaces.link import (
     link_from_dict,
     sensors_from_dict,
 )
-from interfaces.quaternion import quat_angle, quat_from_euler
-from interfaces.scenario import Scenario, load_scenario
+from physics.quaternion import quat_angle, quat_from_euler
+from physics.scenario import Scenario, load_scenario
 
 RATE = 100.0
 

@@ -1,4 +1,4 @@
-"""interfaces.actuation: per-axis clip by default; thrusters allocated, clipped and lagged."""
+"""physics.actuation: per-axis clip by default; thrusters allocated, clipped and lagged."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from interfaces.actuation import ActuationSpec, Actuator, actuation_from_dict
-from interfaces.allocation import Allocator, allocate
 from interfaces.errors import ConfigError
-from interfaces.vehicle import load_vehicle
+from physics.actuation import ActuationSpec, Actuator, actuation_from_dict
+from physics.allocation import Allocator, allocate
+from physics.vehicle import load_vehicle
 
 T = 0.01  # s, the control period
 

@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from interfaces.session import (
+from runtime.session import (
     DEFAULT_LEASE_MS,
     SOCKET_BUFFER_BYTES,
     add_zenoh_arguments,

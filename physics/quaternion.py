@@ -12,9 +12,9 @@ import math
 import numpy as np
 
 from interfaces.arrays import Mat3, Vec, Vec3
+from interfaces.validation import QUAT_NORM_TOLERANCE
 
 __all__ = [
-    "QUAT_NORM_TOLERANCE",
     "check_unit_quaternion",
     "euler_from_quat",
     "quat_angle",
@@ -25,8 +25,6 @@ __all__ = [
     "skew",
 ]
 
-QUAT_NORM_TOLERANCE = 1e-3
-"""A quaternion whose norm differs from 1 by more than this is rejected as far from unit."""
 
 
 def skew(v: Vec3) -> Mat3:

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from interfaces.arrays import Mat6, Vec6
-from interfaces.quaternion import skew
+from physics.quaternion import skew
 
 __all__ = ["coriolis_matrix", "coriolis_times_nu"]
 

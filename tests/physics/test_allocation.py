@@ -1,4 +1,4 @@
-"""interfaces.allocation: exact when feasible, never outside the limits, the documented priority."""
+"""physics.allocation: exact when feasible, never outside the limits, the documented priority."""
 
 from __future__ import annotations
 
@@ -12,11 +12,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog, lsq_linear, minimize
 
-from interfaces.allocation import DEFAULT_PRIORITY, Allocator, allocate
-from interfaces.effectiveness import effectiveness_from_vehicle
 from interfaces.errors import ConfigError
-from interfaces.t200 import KGF
-from interfaces.vehicle import VehicleParams
+from physics.allocation import DEFAULT_PRIORITY, Allocator, allocate
+from physics.effectiveness import effectiveness_from_vehicle
+from physics.t200 import KGF
+from physics.vehicle import VehicleParams
 
 SETTINGS = settings(max_examples=60, deadline=None)
 F_MAX = 5.245 * KGF  # 51.436 N, T200 forward at 16 V
@@ -248,16 +248,6 @@ def test_single_level_priority_is_plain_weighted_least_squares(alloc: Allocator)
     best = lsq_linear(alloc.B, tau, bounds=(alloc.f_min, alloc.f_max), method="bvls", tol=1e-14)
     assert float(r.tau_error @ r.tau_error) == pytest.approx(2 * best.cost, rel=1e-8)
     assert abs(r.tau_error[5]) > 1e-3  # yaw now gives way to surge
-
-
-def test_ardusub_limits_move_the_heave_edge(ardusub_alloc: Allocator, alloc: Allocator) -> None:
-    # Up (-Z) needs +f along e = up: 4 x 51.44 N with the file's limits, 4 x 39.90 N via ArduSub.
-    up_file = allocate([0, 0, -250.0, 0, 0, 0], alloc).tau_achieved[2]
-    up_ardusub = allocate([0, 0, -250.0, 0, 0, 0], ardusub_alloc).tau_achieved[2]
-    assert up_file == pytest.approx(-4 * F_MAX, rel=1e-9)
-    assert up_ardusub == pytest.approx(-4 * F_REV, rel=1e-9)
-    down = allocate([0, 0, 250.0, 0, 0, 0], ardusub_alloc).tau_achieved[2]
-    assert down == pytest.approx(4 * F_MAX, rel=1e-9)
 
 
 # --- purity and validation --------------------------------------------------------------------

@@ -1,6 +1,6 @@
 """The compiled readers and writers of the two hot messages agree with the Python codecs.
 
-``interfaces.wirekernel`` may say "not this layout" more often than the Python one-call path
+``runtime.wirekernel`` may say "not this layout" more often than the Python one-call path
 (the caller then takes the general path), but whenever it reads or writes, it must give exactly
 what ``unpack_state`` / ``unpack_wrench`` read and ``pack_state`` / ``pack_wrench`` write.
 """
@@ -16,10 +16,11 @@ from fuzz import hostile
 from hypothesis import given, settings
 from strategies import attitudes, pose, positions, stamps, vectors6
 
-from interfaces import layouts, validation, wirekernel
+from interfaces import layouts, validation
 from interfaces.cdr import MAX_STAMP_NS
 from interfaces.errors import EncodingError, RejectReason
 from interfaces.messages import Wrench, pack_state, pack_wrench, unpack_state, unpack_wrench
+from runtime import wirekernel
 
 
 @settings(max_examples=300, deadline=None)
@@ -106,7 +107,7 @@ def test_literals_and_constants_match_the_declarations_and_a_mismatch_is_refused
     twist_first = layouts.Fields(*[(n, declared.floats[n].stop - declared.floats.at(n))
                                    for n in declared.floats.names()[::-1]])  # fmt: skip
     monkeypatch.setattr(layouts, "ODOMETRY", dataclasses.replace(declared, floats=twist_first))
-    with pytest.raises(RuntimeError, match=r"python -m interfaces\.layouts"):
+    with pytest.raises(RuntimeError, match=r"python -m runtime\.codegen"):
         wirekernel.check_constants()
     monkeypatch.setattr(layouts, "ODOMETRY", declared)
     monkeypatch.setattr(validation, "UNIT_EPS", 1e-14)
@@ -134,7 +135,7 @@ def test_refresh_recompiles_stale_code_and_refuses_code_that_still_disagrees(
     assert ok.recompiled == 0
     stale = _Stale(fixable=True)
     wirekernel.refresh(stale, lambda: stale.fresh, "f")
-    assert stale.recompiled == 1 and "predates interfaces/wirekernel.py" in caplog.text
+    assert stale.recompiled == 1 and "predates runtime/wirekernel.py" in caplog.text
     broken = _Stale(fixable=False)
     with pytest.raises(RuntimeError, match="even after recompiling"):
         wirekernel.refresh(broken, lambda: broken.fresh, "f")

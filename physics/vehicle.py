@@ -18,8 +18,8 @@ import numpy.typing as npt
 
 from interfaces.arrays import Mat3, Mat6, Vec, Vec3, Vec6
 from interfaces.errors import ConfigError, load_toml
-from interfaces.quaternion import skew
-from interfaces.t200 import t200_curve
+from physics.quaternion import skew
+from physics.t200 import t200_curve
 
 __all__ = [
     "BUILTIN_VEHICLES",
@@ -31,7 +31,7 @@ __all__ = [
 ]
 
 BUILTIN_VEHICLES = ("bluerov2_heavy", "bluerov2_heavy_wu2018")
-"""Vehicle files shipped in ``interfaces/vehicles/``; a name here is accepted wherever a path is."""
+"""Vehicle files shipped in ``physics/vehicles/``; a name here is accepted wherever a path is."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,7 +135,7 @@ class VehicleParams:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], *, path: str = "<dict>") -> VehicleParams:
-        """Build from the parsed TOML layout (see ``interfaces/vehicles/bluerov2_heavy.toml``)."""
+        """Build from the parsed TOML layout (see ``physics/vehicles/bluerov2_heavy.toml``)."""
         r = _Reader(data, path)
         r.only({"name", "source", "environment", "rigid_body", "hydrodynamics", "thrusters"})
         env = r.table("environment", required=False)
@@ -205,7 +205,7 @@ def vehicle_path(name_or_path: str | Path) -> Path:
     """Resolve a built-in vehicle name (``bluerov2_heavy``) or a file path to a path."""
     s = str(name_or_path)
     if s in BUILTIN_VEHICLES:
-        return Path(str(resources.files("interfaces") / "vehicles" / f"{s}.toml"))
+        return Path(str(resources.files("physics") / "vehicles" / f"{s}.toml"))
     return Path(s)
 
 

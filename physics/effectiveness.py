@@ -2,7 +2,7 @@
 
 tau = B f maps thruster forces f (n,), N along each thruster's direction e_i, to the body-frame
 wrench tau (6,) = [X, Y, Z, K, M, N] (N, N m) about the CO. The one formula for B lives in
-``interfaces.vehicle.configuration_matrix`` (floor 1, read by every process); this module adds what
+``physics.vehicle.configuration_matrix`` (floor 1, read by every process); this module adds what
 allocation needs on top of it, computed once per geometry: B+, the null space of B and the rank.
 Build a new ``Effectiveness`` when the geometry changes; nothing here is recomputed per call.
 """
@@ -16,7 +16,7 @@ import numpy as np
 import numpy.typing as npt
 
 from interfaces.errors import ConfigError
-from interfaces.vehicle import Thruster, VehicleParams, configuration_matrix
+from physics.vehicle import Thruster, VehicleParams, configuration_matrix
 
 __all__ = ["RANK_TOL", "Effectiveness", "effectiveness", "effectiveness_from_vehicle"]
 

@@ -24,15 +24,16 @@ from dp_service.__main__ import main as dp_main
 from interfaces.errors import ConfigError
 from interfaces.keys import Keys, Role
 from interfaces.messages import ControllerStatus, VehicleState, Wrench
-from interfaces.security import (
+from plant_service.__main__ import main as plant_main
+from runtime.security import (
     IDENTITIES,
     POLICY,
     SecureSettings,
     access_control,
     check_cert_files,
 )
-from interfaces.security import main as security_main
-from interfaces.session import (
+from runtime.security import main as security_main
+from runtime.session import (
     DEFAULT_LISTEN,
     DEFAULT_SECURE_LISTEN,
     SessionSettings,
@@ -41,7 +42,6 @@ from interfaces.session import (
     settings_from_args,
     zenoh_config,
 )
-from plant_service.__main__ import main as plant_main
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "make-test-certs.sh"
 LEAVES = ("controller", "plant", "bridge", "recorder", "operator", "router", "unauthorised",

@@ -1,4 +1,4 @@
-"""interfaces.t200: the Blue Robotics T200 curve, its dead band, voltages and round trips."""
+"""physics.t200: the Blue Robotics T200 curve, its dead band, voltages and round trips."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from interfaces.errors import ConfigError
-from interfaces.t200 import KGF, PWM_NEUTRAL, t200_curve
+from physics.t200 import KGF, PWM_NEUTRAL, t200_curve
 
 SETTINGS = settings(max_examples=80, deadline=None)
 voltages = st.floats(10.0, 20.0, allow_nan=False)

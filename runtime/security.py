@@ -19,7 +19,7 @@ only what :data:`POLICY` grants that identity; everything else is denied. What a
 (c./ is controller/.) The controller also declares the reset queryable and replies to it.
 
 Each identity may declare its own liveliness tokens ``{ns}/alive/<identity>`` and
-``{ns}/alive/<identity>/<zid>`` (:mod:`interfaces.sources`; the operator none) and watch and
+``{ns}/alive/<identity>/<zid>`` (:mod:`runtime.sources`; the operator none) and watch and
 query ``{ns}/alive/*`` and ``{ns}/alive/*/*``. Key expressions in the rules are Zenoh's: a
 rule covers a message only if the rule's key expression *includes* the message's (a subscription to
 ``{ns}/**`` needs a rule on ``{ns}/**``; one on ``{ns}/state`` does not cover it).
@@ -31,7 +31,7 @@ it made up, so the ``router`` identity gets its rights only where a router is th
 ``client`` and ``router`` mode. In ``peer`` mode (``hil run --secure``, peers on one host) it
 has none: a process with the router's certificate can connect, but nothing it sends is taken,
 not even a subscription. Inside the namespace, the services also follow one source of
-``{ns}/state`` and ``{ns}/wrench`` by its Zenoh source id (:mod:`interfaces.sources`), which a
+``{ns}/state`` and ``{ns}/wrench`` by its Zenoh source id (:mod:`runtime.sources`), which a
 router forwards unchanged.
 
 What a denial leaves: Zenoh (1.10) drops a denied message silently on the receiving side; the
@@ -324,9 +324,9 @@ def profile_document(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m interfaces.security DIR --identity NAME``: print the profile as JSON5."""
+    """``python -m runtime.security DIR --identity NAME``: print the profile as JSON5."""
     p = argparse.ArgumentParser(
-        prog="python -m interfaces.security",
+        prog="python -m runtime.security",
         description="Print the secure Zenoh config (mutual TLS + access control) of one identity, "
         "e.g. for a zenohd router: zenohd -c FILE.json5.",
     )
@@ -346,7 +346,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         check_tls_endpoints(args.listen, "listen")
         check_tls_endpoints(args.connect, "connect")
     except ConfigError as e:
-        print(f"interfaces.security: {e}", file=sys.stderr)
+        print(f"runtime.security: {e}", file=sys.stderr)
         return 2
     doc = profile_document(s, listen=args.listen, connect=args.connect, mode=args.mode)
     print(json.dumps(doc, indent=2))

@@ -16,7 +16,7 @@ what is valid and names what is not; a writer answers "cannot" where ``pack_stat
 and never writes bytes the Python codecs would not.
 
 The byte offsets are literals here, written from the declarations of ``interfaces.layouts``
-(``python -m interfaces.layouts``; a test checks they are current): numba freezes global values
+(``python -m runtime.codegen``; a test checks they are current): numba freezes global values
 into its on-disk cache, and a literal changes this file, which is what invalidates the cache.
 ``warm()``, which every service calls before its first message, checks them against the
 declarations and the constants against ``interfaces.messages``' own. numba's cache notices a
@@ -54,7 +54,7 @@ UNIT_EPS = 4e-15
 # The default-frame layouts (interfaces.layouts): the offsets of the pose, the first covariance,
 # the twist and the second covariance of an Odometry, of the force of a WrenchStamped, of the
 # bytes after the stamp (string lengths, strings, NULs, padding).
-# BEGIN layouts: written by `python -m interfaces.layouts` from interfaces.layouts
+# BEGIN layouts: written by `python -m runtime.codegen` from interfaces.layouts
 ODOMETRY_SIZE = 724
 ODOMETRY_BLOB = np.frombuffer(
     b'\x04\x00\x00\x00ned\x00\x0e\x00\x00\x00base_link_frd\x00\x00\x00\x00\x00\x00\x00',
@@ -204,16 +204,17 @@ def wrench_bytes(stamp_ns: int, tau: _F64) -> _U8:  # pragma: no cover - compile
 def check_constants() -> None:
     """Raise RuntimeError unless the literals here are ``interfaces.layouts``' declarations and
     the constants ``interfaces.validation``'s and ``interfaces.cdr``'s."""
-    from interfaces import cdr, layouts, validation
+    from interfaces import cdr, validation
+    from runtime import codegen
 
-    if layouts.literal_block(Path(__file__).read_text()) != layouts.wirekernel_literals():
-        msg = ("interfaces/wirekernel.py: the layout literals differ from interfaces.layouts: "
-               "run `python -m interfaces.layouts`")  # fmt: skip
+    if codegen.literal_block(Path(__file__).read_text()) != codegen.wirekernel_literals():
+        msg = ("runtime/wirekernel.py: the layout literals differ from interfaces.layouts: "
+               "run `python -m runtime.codegen`")  # fmt: skip
         raise RuntimeError(msg)
     for name, mine, theirs in (("UNIT_EPS", UNIT_EPS, validation.UNIT_EPS),
                                ("MAX_STAMP_NS", MAX_STAMP_NS, cdr.MAX_STAMP_NS)):  # fmt: skip
         if mine != theirs:
-            msg = f"interfaces/wirekernel.py: {name} = {mine!r} differs from {theirs!r}: update it"
+            msg = f"runtime/wirekernel.py: {name} = {mine!r} differs from {theirs!r}: update it"
             raise RuntimeError(msg)
 
 
@@ -227,7 +228,7 @@ def refresh(dispatcher: Any, agrees: Callable[[], bool], what: str) -> None:
     """
     if agrees():
         return
-    log.warning("%s: the cached compiled code predates interfaces/wirekernel.py: recompiling", what)
+    log.warning("%s: the cached compiled code predates runtime/wirekernel.py: recompiling", what)
     dispatcher.recompile()
     if not agrees():
         msg = f"{what}: the compiled path disagrees with the Python codecs even after recompiling"

@@ -23,11 +23,9 @@ from types import FrameType
 from typing import Final, NoReturn
 
 from interfaces.errors import ConfigError
+from interfaces.validation import MAX_RATE_HZ, MAX_WAIT_S
 
 __all__ = [
-    "MAX_DURATION_S",
-    "MAX_RATE_HZ",
-    "MAX_WAIT_S",
     "ArgumentParser",
     "endpoint",
     "integer",
@@ -43,16 +41,6 @@ __all__ = [
     "writable_dir",
     "writable_file",
 ]
-
-MAX_DURATION_S: Final = 86_400.0
-"""The longest run any command accepts, s (24 h): longer than any trial or soak of a DP
-controller in one sitting, and short enough that what grows with a run stays bounded (with
-``interfaces.scenario.MAX_STEPS``)."""
-MAX_WAIT_S: Final = 86_400.0
-"""The longest timeout or wait a flag accepts, s; Python's waits overflow past about 2.9e5 years,
-and no wait of a run is meant to outlast the run itself."""
-MAX_RATE_HZ: Final = 2000.0
-"""The highest state (control) rate, Hz: the plant's RK4 and the loop's latency budget."""
 
 
 def setup_logging(name: str, verbose: bool) -> None:

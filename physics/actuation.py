@@ -5,7 +5,7 @@ in-process loop (``hil.sim``), one control period at a time (the wrench is held 
 
 - ``axis`` (the default): each axis of tau clipped to the vehicle's [tau_min, tau_max].
 - ``thrusters``: tau allocated over the vehicle's thrusters by the rule the bridge uses on the
-  vehicle (``interfaces.allocation``), each force clipped to its T200 range [f_min, f_max], and
+  vehicle (``physics.allocation``), each force clipped to its T200 range [f_min, f_max], and
   each thruster's force lagging its command by a first-order motor lag
   T_m f_dot = f_cmd - f (``motor_time_constant`` T_m, s; 0: no lag). Over a period T with f_cmd
   held the force is f(t) = f_cmd + (f_0 - f_cmd) e^(-t / T_m); the wrench applied over the period
@@ -24,10 +24,10 @@ from typing import Any
 
 import numpy as np
 
-from interfaces.allocation import Allocator, allocate
 from interfaces.arrays import Vec
 from interfaces.errors import ConfigError
-from interfaces.vehicle import VehicleParams
+from physics.allocation import Allocator, allocate
+from physics.vehicle import VehicleParams
 
 __all__ = ["MODELS", "ActuationSpec", "Actuator", "actuation_from_dict"]
 

@@ -1,4 +1,4 @@
-"""interfaces.effectiveness and interfaces.vehicle.configuration_matrix: B, B+, null space, rank."""
+"""physics.effectiveness and physics.vehicle.configuration_matrix: B, B+, null space, rank."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from interfaces.effectiveness import Effectiveness, effectiveness, effectiveness_from_vehicle
 from interfaces.errors import ConfigError
-from interfaces.vehicle import Thruster, VehicleParams, configuration_matrix
+from physics.effectiveness import Effectiveness, effectiveness, effectiveness_from_vehicle
+from physics.vehicle import Thruster, VehicleParams, configuration_matrix
 
 H = 1.0 / math.sqrt(2.0)  # 0.707 in the vehicle file, normalised on load
 
