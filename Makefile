@@ -43,6 +43,7 @@ soak: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/python scripts/check_layers.py
 	$(BIN)/mypy interfaces runtime physics dp_service plant_service ardusub_sim bridge recordings hil
 

@@ -137,22 +137,40 @@ def flight_sw_version(gen: Generation) -> int:
 def default_params(gen: Generation) -> dict[str, float]:
     """A BlueROV2 Heavy as set up for ``gen``: the parameters the pipeline reads."""
     f = FEATURES[gen]
-    p: dict[str, float] = {"FRAME_CONFIG": float(FRAME_VECTORED_6DOF), "SYSID_THISMAV": 1.0,
-                           f.gcs_sysid_param: 255.0}
+    p: dict[str, float] = {
+        "FRAME_CONFIG": float(FRAME_VECTORED_6DOF),
+        "SYSID_THISMAV": 1.0,
+        f.gcs_sysid_param: 255.0,
+    }
     for c in range(1, 7):
         p[f"RC{c}_MIN"], p[f"RC{c}_MAX"], p[f"RC{c}_TRIM"], p[f"RC{c}_DZ"] = 1100, 1900, 1500, 0
     if not f.throttle_half_offset:
         p["RC3_TRIM"] = 1100.0  # throttle neutral needs norm_input = 0.5
-    p |= {"MOT_PWM_MIN": 1100.0, "MOT_PWM_MAX": 1900.0, "JS_GAIN_DEFAULT": 0.5,
-          "JS_GAIN_MAX": 1.0, "JS_GAIN_MIN": 0.25, "JS_GAIN_STEPS": 4.0, "JS_THR_GAIN": 1.0,
-          "ACRO_YAW_P": ACRO_YAW_P_DEFAULT, "FS_PILOT_INPUT": 2.0, "FS_PILOT_TIMEOUT": 3.0,
-          "FS_GCS_ENABLE": 0.0, "RC_OVERRIDE_TIME": 3.0}
+    p |= {
+        "MOT_PWM_MIN": 1100.0,
+        "MOT_PWM_MAX": 1900.0,
+        "JS_GAIN_DEFAULT": 0.5,
+        "JS_GAIN_MAX": 1.0,
+        "JS_GAIN_MIN": 0.25,
+        "JS_GAIN_STEPS": 4.0,
+        "JS_THR_GAIN": 1.0,
+        "ACRO_YAW_P": ACRO_YAW_P_DEFAULT,
+        "FS_PILOT_INPUT": 2.0,
+        "FS_PILOT_TIMEOUT": 3.0,
+        "FS_GCS_ENABLE": 0.0,
+        "RC_OVERRIDE_TIME": 3.0,
+    }
     for i in range(1, 9):
         p[f"MOT_{i}_DIRECTION"] = 1.0
         p[f"SERVO{i}_FUNCTION"] = float(SERVO_MOTOR1 + i - 1)
     if f.thrust_linearisation:
-        p |= {"MOT_THST_EXPO": 0.0, "MOT_SPIN_MIN": 0.0, "MOT_SPIN_MAX": 1.0,
-              "MOT_SLEW_UP_TIME": 0.0, "MOT_SLEW_DN_TIME": 0.0}
+        p |= {
+            "MOT_THST_EXPO": 0.0,
+            "MOT_SPIN_MIN": 0.0,
+            "MOT_SPIN_MAX": 1.0,
+            "MOT_SLEW_UP_TIME": 0.0,
+            "MOT_SLEW_DN_TIME": 0.0,
+        }
     return p
 
 

@@ -315,8 +315,12 @@ class ArduSubSim:
         self._send("STATUSTEXT", lambda: self._mav.statustext_send(severity, text.encode()[:50]))
 
     def _ack(self, command: int, result: int, msg: Any) -> None:
-        self._send("COMMAND_ACK", lambda: self._mav.command_ack_send(
-            command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+        self._send(
+            "COMMAND_ACK",
+            lambda: self._mav.command_ack_send(
+                command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            ),
+        )
 
     # --- state changes ------------------------------------------------------------------------
     def _set_armed(self, armed: bool, now: int, why: str) -> None:
@@ -482,9 +486,22 @@ class ArduSubSim:
 
     def _autopilot_version(self) -> None:
         capabilities = 0xFFFF  # what ArduSub claims does not matter to a bridge
-        self._send("AUTOPILOT_VERSION", lambda: self._mav.autopilot_version_send(
-            capabilities, fw.flight_sw_version(self.cfg.generation), 0, 0, 0,
-            b"\0" * 8, b"\0" * 8, b"\0" * 8, 0, 0, 0))
+        self._send(
+            "AUTOPILOT_VERSION",
+            lambda: self._mav.autopilot_version_send(
+                capabilities,
+                fw.flight_sw_version(self.cfg.generation),
+                0,
+                0,
+                0,
+                b"\0" * 8,
+                b"\0" * 8,
+                b"\0" * 8,
+                0,
+                0,
+                0,
+            ),
+        )
 
     def _on_set_mode(self, m: Any, now: int) -> None:
         if m.target_system != self.system_id:
@@ -506,9 +523,16 @@ class ArduSubSim:
     def _param_value(self, name: str) -> None:
         i = self._param_names.index(name)
         self.counts.params_sent += 1
-        self._send("PARAM_VALUE", lambda: self._mav.param_value_send(
-            name.encode(), float(self.params[name]), MAV_PARAM_TYPE_REAL32,
-            len(self._param_names), i))
+        self._send(
+            "PARAM_VALUE",
+            lambda: self._mav.param_value_send(
+                name.encode(),
+                float(self.params[name]),
+                MAV_PARAM_TYPE_REAL32,
+                len(self._param_names),
+                i,
+            ),
+        )
 
     def _on_param_list(self, m: Any, now: int) -> None:
         if m.target_system not in (0, self.system_id):
@@ -593,12 +617,20 @@ class ArduSubSim:
                     x[11], x[12]))  # fmt: skip
             elif msg_id == MSG_ID_LOCAL_POSITION_NED:
                 v_n = (rotation_matrix(np.array(x[3:7])) @ np.array(x[7:10])).tolist()
-                self._send("LOCAL_POSITION_NED", functools.partial(
-                    self._mav.local_position_ned_send, boot_ms, x[0], x[1], x[2], *v_n))
+                self._send(
+                    "LOCAL_POSITION_NED",
+                    functools.partial(
+                        self._mav.local_position_ned_send, boot_ms, x[0], x[1], x[2], *v_n
+                    ),
+                )
             else:
                 pwm = self._pwm + [0] * 8
-                self._send("SERVO_OUTPUT_RAW", functools.partial(
-                    self._mav.servo_output_raw_send, (boot_ms * 1000) & 0xFFFFFFFF, 0, *pwm[:16]))
+                self._send(
+                    "SERVO_OUTPUT_RAW",
+                    functools.partial(
+                        self._mav.servo_output_raw_send, (boot_ms * 1000) & 0xFFFFFFFF, 0, *pwm[:16]
+                    ),
+                )
 
     def _heartbeat(self, boot_ms: int) -> None:
         base = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED
@@ -607,10 +639,18 @@ class ArduSubSim:
             base |= MAV_MODE_FLAG_SAFETY_ARMED
         status = MAV_STATE_CRITICAL if self._fs_active else (
             MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY)  # fmt: skip
-        self._send("HEARTBEAT", lambda: self._mav.heartbeat_send(
-            MAV_TYPE_SUBMARINE, MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode, status))
-        self._send("NAMED_VALUE_FLOAT", lambda: self._mav.named_value_float_send(
-            boot_ms & 0xFFFFFFFF, b"PilotGain", float(self.gain)))
+        self._send(
+            "HEARTBEAT",
+            lambda: self._mav.heartbeat_send(
+                MAV_TYPE_SUBMARINE, MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode, status
+            ),
+        )
+        self._send(
+            "NAMED_VALUE_FLOAT",
+            lambda: self._mav.named_value_float_send(
+                boot_ms & 0xFFFFFFFF, b"PilotGain", float(self.gain)
+            ),
+        )
 
     # --- the loop -----------------------------------------------------------------------------
     def receive(self, timeout: float) -> None:
@@ -757,8 +797,13 @@ def build_parser() -> argparse.ArgumentParser:
         "udpin port)")  # fmt: skip
     add("--generation", choices=[g.value for g in fw.Generation], default=fw.Generation.V4_6.value,
         help="firmware generation (default 4.6)")  # fmt: skip
-    add("--param", action="append", default=[], metavar="NAME=VALUE",
-        help="set a parameter (repeatable), e.g. --param MOT_3_DIRECTION=-1")
+    add(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set a parameter (repeatable), e.g. --param MOT_3_DIRECTION=-1",
+    )
     add("--propellers", help="per thruster +1/-1 (comma-separated): propeller handedness "
         "(default: as MOT_n_DIRECTION says)")  # fmt: skip
     add("--receiver", action="store_true", help="an RC receiver is connected (sticks at trim)")

@@ -88,6 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     m = max(n // 10, 10)
     for label, fs in (("realizable (shifted) thrusts", shifted), ("arbitrary thrusts", arbitrary)):
         it = iter(range(10**9))
+
         def inverse(fs: list[np.ndarray] = fs, it: Iterator[int] = it) -> object:
             return pilot_inputs_for_thrusts(fs[next(it) % 50], curve, mixer=mixer)
 
@@ -114,8 +115,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             sol = pilot_inputs_for_thrusts(f, curve, mixer=mixer)
             sat += bool(a.saturated.any())
             errs.append(float(np.linalg.norm(vehicle.B_config @ sol.forces - a.tau_achieved)))
-        print(f"  wrenches x{scale}: {sat}/50 saturate; |wrench through mixer - allocated|: "
-              f"median {statistics.median(errs):.2g}, max {max(errs):.2g} (N, N m)")
+        print(
+            f"  wrenches x{scale}: {sat}/50 saturate; |wrench through mixer - allocated|: "
+            f"median {statistics.median(errs):.2g}, max {max(errs):.2g} (N, N m)"
+        )
     return 0
 
 

@@ -117,17 +117,35 @@ class Vehicle:
                 if kind in ("MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE"):
                     self.received.append((t, m))
                 elif kind == "COMMAND_LONG":
-                    self._send(lambda m=m: self.mav.command_ack_send(
-                        m.command, 0, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
+                    self._send(
+                        lambda m=m: self.mav.command_ack_send(
+                            m.command, 0, 0, 0, m.get_srcSystem(), m.get_srcComponent()
+                        )
+                    )
                     if m.command == 512:  # REQUEST_MESSAGE: AUTOPILOT_VERSION
-                        self._send(lambda: self.mav.autopilot_version_send(
-                            0, fw.flight_sw_version(GENERATION), 0, 0, 0, b"\0" * 8,
-                            b"\0" * 8, b"\0" * 8, 0, 0, 0))
+                        self._send(
+                            lambda: self.mav.autopilot_version_send(
+                                0,
+                                fw.flight_sw_version(GENERATION),
+                                0,
+                                0,
+                                0,
+                                b"\0" * 8,
+                                b"\0" * 8,
+                                b"\0" * 8,
+                                0,
+                                0,
+                                0,
+                            )
+                        )
                 elif kind == "PARAM_REQUEST_READ":
                     name = m.param_id.rstrip("\x00")
                     if name in PARAMS:
-                        self._send(lambda name=name: self.mav.param_value_send(
-                            name.encode(), PARAMS[name], 9, len(PARAMS), 0))
+                        self._send(
+                            lambda name=name: self.mav.param_value_send(
+                                name.encode(), PARAMS[name], 9, len(PARAMS), 0
+                            )
+                        )
                 m = self.conn.recv_msg()
 
     def close(self) -> None:
@@ -188,7 +206,8 @@ def run_case(name: str, mode_args: list[str], taus: np.ndarray, rate: float) -> 
     with zenoh.open(zenoh_config(SessionSettings(listen=(ep,)))) as session:
         ready = threading.Event()
         sub = session.liveliness().declare_subscriber(
-            keys.alive(Role.BRIDGE), lambda s: ready.set(), history=True)
+            keys.alive(Role.BRIDGE), lambda s: ready.set(), history=True
+        )
         token = session.liveliness().declare_token(keys.alive(Role.CONTROLLER))
         proc = subprocess.Popen(
             [sys.executable, "-m", "bridge", "--connection", f"udpout:127.0.0.1:{udp}",
@@ -201,7 +220,8 @@ def run_case(name: str, mode_args: list[str], taus: np.ndarray, rate: float) -> 
                 msg = f"{name}: the bridge did not come up: {log_path.read_text()}"
                 raise RuntimeError(msg)
             pub = session.declare_publisher(
-                keys.wrench, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+                keys.wrench, express=True, congestion_control=zenoh.CongestionControl.BLOCK
+            )
             clock = MonotonicClock()
             stop = threading.Event()
             payloads = [Wrench(stamp_ns=k + 1, tau=t).to_bytes() for k, t in enumerate(taus)]
@@ -226,7 +246,7 @@ def run_case(name: str, mode_args: list[str], taus: np.ndarray, rate: float) -> 
     seen: set[int] = set()
     i = 0
     while i + n_msgs <= len(rx):
-        group = [m for _, m in rx[i:i + n_msgs]]
+        group = [m for _, m in rx[i : i + n_msgs]]
         key = key_of(group)
         if key in expected and key not in ambiguous:
             k = expected[key]
@@ -279,15 +299,21 @@ def run_relay(taus: np.ndarray, rate: float) -> list[float]:
     with zenoh.open(zenoh_config(SessionSettings(listen=(ep,)))) as session:
         ready = threading.Event()
         sub = session.liveliness().declare_subscriber(
-            keys.alive(Role.BRIDGE), lambda s: ready.set(), history=True)
-        proc = subprocess.Popen([sys.executable, __file__, "--relay", ep, keys.namespace,
-                                 str(udp)], cwd=ROOT, stdin=subprocess.PIPE, text=True)
+            keys.alive(Role.BRIDGE), lambda s: ready.set(), history=True
+        )
+        proc = subprocess.Popen(
+            [sys.executable, __file__, "--relay", ep, keys.namespace, str(udp)],
+            cwd=ROOT,
+            stdin=subprocess.PIPE,
+            text=True,
+        )
         try:
             if not ready.wait(60):
                 msg = "the relay did not come up"
                 raise RuntimeError(msg)
             pub = session.declare_publisher(
-                keys.wrench, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
+                keys.wrench, express=True, congestion_control=zenoh.CongestionControl.BLOCK
+            )
             clock = MonotonicClock()
             stop = threading.Event()
             sent_ns = [0] * len(taus)
@@ -326,13 +352,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     large = rng.normal(size=(args.count, 6)) * SIGMA * 6.0
     cases = [("pilot (ArduSub 4.6: MANUAL_CONTROL with s, t), typical wrenches", [], typical),
              ("pilot, large wrenches (most saturate)", [], large)]  # fmt: skip
-    print(f"mavlink-bridge latency: {args.count} wrenches per case at {args.rate:g} Hz; "
-          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
+    print(
+        f"mavlink-bridge latency: {args.count} wrenches per case at {args.rate:g} Hz; "
+        f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}"
+    )
     print("  end to end = Zenoh put of the wrench -> last MAVLink datagram of its command received")
     anchor = run_relay(typical, args.rate)
     relay_p99 = pct(anchor, 99)
-    print(f"raw relay (one MANUAL_CONTROL per wrench, no mapping): {len(anchor)}/{args.count} "
-          f"received")
+    print(
+        f"raw relay (one MANUAL_CONTROL per wrench, no mapping): {len(anchor)}/{args.count} "
+        f"received"
+    )
     print(f"  end to end       p50 {pct(anchor, 50):7.0f} us  p99 {relay_p99:7.0f} us  "
           f"max {max(anchor):7.0f} us")  # fmt: skip
     results = []
@@ -340,8 +370,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         r = run_case(name, mode_args, taus, args.rate)
         results.append(r)
         lat = r["lat"]
-        print(f"{r['name']}: {r['matched']}/{r['sent']} matched, "
-              f"{100 * r['saturated']:.0f} % saturated")
+        print(
+            f"{r['name']}: {r['matched']}/{r['sent']} matched, "
+            f"{100 * r['saturated']:.0f} % saturated"
+        )
         if lat:
             print(f"  end to end       p50 {pct(lat, 50):7.0f} us  p99 {pct(lat, 99):7.0f} us  "
                   f"max {max(lat):7.0f} us")  # fmt: skip
@@ -354,10 +386,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"  bridge p99 / relay p99 = {pct(lat, 99) / relay_p99:.2f} (target <= 1.5); "
                   f"mapping p50 {r['compute_p50']:.0f} us (target < 100)")  # fmt: skip
     typical, large = results
-    rows = [_row("mapping alone p50, typical wrenches, us", "absolute", typical["compute_p50"],
-                 None, 100.0, typical["compute_p50"] < 100.0),
-            _row("mapping alone p99, large wrenches, us (one 50 Hz period)", "absolute",
-                 large["compute_p99"], None, 20_000.0, large["compute_p99"] < 20_000.0)]
+    rows = [
+        _row(
+            "mapping alone p50, typical wrenches, us",
+            "absolute",
+            typical["compute_p50"],
+            None,
+            100.0,
+            typical["compute_p50"] < 100.0,
+        ),
+        _row(
+            "mapping alone p99, large wrenches, us (one 50 Hz period)",
+            "absolute",
+            large["compute_p99"],
+            None,
+            20_000.0,
+            large["compute_p99"] < 20_000.0,
+        ),
+    ]
     if typical["lat"]:
         p99 = pct(typical["lat"], 99)
         rows.append(_row("bridge end-to-end p99, typical wrenches, us", "raw relay p99", p99,
@@ -368,9 +414,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _row(figure: str, anchor: str, value: float, ratio: float | None, target: float,
          ok: bool) -> dict[str, Any]:  # fmt: skip
-    return {"figure": figure, "anchor": anchor, "value": round(value, 1),
-            "ratio": None if ratio is None else round(ratio, 3), "target": target,
-            "pass": bool(ok)}
+    return {
+        "figure": figure,
+        "anchor": anchor,
+        "value": round(value, 1),
+        "ratio": None if ratio is None else round(ratio, 3),
+        "target": target,
+        "pass": bool(ok),
+    }
 
 
 if __name__ == "__main__":

@@ -26,13 +26,15 @@ from hil.run import warm_kernels
 def _rate(camp: object, **kw: object) -> tuple[float, float]:
     out = run_campaign(camp, **kw)  # type: ignore[arg-type]
     assert len(out.rows) == camp.runs and not any(r["error"] for r in out.rows), [  # type: ignore[attr-defined]
-        r["error"] for r in out.rows if r["error"]]
+        r["error"] for r in out.rows if r["error"]
+    ]
     return out.wall_s, len(out.rows) / out.wall_s
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--runs", type=int, default=0, help="runs of part 1 (default 4 per core)")
     ap.add_argument("--duration", type=float, default=10.0, help="simulated s per run, part 1")
     ap.add_argument("--short-runs", type=int, default=200, help="runs of part 2")
@@ -45,12 +47,16 @@ def main(argv: list[str] | None = None) -> int:
     print(f"campaign random_goals, {runs} runs of {args.duration:g} s simulated; {cores} cores "
           f"(os.cpu_count {os.cpu_count()}), load average {os.getloadavg()[0]:.1f}")  # fmt: skip
     w1, r1 = _rate(camp, workers=1)
-    print(f"  1 worker (in process): {r1:6.2f} runs/s ({w1:.1f} s; "
-          f"{args.duration * r1:.0f} s simulated per wall second)")
+    print(
+        f"  1 worker (in process): {r1:6.2f} runs/s ({w1:.1f} s; "
+        f"{args.duration * r1:.0f} s simulated per wall second)"
+    )
     if cores > 1:
         wn, rn = _rate(camp, workers=cores)
-        print(f"  {cores} workers (local pool): {rn:6.2f} runs/s ({wn:.1f} s); speed-up "
-              f"{rn / r1:.2f} on {cores} cores ({100 * rn / r1 / cores:.0f} % of linear)")
+        print(
+            f"  {cores} workers (local pool): {rn:6.2f} runs/s ({wn:.1f} s); speed-up "
+            f"{rn / r1:.2f} on {cores} cores ({100 * rn / r1 / cores:.0f} % of linear)"
+        )
 
     short = load_campaign("random_goals", runs=args.short_runs, duration=0.02)
     print(f"trivially short runs (0.02 s simulated, 2 control periods), {args.short_runs} runs:")
@@ -75,8 +81,10 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                           host="127.0.0.1", dashboard_address=None) as cluster:  # fmt: skip
-            _rate(load_campaign("random_goals", runs=n, duration=0.02),
-                  scheduler=cluster.scheduler_address)  # the workers import and load kernels
+            _rate(
+                load_campaign("random_goals", runs=n, duration=0.02),
+                scheduler=cluster.scheduler_address,
+            )  # the workers import and load kernels
             wd, _ = _rate(short, scheduler=cluster.scheduler_address)
             overhead(f"Dask ({n} worker processes on loopback)", wd, n)
     return 0

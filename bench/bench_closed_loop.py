@@ -25,8 +25,10 @@ def main(argv: list[str]) -> int:
     print(f"closed loop, 60 s simulated (6000 controller steps at 100 Hz, 60000 RK4 steps at "
           f"1 ms): median {statistics.median(walls):.2f} s wall (runs: "
           f"{', '.join(f'{w:.2f}' for w in walls)}); target < 3 s")  # fmt: skip
-    print(f"  final errors {m.final_position_error_m * 100:.4f} cm, "
-          f"{m.final_attitude_error_deg:.5f} deg")
+    print(
+        f"  final errors {m.final_position_error_m * 100:.4f} cm, "
+        f"{m.final_attitude_error_deg:.5f} deg"
+    )
     return 0
 
 

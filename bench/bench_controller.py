@@ -80,8 +80,10 @@ def main(argv: list[str]) -> int:
                               tau_min=shipped.tau_min, tau_max=shipped.tau_max,
                               freeze_on_saturation=True, theta_min=0.0, tau_d_max=40.0)  # fmt: skip
     wu = ControllerConfig.from_toml(DEFAULT_CONFIG_PATH, vehicle="bluerov2_heavy_wu2018")
-    print(f"dp_service.controller.step (validating; the law compiled by numba), "
-          f"numpy {np.__version__}, Python {sys.version.split()[0]}")
+    print(
+        f"dp_service.controller.step (validating; the law compiled by numba), "
+        f"numpy {np.__version__}, Python {sys.version.split()[0]}"
+    )
     bench(shipped, n, "shipped bluerov2_heavy.toml (sat + freeze)")
     bench(bare, n, "bare law (no guards)")
     bench(guards, n, "all guards (sat + freeze + projection)")

@@ -59,12 +59,18 @@ def main() -> int:
     if sys.argv[1:2] == ["--flood"]:  # the flooder: --flood --connect EP --namespace NS
         flood(sys.argv[3], sys.argv[5])
         return 0
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--seconds", type=float, default=15.0, help="length of each run, s")
     ap.add_argument("--rounds", type=int, default=3, help="quiet/busy/flood triples")
-    ap.add_argument("--rt-priority", type=int, default=None, metavar="N",
-                    help="run both services with --rt-priority N (the flooder stays normal)")
+    ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=None,
+        metavar="N",
+        help="run both services with --rt-priority N (the flooder stays normal)",
+    )
     args = ap.parse_args()
     rt = [] if args.rt_priority is None else ["--rt-priority", str(args.rt_priority)]
     steps = int(args.seconds * 100)
@@ -80,21 +86,30 @@ def main() -> int:
             loud = hil_loop(steps, 100.0, "realtime", work, beside=flooder, service_args=rt)
             over_quiet.append(loud["latency_us_p99"] - quiet["latency_us_p99"])
             over_busy.append(loud["latency_us_p99"] - anchor["latency_us_p99"])
-            print(f"round {r + 1}: p99 quiet {quiet['latency_us_p99']:.0f} us (late "
-                  f"{quiet['late_periods']}), busy {anchor['latency_us_p99']:.0f} us (late "
-                  f"{anchor['late_periods']}), flood {loud['latency_us_p99']:.0f} us (late "
-                  f"{loud['late_periods']}); flood - busy {over_busy[-1]:+.0f} us, "
-                  f"flood - quiet {over_quiet[-1]:+.0f} us", flush=True)
+            print(
+                f"round {r + 1}: p99 quiet {quiet['latency_us_p99']:.0f} us (late "
+                f"{quiet['late_periods']}), busy {anchor['latency_us_p99']:.0f} us (late "
+                f"{anchor['late_periods']}), flood {loud['latency_us_p99']:.0f} us (late "
+                f"{loud['late_periods']}); flood - busy {over_busy[-1]:+.0f} us, "
+                f"flood - quiet {over_quiet[-1]:+.0f} us",
+                flush=True,
+            )
     med_busy = statistics.median(over_busy)
     med_quiet = statistics.median(over_quiet)
     ok = med_busy <= TARGET_US
-    print(f"p99 flood - busy: median {med_busy:+.0f} us; flood - quiet: median {med_quiet:+.0f} us "
-          f"over {args.rounds} rounds (target flood - busy <= {TARGET_US:.0f} us): "
-          f"{'met' if ok else 'MISSED'}")
-    row = {"figure": f"100 Hz realtime p99 under an input flood (median of {args.rounds})",
-           "anchor": "the same beside a busy process, alternating",
-           "value": f"{med_busy:+.0f} us over busy, {med_quiet:+.0f} us over quiet",
-           "ratio": f"{med_busy:+.0f} us", "target": f"<= +{TARGET_US:.0f} us", "pass": ok}
+    print(
+        f"p99 flood - busy: median {med_busy:+.0f} us; flood - quiet: median {med_quiet:+.0f} us "
+        f"over {args.rounds} rounds (target flood - busy <= {TARGET_US:.0f} us): "
+        f"{'met' if ok else 'MISSED'}"
+    )
+    row = {
+        "figure": f"100 Hz realtime p99 under an input flood (median of {args.rounds})",
+        "anchor": "the same beside a busy process, alternating",
+        "value": f"{med_busy:+.0f} us over busy, {med_quiet:+.0f} us over quiet",
+        "ratio": f"{med_busy:+.0f} us",
+        "target": f"<= +{TARGET_US:.0f} us",
+        "pass": ok,
+    }
     print(json.dumps({"rows": [row]}))
     return 0
 

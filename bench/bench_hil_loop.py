@@ -116,8 +116,9 @@ def hil_loop(steps: int, rate_hz: float, mode: str, workdir: Path,
 
     common = ["--scenario", str(scen), "--namespace", ns, *service_args]
     pipe = {"stdout": subprocess.PIPE, "stderr": subprocess.STDOUT, "text": True, "env": env}
-    ctrl = subprocess.Popen([*cmd("dp_service"), *common, "--listen",
-                             f"tcp/127.0.0.1:{port}"], **pipe)  # type: ignore[call-overload]
+    ctrl = subprocess.Popen(
+        [*cmd("dp_service"), *common, "--listen", f"tcp/127.0.0.1:{port}"], **pipe
+    )  # type: ignore[call-overload]
     plant = subprocess.Popen([*cmd("plant_service"), *common, "--connect",
                               f"tcp/127.0.0.1:{port}", "--summary", str(summary)],
                              **pipe)  # type: ignore[call-overload]  # fmt: skip
@@ -164,8 +165,10 @@ def _late(s: dict[str, Any]) -> float:
 
 
 def _rt_line(label: str, s: dict[str, Any]) -> str:
-    return (f"{label}: {s['steps']} periods, late {s['late_periods']} ({_late(s):.3f} %), "
-            f"latency p50 {s['latency_us_p50']:.0f} us, p99 {s['latency_us_p99']:.0f} us")
+    return (
+        f"{label}: {s['steps']} periods, late {s['late_periods']} ({_late(s):.3f} %), "
+        f"latency p50 {s['latency_us_p50']:.0f} us, p99 {s['latency_us_p99']:.0f} us"
+    )
 
 
 def _print_threads(label: str, s: dict[str, Any]) -> None:
@@ -180,8 +183,10 @@ def _profile(steps: int) -> int:
 
     work = Path(tempfile.mkdtemp(prefix="dp-hil-profile-"))
     b = hil_loop(steps, 1000.0, "lockstep", work, profile=work)
-    print(f"lockstep 1 kHz, {b['steps']} steps at {b['rate_hz']:.0f} steps/s under the profiler; "
-          f"stats in {work}")
+    print(
+        f"lockstep 1 kHz, {b['steps']} steps at {b['rate_hz']:.0f} steps/s under the profiler; "
+        f"stats in {work}"
+    )
     for module in ("plant_service", "dp_service"):
         print(f"--- {module}: the loop callback's calls, by own time")
         pstats.Stats(str(work / f"{module}.prof")).sort_stats("tottime").print_stats(18)
@@ -196,22 +201,39 @@ def row(figure: str, anchor: str, value: str, ratio: float | str, target: str,
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--steps", type=int, default=20_000,
-                    help="round trips and lockstep states per round of (a)")
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--steps", type=int, default=20_000, help="round trips and lockstep states per round of (a)"
+    )
     ap.add_argument("--rounds", type=int, default=5, help="alternating rounds of (a)")
-    ap.add_argument("--realtime-seconds", type=float, default=20.0,
-                    help="length of each realtime run of (b) and (c); 0 skips them")
-    ap.add_argument("--rt-priority", type=int, default=20, metavar="N",
-                    help="the SCHED_FIFO priority of (c) (default 20)")
-    ap.add_argument("--threads", action="store_true",
-                    help="print the busiest threads of each service and run")
-    ap.add_argument("--only", choices=("a", "b", "c"), action="append",
-                    help="run only these parts (repeatable)")
-    ap.add_argument("--profile", type=int, metavar="STEPS",
-                    help="only profile: one lockstep run of STEPS with both services' loop "
-                         "callbacks under cProfile; print their top lines")
+    ap.add_argument(
+        "--realtime-seconds",
+        type=float,
+        default=20.0,
+        help="length of each realtime run of (b) and (c); 0 skips them",
+    )
+    ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=20,
+        metavar="N",
+        help="the SCHED_FIFO priority of (c) (default 20)",
+    )
+    ap.add_argument(
+        "--threads", action="store_true", help="print the busiest threads of each service and run"
+    )
+    ap.add_argument(
+        "--only", choices=("a", "b", "c"), action="append", help="run only these parts (repeatable)"
+    )
+    ap.add_argument(
+        "--profile",
+        type=int,
+        metavar="STEPS",
+        help="only profile: one lockstep run of STEPS with both services' loop "
+        "callbacks under cProfile; print their top lines",
+    )
     args = ap.parse_args()
     if args.profile:
         return _profile(args.profile)
@@ -239,15 +261,31 @@ def main() -> int:
             if args.threads:
                 _print_threads("lockstep", b)
         rr, cr = statistics.median(ratios), statistics.median(cpu_ratios)
-        print(f"(a) lockstep / raw ping-pong, median of {args.rounds}: rate {rr:.3f} "
-              f"(target >= 0.9), CPU per step {cr:.3f} (target <= 1.25)")
+        print(
+            f"(a) lockstep / raw ping-pong, median of {args.rounds}: rate {rr:.3f} "
+            f"(target >= 0.9), CPU per step {cr:.3f} (target <= 1.25)"
+        )
         med = statistics.median
-        rows.append(row(f"lockstep 1 kHz loop rate (ratio: median of {args.rounds} rounds)",
-                        f"raw Zenoh ping-pong {med(raw_rates):.0f}/s",
-                        f"{med(rates):.0f} steps/s", rr, ">= 0.9", rr >= 0.9))
-        rows.append(row("lockstep CPU per step, both services",
-                        f"raw ping-pong {med(raw_cpus):.0f} us per RTT",
-                        f"{med(cpus):.0f} us", cr, "<= 1.25", cr <= 1.25))
+        rows.append(
+            row(
+                f"lockstep 1 kHz loop rate (ratio: median of {args.rounds} rounds)",
+                f"raw Zenoh ping-pong {med(raw_rates):.0f}/s",
+                f"{med(rates):.0f} steps/s",
+                rr,
+                ">= 0.9",
+                rr >= 0.9,
+            )
+        )
+        rows.append(
+            row(
+                "lockstep CPU per step, both services",
+                f"raw ping-pong {med(raw_cpus):.0f} us per RTT",
+                f"{med(cpus):.0f} us",
+                cr,
+                "<= 1.25",
+                cr <= 1.25,
+            )
+        )
     secs = args.realtime_seconds
     if secs > 0 and "b" in parts:
         for rate in (500.0, 1000.0):
@@ -258,8 +296,16 @@ def main() -> int:
             if args.threads:
                 _print_threads(f"realtime {rate:g} Hz", ours)
             d = _late(ours) - _late(raw)
-            rows.append(row(f"realtime {rate:g} Hz late periods", f"raw paced {_late(raw):.3f} %",
-                            f"{_late(ours):.3f} %", f"{d:+.3f} pp", "<= raw + 0.1 pp", d <= 0.1))
+            rows.append(
+                row(
+                    f"realtime {rate:g} Hz late periods",
+                    f"raw paced {_late(raw):.3f} %",
+                    f"{_late(ours):.3f} %",
+                    f"{d:+.3f} pp",
+                    "<= raw + 0.1 pp",
+                    d <= 0.1,
+                )
+            )
     if secs > 0 and "c" in parts:
         rt = ["--rt-priority", str(args.rt_priority)]
         got: dict[str, dict[str, Any]] = {}
@@ -268,16 +314,26 @@ def main() -> int:
                 got[f"raw {label}"] = raw_paced(1000.0, secs, prio)
                 got[label] = hil_loop(int(secs * 1000), 1000.0, "realtime", work,
                                       service_args=rt if prio else ())  # fmt: skip
-            print(_rt_line(f"(c) 2 busy processes, raw paced loop 1 kHz, {label}",
-                           got[f"raw {label}"]))
+            print(
+                _rt_line(
+                    f"(c) 2 busy processes, raw paced loop 1 kHz, {label}", got[f"raw {label}"]
+                )
+            )
             print(_rt_line(f"(c) 2 busy processes, realtime loop  1 kHz, {label}", got[label]),
                   flush=True)  # fmt: skip
             if args.threads:
                 _print_threads(f"loaded {label}", got[label])
         ours, raw = got[f"FIFO {args.rt_priority}"], got[f"raw FIFO {args.rt_priority}"]
-        rows.append(row("1 kHz, 2 busy processes, --rt-priority: late periods",
-                        f"raw paced (FIFO) {_late(raw):.3f} %", f"{_late(ours):.3f} %",
-                        f"{_late(ours) - _late(raw):+.3f} pp", "< 0.1 %", _late(ours) < 0.1))
+        rows.append(
+            row(
+                "1 kHz, 2 busy processes, --rt-priority: late periods",
+                f"raw paced (FIFO) {_late(raw):.3f} %",
+                f"{_late(ours):.3f} %",
+                f"{_late(ours) - _late(raw):+.3f} pp",
+                "< 0.1 %",
+                _late(ours) < 0.1,
+            )
+        )
         rows.append(row("1 kHz, 2 busy processes, --rt-priority: latency p99",
                         f"raw paced (FIFO) {raw['latency_us_p99']:.0f} us",
                         f"{ours['latency_us_p99']:.0f} us",

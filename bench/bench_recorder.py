@@ -39,7 +39,10 @@ def _rate(recording: Path | None, logs: Path, duration: float, rate_hz: float,
         plant_step=min(0.001, 1.0 / rate_hz),
     )
     opts = RunOptions(
-        port=0, namespace=f"bench/t{uuid.uuid4().hex[:8]}", log_dir=logs, recording=recording,
+        port=0,
+        namespace=f"bench/t{uuid.uuid4().hex[:8]}",
+        log_dir=logs,
+        recording=recording,
         extra_args={"recorder": recorder_args},
     )
     res = run_scenario(sc, opts)
@@ -54,8 +57,13 @@ def main() -> int:
     p.add_argument("--runs", type=int, default=5, help="runs of each kind (default 5)")
     p.add_argument("--duration", type=float, default=10.0, help="simulated s per run (default 10)")
     p.add_argument("--rate", type=float, default=1000.0, help="state rate, Hz (default 1000)")
-    p.add_argument("--receive-nice", type=int, default=None, metavar="N",
-                   help="the recorder's --receive-nice (default: hil run's for lockstep)")
+    p.add_argument(
+        "--receive-nice",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the recorder's --receive-nice (default: hil run's for lockstep)",
+    )
     args = p.parse_args()
     rec_args = [] if args.receive_nice is None else ["--receive-nice", str(args.receive_nice)]
     without: list[float] = []
@@ -87,11 +95,22 @@ def main() -> int:
         f"{m0:.0f} states/s, with recorder {m1:.0f} states/s; ratio (median of the rounds') "
         f"{ratio:.3f} (target >= 0.95)"
     )
-    print(json.dumps({"rows": [{
-        "figure": f"lockstep {args.rate:g} Hz loop rate with the recorder",
-        "anchor": f"without it, alternating ({m0:.0f} states/s)",
-        "value": f"{m1:.0f} states/s", "ratio": ratio, "target": ">= 0.95",
-        "pass": ratio >= 0.95}]}))
+    print(
+        json.dumps(
+            {
+                "rows": [
+                    {
+                        "figure": f"lockstep {args.rate:g} Hz loop rate with the recorder",
+                        "anchor": f"without it, alternating ({m0:.0f} states/s)",
+                        "value": f"{m1:.0f} states/s",
+                        "ratio": ratio,
+                        "target": ">= 0.95",
+                        "pass": ratio >= 0.95,
+                    }
+                ]
+            }
+        )
+    )
     return 0
 
 

@@ -90,8 +90,14 @@ def make_recording(out: Path, minutes: float) -> int:
         nonlocal inputs
         loop.apply_input(kind, payload)
         last = loop.last_stamp
-        record = ControllerInput(stamp_ns=last or 0, after_state=last is not None,
-                                 steps=loop.steps, sequence=inputs, kind=kind, payload=payload)
+        record = ControllerInput(
+            stamp_ns=last or 0,
+            after_state=last is not None,
+            steps=loop.steps,
+            sequence=inputs,
+            kind=kind,
+            payload=payload,
+        )
         inputs += 1
         feed(keys.controller_input, record.to_bytes())
 
@@ -169,8 +175,10 @@ def main() -> int:
         if not reuse:
             t0 = time.perf_counter()
             states = make_recording(path, args.minutes)
-            print(f"made {path}: {states} states at {RATE_HZ:g} Hz ({states / RATE_HZ / 60:.0f} "
-                  f"min) in {time.perf_counter() - t0:.1f} s, {path.stat().st_size / 1e6:.1f} MB")
+            print(
+                f"made {path}: {states} states at {RATE_HZ:g} Hz ({states / RATE_HZ / 60:.0f} "
+                f"min) in {time.perf_counter() - t0:.1f} s, {path.stat().st_size / 1e6:.1f} MB"
+            )
         res = replay(path)  # warm-up (imports, compiled code), and the check
         print(format_result(res))
         if not (res.ok and np.array_equal(res.tau_replay, res.tau_recorded)):
@@ -196,16 +204,22 @@ def main() -> int:
     law_med, replay_med = statistics.median(law_us), statistics.median(replay_us)
     ratio = replay_med / law_med
     print("CPU time of this process (wall time, which the neighbours' load moves, in brackets)")
-    print(f"compiled law per call (tight loop): {law_med:.2f} us (rounds "
-          f"{', '.join(f'{v:.2f}' for v in law_us)}) [{statistics.median(law_wall):.2f} us]")
-    print(f"replay per state, end to end:       {replay_med:.2f} us (rounds "
-          f"{', '.join(f'{v:.2f}' for v in replay_us)}) [{statistics.median(replay_wall):.2f} "
-          f"us, ratio {statistics.median(replay_wall) / statistics.median(law_wall):.2f}]; "
-          f"{res.states} states, "
-          f"{res.compiled_runs} compiled runs, {res.interpreted} states through "
-          "ControllerLoop.answer")
-    print(f"per-message Python path:            {python_us:.2f} us per state "
-          f"({python_us / law_med:.1f}x the law; same wrenches: {same})")
+    print(
+        f"compiled law per call (tight loop): {law_med:.2f} us (rounds "
+        f"{', '.join(f'{v:.2f}' for v in law_us)}) [{statistics.median(law_wall):.2f} us]"
+    )
+    print(
+        f"replay per state, end to end:       {replay_med:.2f} us (rounds "
+        f"{', '.join(f'{v:.2f}' for v in replay_us)}) [{statistics.median(replay_wall):.2f} "
+        f"us, ratio {statistics.median(replay_wall) / statistics.median(law_wall):.2f}]; "
+        f"{res.states} states, "
+        f"{res.compiled_runs} compiled runs, {res.interpreted} states through "
+        "ControllerLoop.answer"
+    )
+    print(
+        f"per-message Python path:            {python_us:.2f} us per state "
+        f"({python_us / law_med:.1f}x the law; same wrenches: {same})"
+    )
     verdict = "pass" if ratio <= TARGET else "FAIL"
     print(f"replay / law = {ratio:.2f} (target <= {TARGET:g}): {verdict}")
     row = {"figure": "replay time per state", "anchor": "compiled law per call",

@@ -19,7 +19,7 @@ TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
 def _fields(stat: str) -> tuple[str, list[str]]:
     """(comm, the fields after it) of a stat line: comm may hold spaces and parentheses."""
     lo, hi = stat.index("("), stat.rindex(")")
-    return stat[lo + 1:hi], stat[hi + 2:].split()
+    return stat[lo + 1 : hi], stat[hi + 2 :].split()
 
 
 def cpu_s(pid: int) -> float:

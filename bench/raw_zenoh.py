@@ -94,7 +94,8 @@ class _Far:
         self.pub = self.session.declare_publisher("bench/ping", **_put_options())
         alive: queue.SimpleQueue[int] = queue.SimpleQueue()
         self._lv = self.session.liveliness().declare_subscriber(
-            "bench/alive/pong", lambda smp: alive.put(1), history=True)
+            "bench/alive/pong", lambda smp: alive.put(1), history=True
+        )
         alive.get(timeout=60)
 
     def close(self) -> None:
@@ -132,8 +133,12 @@ def ping_pong(n: int) -> dict[str, float]:
     finally:
         far.close()
     rtt.sort()
-    return {"rate_hz": n / wall, "rtt_us_p50": rtt[len(rtt) // 2] / 1e3,
-            "rtt_us_p99": rtt[int(len(rtt) * 0.99)] / 1e3, "cpu_us_per_step": cpu / n * 1e6}
+    return {
+        "rate_hz": n / wall,
+        "rtt_us_p50": rtt[len(rtt) // 2] / 1e3,
+        "rtt_us_p99": rtt[int(len(rtt) * 0.99)] / 1e3,
+        "cpu_us_per_step": cpu / n * 1e6,
+    }
 
 
 def paced(rate_hz: float, seconds: float, priority: int | None = None) -> dict[str, float]:
@@ -185,8 +190,12 @@ def paced(rate_hz: float, seconds: float, priority: int | None = None) -> dict[s
         _sub.undeclare()
     finally:
         far.close()
-    return {"steps": steps, "late_periods": late, "latency_us_p50": hist.percentile_us(50) or 0.0,
-            "latency_us_p99": hist.percentile_us(99) or 0.0}
+    return {
+        "steps": steps,
+        "late_periods": late,
+        "latency_us_p50": hist.percentile_us(50) or 0.0,
+        "latency_us_p99": hist.percentile_us(99) or 0.0,
+    }
 
 
 def main() -> int:

@@ -106,8 +106,9 @@ def table(reported: dict[str, list[dict[str, Any]] | None]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("names", nargs="*", metavar="NAME", help=f"only these, of: {', '.join(ORDER)}")
     ap.add_argument("--quick", action="store_true", help="shorter runs of the slow benchmarks")
     args = ap.parse_args(argv)
@@ -129,9 +130,10 @@ def main(argv: list[str] | None = None) -> int:
             failed.append(name)
         if name in ANCHORED:
             reported[name] = rows_of(last) if code == 0 else None
-    print(f"\n{len(names) - len(failed)} of {len(names)} benchmarks ran in "
-          f"{time.monotonic() - t_all:.0f} s"
-          + (f"; FAILED: {', '.join(failed)}" if failed else ""))
+    print(
+        f"\n{len(names) - len(failed)} of {len(names)} benchmarks ran in "
+        f"{time.monotonic() - t_all:.0f} s" + (f"; FAILED: {', '.join(failed)}" if failed else "")
+    )
     if reported:
         ordered = {n: reported[n] for n in ANCHORED if n in reported}
         print("\nEvery figure against its anchor, measured in the same run:\n" + table(ordered))

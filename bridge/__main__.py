@@ -70,8 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
                    "driven, 1 it is refused; sends no actuator message, arms nothing")  # fmt: skip
     p.add_argument("-n", "--namespace", type=cli.namespace, default=DEFAULT_NAMESPACE,
                    help="key-expression namespace (default hil/bluerov2)")  # fmt: skip
-    p.add_argument("--summary", type=cli.nonempty, metavar="FILE.json",
-                   help="write the run's figures here at exit")
+    p.add_argument(
+        "--summary",
+        type=cli.nonempty,
+        metavar="FILE.json",
+        help="write the run's figures here at exit",
+    )
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_arguments(p)
     realtime.add_realtime_arguments(p)

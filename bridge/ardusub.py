@@ -194,8 +194,10 @@ class Mixer:
             other = np.setdiff1d(np.arange(6), cols)
             motors = np.flatnonzero(np.abs(fac[:, cols]).sum(axis=1) > 0)
             if (np.abs(fac[np.ix_(motors, other)]) > 0).any():
-                msg = ("factors: expected every motor in one group only (vertical: roll, "
-                       "pitch, throttle; horizontal: yaw, forward, lateral), as VECTORED_6DOF")
+                msg = (
+                    "factors: expected every motor in one group only (vertical: roll, "
+                    "pitch, throttle; horizontal: yaw, forward, lateral), as VECTORED_6DOF"
+                )
                 raise ConfigError(msg)
             if motors.size == 0:
                 continue
@@ -213,8 +215,10 @@ class Mixer:
             if normal is not None:
                 mag = np.abs(normal[np.abs(normal) > 1e-12])
                 if not np.allclose(mag, mag[0]):
-                    msg = ("factors: the inverse needs the group's reachable outputs to satisfy "
-                           f"one sum of +-outputs = 0; got normal {np.round(normal, 4).tolist()}")
+                    msg = (
+                        "factors: the inverse needs the group's reachable outputs to satisfy "
+                        f"one sum of +-outputs = 0; got normal {np.round(normal, 4).tolist()}"
+                    )
                     raise ConfigError(msg)
                 normal = np.where(np.abs(normal) > 1e-12, np.sign(normal) * mag[0], 0.0)
             F_pinv = np.linalg.pinv(F).astype(np.float64)
@@ -224,8 +228,10 @@ class Mixer:
         object.__setattr__(self, "factors", fac)
         object.__setattr__(self, "sense", sense)
         object.__setattr__(self, "_groups", tuple(groups))
-        rows = (tuple((float(r[0]), float(r[1]), float(r[2])) for r in fac[:, list(cols)].tolist())
-                for cols in (VERTICAL, HORIZONTAL))  # per motor, plain floats for ``_mix``
+        rows = (
+            tuple((float(r[0]), float(r[1]), float(r[2])) for r in fac[:, list(cols)].tolist())
+            for cols in (VERTICAL, HORIZONTAL)
+        )  # per motor, plain floats for ``_mix``
         object.__setattr__(self, "_vertical", next(rows))
         object.__setattr__(self, "_horizontal", next(rows))
 

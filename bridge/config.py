@@ -332,7 +332,7 @@ def config_from_dict(
         flight_mode=m.integer("flight_mode", ARDUSUB_MANUAL, lo=0, hi=2**32 - 1),
         set_mode=m.boolean("set_mode", True),
         preflight=m.boolean("preflight", True),
-    )  # fmt: skip
+    )
 
     o = r.table("output")
     o.only({"mode", "rate_hz", "wrench_timeout", "voltage", "pilot", "thrusters"})
@@ -402,8 +402,10 @@ def _vehicle(r: _Reader, path: str) -> VehicleParams:
 def _connection(m: _Reader) -> str:
     c = m.get("connection", "udpin:0.0.0.0:14551")
     if not isinstance(c, str) or not c.strip():
-        expected = ("a pymavlink connection string such as 'udpin:0.0.0.0:14551', "
-                    "'tcp:192.168.2.2:5760' or '/dev/ttyACM0'")
+        expected = (
+            "a pymavlink connection string such as 'udpin:0.0.0.0:14551', "
+            "'tcp:192.168.2.2:5760' or '/dev/ttyACM0'"
+        )
         raise m.error("connection", expected, c)
     prefix, sep, rest = c.partition(":")
     if sep and prefix in _UDP_TCP_PREFIXES:
@@ -428,8 +430,7 @@ def _thruster_settings(t: _Reader, vehicle: VehicleParams, mode: OutputMode) -> 
         raise t.error("channels", f"a list of RC channel numbers 1..{_RC_CHANNELS}", channels)
     if mode is OutputMode.THRUSTERS or "channels" in t.data:
         if len(channels) != n:
-            raise t.error("channels", f"one channel per thruster ({n} in {vehicle.name})",
-                          channels)  # fmt: skip
+            raise t.error("channels", f"one channel per thruster ({n} in {vehicle.name})", channels)
         if len(set(channels)) != len(channels):
             raise t.error("channels", "distinct channels", channels)
     sense_raw = t.get("sense", "ardusub")
@@ -446,8 +447,7 @@ def _thruster_settings(t: _Reader, vehicle: VehicleParams, mode: OutputMode) -> 
         sense = tuple(float(v) for v in sense_raw)
     pwm_min = t.integer("pwm_min", 1100, lo=1100, hi=1499)
     pwm_max = t.integer("pwm_max", 1900, lo=1501, hi=1900)
-    return ThrusterSettings(channels=tuple(channels), sense=sense, pwm_min=pwm_min,
-                            pwm_max=pwm_max)  # fmt: skip
+    return ThrusterSettings(channels=tuple(channels), sense=sense, pwm_min=pwm_min, pwm_max=pwm_max)
 
 
 def _check_pilot_geometry(vehicle: VehicleParams, r: _Reader, key: str = "mode") -> None:

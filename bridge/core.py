@@ -192,9 +192,9 @@ class BridgeCore:
             self.rejects.add("stale_wrench")
             return _NOTHING
         if self._state_pub_ns is not None and (
-                stamp_ns < self._state_stamp_ns - self._timeout_ns
-                or (stamp_ns <= self._state_stamp_ns
-                    and now - self._state_pub_ns > self._timeout_ns)):  # fmt: skip
+            stamp_ns < self._state_stamp_ns - self._timeout_ns
+            or (stamp_ns <= self._state_stamp_ns and now - self._state_pub_ns > self._timeout_ns)
+        ):
             self.rejects.add("wrench_for_old_state")
             return _NOTHING
         self.wrenches += 1

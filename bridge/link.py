@@ -152,8 +152,9 @@ class MavlinkLink:
         with self._lock:
             for m in messages:
                 if isinstance(m, ManualControlOut):
-                    self._mav.manual_control_send(system, m.x, m.y, m.z, m.r, 0, 0,
-                                                  m.extensions, m.s, m.t)
+                    self._mav.manual_control_send(
+                        system, m.x, m.y, m.z, m.r, 0, 0, m.extensions, m.s, m.t
+                    )
                 else:
                     self._mav.rc_channels_override_send(system, component, *m.channels)
 

@@ -288,8 +288,10 @@ class PilotMapper(_Mapper):
         """The same mapper for a vehicle whose joystick gain is now ``gain`` (PilotGain)."""
         other = copy.copy(self)
         other._gain = min(max(float(gain), 0.1), 1.0)
-        other._encode = {PilotTransport.MANUAL_CONTROL: other._manual_control,
-                         PilotTransport.RC_OVERRIDE: other._rc_override}[self._transport]
+        other._encode = {
+            PilotTransport.MANUAL_CONTROL: other._manual_control,
+            PilotTransport.RC_OVERRIDE: other._rc_override,
+        }[self._transport]
         n = self._B.shape[1]
         other._neutral = other._build(np.zeros(6), np.zeros(6), (False,) * n, neutral=True)
         return other

@@ -194,9 +194,14 @@ class PilotInverse:
                        f"gives the wrench {np.round(Bm @ d, 6).tolist()}, not 0: shifting along "
                        "it would change the wrench (wrong motor order or geometry?)")  # fmt: skip
                 raise ValueError(msg)
-            groups.append(_ShiftGroup(
-                motors=tuple(int(i) for i in grp.motors), normal=tuple(grp.normal.tolist()),
-                sense=tuple(m.sense[grp.motors].tolist()), d=tuple(d[grp.motors].tolist())))
+            groups.append(
+                _ShiftGroup(
+                    motors=tuple(int(i) for i in grp.motors),
+                    normal=tuple(grp.normal.tolist()),
+                    sense=tuple(m.sense[grp.motors].tolist()),
+                    d=tuple(d[grp.motors].tolist()),
+                )
+            )
         table = _Table.of(curve)
         t, o = table.t.tolist(), table.o.tolist()
         zero = [k for k, v in enumerate(t) if v == 0.0]
@@ -222,9 +227,10 @@ class PilotInverse:
         # per set of idle motors (0 N asked), filled as met (a memo: the same maps whenever
         # computed): the least-squares map from the busy motors' outputs to the idle ones'
         # that keeps o in the mixer's range (N^T o = 0)
-        self._idle_cache: dict[tuple[bool, ...], tuple[npt.NDArray[np.bool_],
-                                                        npt.NDArray[np.float64],
-                                                        npt.NDArray[np.float64]]] = {}
+        self._idle_cache: dict[
+            tuple[bool, ...],
+            tuple[npt.NDArray[np.bool_], npt.NDArray[np.float64], npt.NDArray[np.float64]],
+        ] = {}
         self._table = table
         slopes = np.diff(table.t) / np.diff(table.o)
         self._db_slope = float(slopes[slopes > 0].min())  # the weight of a motor asked for 0 N
@@ -381,9 +387,9 @@ class PilotInverse:
                 tab(self._pwm_pos), scalars, c(self._cand), c(self._sense), c(self._fac),
                 c(self._fac_pinv), c(N), maps)  # fmt: skip
 
-    def _idle_maps(self, key: tuple[bool, ...]) -> tuple[npt.NDArray[np.bool_],
-                                                         npt.NDArray[np.float64],
-                                                         npt.NDArray[np.float64]]:
+    def _idle_maps(
+        self, key: tuple[bool, ...]
+    ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """For the motors ``key`` asked for 0 N: their mask, pinv(N[idle].T) and N[busy].T."""
         maps = self._idle_cache.get(key)
         if maps is None:
@@ -593,9 +599,7 @@ class _Table:
         return np.clip(np.searchsorted(self.o, o, side="right") - 1, 0, self.o.size - 2)
 
 
-def _project(
-    c: Vec, a: Vec, b: Vec, normal: Vec, lo: Vec, hi: Vec, rhs: float = 0.0
-) -> Vec:
+def _project(c: Vec, a: Vec, b: Vec, normal: Vec, lo: Vec, hi: Vec, rhs: float = 0.0) -> Vec:
     """argmin sum_i c_i dist(o_i, [a_i, b_i])^2  s.t.  normal . o = rhs,  lo <= o <= hi  (c > 0).
 
     Row-wise for (C, m) arrays (C problems at once) or one (m,) problem. Lagrange, one

@@ -28,8 +28,17 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-__all__ = ["EXACT", "GAUSS_NEWTON", "LONG_WALK", "NOT_EXACT", "WALK", "forward", "nearest_outputs",
-           "realize_inputs", "warm"]
+__all__ = [
+    "EXACT",
+    "GAUSS_NEWTON",
+    "LONG_WALK",
+    "NOT_EXACT",
+    "WALK",
+    "forward",
+    "nearest_outputs",
+    "realize_inputs",
+    "warm",
+]
 
 F64 = npt.NDArray[np.float64]
 
@@ -245,7 +254,8 @@ def forward(sent: F64, vertical: F64, horizontal: F64, sense: F64, pwm_tab: F64,
         else:
             k = np.searchsorted(pwm_tab, p, side="right") - 1
             t = force_tab[k] + (force_tab[k + 1] - force_tab[k]) * (p - pwm_tab[k]) / (
-                pwm_tab[k + 1] - pwm_tab[k])
+                pwm_tab[k + 1] - pwm_tab[k]
+            )
         force[i] = sense[i] * t
     for r in range(B.shape[0]):
         s = 0.0

@@ -219,10 +219,12 @@ class BridgeService:
         # get to are dropped instead of queued (latency stays one mapping, not a growing backlog).
         self._wrench_sub = session.declare_subscriber(keys.wrench, zenoh.handlers.RingChannel(1))
         self._subs = [
-            liveliness.declare_subscriber(keys.alive(Role.CONTROLLER), self._on_controller,
-                                          history=True),
-            liveliness.declare_subscriber(f"{keys.alive(Role.CONTROLLER)}/*",
-                                          self._on_controller_source, history=True),
+            liveliness.declare_subscriber(
+                keys.alive(Role.CONTROLLER), self._on_controller, history=True
+            ),
+            liveliness.declare_subscriber(
+                f"{keys.alive(Role.CONTROLLER)}/*", self._on_controller_source, history=True
+            ),
         ]
         self._token: Any = None
 
@@ -606,7 +608,8 @@ class BridgeService:
                             "outputs stay neutral until it comes")  # fmt: skip
         keys = self.cfg.keys
         self._source_token = self._session.liveliness().declare_token(
-            keys.alive_source(Role.BRIDGE, self._session.zid()))
+            keys.alive_source(Role.BRIDGE, self._session.zid())
+        )
         self._token = self._session.liveliness().declare_token(keys.alive(Role.BRIDGE))
         log.info("ready: %s output at %g Hz, wrench timeout %g s%s", self.cfg.output.mode.value,
                  self.cfg.output.rate_hz, self.cfg.output.wrench_timeout,
@@ -633,16 +636,14 @@ class BridgeService:
         for attempt in range(mv.command_retries):
             with self._lock:
                 # a name this firmware lacks is never answered: those are asked once
-                missing = [k for k in (names if attempt == 0 else needed)
-                           if k not in self._params]  # fmt: skip
+                missing = [k for k in (names if attempt == 0 else needed) if k not in self._params]
                 target = self._target
             if not missing:
                 break
             for k in missing:
                 self._link.send_param_request(target, k)
             with self._lock:
-                self._wait(lambda: all(k in self._params for k in needed), mv.command_timeout,
-                           stop)  # fmt: skip
+                self._wait(lambda: all(k in self._params for k in needed), mv.command_timeout, stop)
         with self._lock:
             return version, dict(self._params)
 

@@ -93,9 +93,16 @@ def parameters_to_read(generation: str, n_motors: int = 8) -> list[str]:
     return names
 
 
-OPTIONAL_PARAMETERS: Final = frozenset({
-    "SYSID_MYGCS", "MAV_GCS_SYSID", "RC_OVERRIDE_TIME", "FS_GCS_ENABLE",
-    *(f"SERVO{n}_FUNCTION" for n in range(9, 17)), *(f"RC{c}_DZ" for c in range(1, 7))})
+OPTIONAL_PARAMETERS: Final = frozenset(
+    {
+        "SYSID_MYGCS",
+        "MAV_GCS_SYSID",
+        "RC_OVERRIDE_TIME",
+        "FS_GCS_ENABLE",
+        *(f"SERVO{n}_FUNCTION" for n in range(9, 17)),
+        *(f"RC{c}_DZ" for c in range(1, 7)),
+    }
+)
 """Parameters whose absence is no finding (a name only some generations have, or unused)."""
 
 
@@ -214,8 +221,14 @@ def assess(flight_sw_version: int | None, params: Mapping[str, float],
                "whose mixer the bridge models")  # fmt: skip
     gcs_names = [k for k in ("MAV_GCS_SYSID", "SYSID_MYGCS") if k in params]
     if not gcs_names:
-        out.append(Finding("SYSID_MYGCS / MAV_GCS_SYSID", "(not read)", "the GCS system id "
-                           "decides whose pilot input the vehicle takes", fatal=True))
+        out.append(
+            Finding(
+                "SYSID_MYGCS / MAV_GCS_SYSID",
+                "(not read)",
+                "the GCS system id decides whose pilot input the vehicle takes",
+                fatal=True,
+            )
+        )
     elif int(params[gcs_names[0]]) != config.mavlink.system_id:
         refuse(gcs_names[0], f"needs {config.mavlink.system_id}, the bridge's --system-id: "
                "the vehicle ignores pilot input from any other system")  # fmt: skip
@@ -242,8 +255,11 @@ def assess(flight_sw_version: int | None, params: Mapping[str, float],
             refuse(f"MOT_{i}_DIRECTION", "needs 1 or -1")
         directions.append(-1.0 if d < 0 else 1.0)
     if any(d < 0 for d in directions):
-        note("MOT_n_DIRECTION", f"{[int(d) for d in directions]}: reversed motors are mixed "
-             "with their direction (their thrust comes from the other side of the T200 curve)")
+        note(
+            "MOT_n_DIRECTION",
+            f"{[int(d) for d in directions]}: reversed motors are mixed "
+            "with their direction (their thrust comes from the other side of the T200 curve)",
+        )
     if gen == NEW:
         for name, ok in (("MOT_THST_EXPO", abs(params["MOT_THST_EXPO"]) < 0.001),
                          ("MOT_SPIN_MIN", params["MOT_SPIN_MIN"] == 0.0),
@@ -271,8 +287,11 @@ def assess(flight_sw_version: int | None, params: Mapping[str, float],
 
     fs = int(params["FS_PILOT_INPUT"])
     if fs not in (1, 2):
-        refuse("FS_PILOT_INPUT", "needs 1 (neutral) or 2 (disarm): with the failsafe off a dead "
-               "bridge leaves its last override in place (no receiver: it never expires)")
+        refuse(
+            "FS_PILOT_INPUT",
+            "needs 1 (neutral) or 2 (disarm): with the failsafe off a dead "
+            "bridge leaves its last override in place (no receiver: it never expires)",
+        )
     timeout = params["FS_PILOT_TIMEOUT"]
     if not 0 < timeout <= 10:
         refuse("FS_PILOT_TIMEOUT", "needs 0 < timeout <= 10 s: how long a dead bridge's last "
@@ -283,11 +302,14 @@ def assess(flight_sw_version: int | None, params: Mapping[str, float],
                f"rc_override: on firmware {'.'.join(map(str, version))} RC_CHANNELS_OVERRIDE does "
                "not count as pilot input, the failsafe fires after FS_PILOT_TIMEOUT: use "
                'transport = "manual_control"')  # fmt: skip
-    if (pilot and transport is PilotTransport.MANUAL_CONTROL and gen != NEW):
-        note("transport", f"manual_control on firmware {'.'.join(map(str, version))}: roll and "
-             "pitch ride on an RC override after each MANUAL_CONTROL, which rewrites channels "
-             "1, 2; an RC read between the two sees them neutral"
-             + ('; transport = "rc_override" has no such race' if rc_is_input else ""))
+    if pilot and transport is PilotTransport.MANUAL_CONTROL and gen != NEW:
+        note(
+            "transport",
+            f"manual_control on firmware {'.'.join(map(str, version))}: roll and "
+            "pitch ride on an RC override after each MANUAL_CONTROL, which rewrites channels "
+            "1, 2; an RC read between the two sees them neutral"
+            + ('; transport = "rc_override" has no such race' if rc_is_input else ""),
+        )
 
     functions = {k: int(params[f"SERVO{k}_FUNCTION"]) for k in range(1, 17)
                  if f"SERVO{k}_FUNCTION" in params}  # fmt: skip
@@ -334,4 +356,3 @@ def gain_changed(setup: VehicleSetup, gain: float) -> VehicleSetup:
     from dataclasses import replace
 
     return replace(setup, gain=min(max(gain, 0.1), 1.0))
-

@@ -29,18 +29,37 @@ def build_parser() -> argparse.ArgumentParser:
         description="Adaptive backstepping quaternion DP controller: answers each "
         "nav_msgs/Odometry on {ns}/state with a geometry_msgs/WrenchStamped on {ns}/wrench.",
     )
-    p.add_argument("--config", type=cli.nonempty, help="controller config name or .toml "
-                   "(default: the scenario's, else bluerov2_heavy)")
-    p.add_argument("--scenario", type=cli.nonempty,
-                   help="scenario name or .toml: its controller config and setpoint schedule")
-    p.add_argument("--rate", type=cli.rate_hz, help="nominal state rate, Hz, for the first dt "
-                   "and the dt clamp (default: scenario's, else 100)")
-    p.add_argument("--status-rate", type=cli.number(0.0, MAX_RATE_HZ, what="rate in Hz"),
-                   default=50.0, metavar="HZ",
-                   help="publish {ns}/controller/status at about this rate "
-                   "(every round(rate/HZ)-th state; default 50 Hz; 0: every state)")
-    p.add_argument("-n", "--namespace", type=cli.namespace, default=DEFAULT_NAMESPACE,
-                   help=f"key-expression namespace (default {DEFAULT_NAMESPACE})")
+    p.add_argument(
+        "--config",
+        type=cli.nonempty,
+        help="controller config name or .toml (default: the scenario's, else bluerov2_heavy)",
+    )
+    p.add_argument(
+        "--scenario",
+        type=cli.nonempty,
+        help="scenario name or .toml: its controller config and setpoint schedule",
+    )
+    p.add_argument(
+        "--rate",
+        type=cli.rate_hz,
+        help="nominal state rate, Hz, for the first dt "
+        "and the dt clamp (default: scenario's, else 100)",
+    )
+    p.add_argument(
+        "--status-rate",
+        type=cli.number(0.0, MAX_RATE_HZ, what="rate in Hz"),
+        default=50.0,
+        metavar="HZ",
+        help="publish {ns}/controller/status at about this rate "
+        "(every round(rate/HZ)-th state; default 50 Hz; 0: every state)",
+    )
+    p.add_argument(
+        "-n",
+        "--namespace",
+        type=cli.namespace,
+        default=DEFAULT_NAMESPACE,
+        help=f"key-expression namespace (default {DEFAULT_NAMESPACE})",
+    )
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_arguments(p, identity="controller")
     realtime.add_realtime_arguments(p)
@@ -82,11 +101,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     realtime.apply(rt)
     with session:
         svc = DpService(cfg, session)
-        log.info("controller up on %s (%d scheduled setpoints)", cfg.keys.namespace,
-                 len(cfg.loop.schedule))
+        log.info(
+            "controller up on %s (%d scheduled setpoints)",
+            cfg.keys.namespace,
+            len(cfg.loop.schedule),
+        )
         stop.wait()
-        log.info("stopping after %d steps, %d rejected inputs (%d states from another source)",
-                 svc.steps, svc.rejects.total, svc.sources.refused)
+        log.info(
+            "stopping after %d steps, %d rejected inputs (%d states from another source)",
+            svc.steps,
+            svc.rejects.total,
+            svc.sources.refused,
+        )
     return 0
 
 

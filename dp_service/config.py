@@ -164,8 +164,11 @@ class ControllerConfig:
             err.fail("freeze_on_saturation", "true or false", repr(freeze_on_saturation))
         freeze = bool(freeze_on_saturation)
         if freeze and tmin is None:
-            err.fail("freeze_on_saturation",
-                     "tau limits (tau_min/tau_max or tau_limits) to freeze on", "no tau limits")
+            err.fail(
+                "freeze_on_saturation",
+                "tau limits (tau_min/tau_max or tau_limits) to freeze on",
+                "no tau limits",
+            )
         if (isinstance(eta_e_min, bool) or not isinstance(eta_e_min, int | float)
                 or not 0.0 < float(eta_e_min) < 1.0):  # fmt: skip
             err.fail("eta_e_min", "a number with 0 < eta_e_min < 1", repr(eta_e_min))

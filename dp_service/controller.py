@@ -150,8 +150,6 @@ _NO_FLAGS = np.zeros(6, dtype=np.bool_)
 _NO_FLAGS.setflags(write=False)
 
 
-
-
 def step(
     config: ControllerConfig,
     estimates: Estimates,

@@ -29,11 +29,41 @@ from interfaces.layouts import Fields
 from runtime import wirekernel
 from runtime.wirekernel import UNIT_EPS, odometry_values, wrench_bytes
 
-__all__ = ["ALPHA", "ALPHA_DOT", "D_SIZE", "ESTIMATES", "ETA_D", "ETA_E", "FROZEN", "INPUTS",
-           "LOOP", "LOOP_SIZE", "MAX_POSITION_SQ", "MAX_RATE_SQ", "MAX_SPEED_SQ", "N_OUT",
-           "OUTPUTS", "PARAMETERS", "PROJECTED", "P_SIZE", "QUAT_TOLERANCE", "SATURATED",
-           "SINGULAR", "TAU", "TAU_D", "TAU_U", "THETA", "V1", "V2", "X_SIZE", "Z1", "Z2",
-           "answer_odometry", "law", "warm"]
+__all__ = [
+    "ALPHA",
+    "ALPHA_DOT",
+    "D_SIZE",
+    "ESTIMATES",
+    "ETA_D",
+    "ETA_E",
+    "FROZEN",
+    "INPUTS",
+    "LOOP",
+    "LOOP_SIZE",
+    "MAX_POSITION_SQ",
+    "MAX_RATE_SQ",
+    "MAX_SPEED_SQ",
+    "N_OUT",
+    "OUTPUTS",
+    "PARAMETERS",
+    "PROJECTED",
+    "P_SIZE",
+    "QUAT_TOLERANCE",
+    "SATURATED",
+    "SINGULAR",
+    "TAU",
+    "TAU_D",
+    "TAU_U",
+    "THETA",
+    "V1",
+    "V2",
+    "X_SIZE",
+    "Z1",
+    "Z2",
+    "answer_odometry",
+    "law",
+    "warm",
+]
 
 PARAMETERS = Fields(
     ("M_diag", 6), ("K1", 6), ("K2", 6), ("Gamma_theta", 12), ("Gamma_d", 6), ("tau_min", 6),

@@ -92,16 +92,20 @@ class SetpointLimits:
         known = {"z_min", "z_max", "radius_max", "tilt_max_deg"}
         for key, v in table.items():
             if key not in known:
-                msg = (f"{path}: [setpoint_limits] {key}: unknown key "
-                       f"(expected one of {sorted(known)})")
+                msg = (
+                    f"{path}: [setpoint_limits] {key}: unknown key "
+                    f"(expected one of {sorted(known)})"
+                )
                 raise ConfigError(msg)
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 msg = f"{path}: [setpoint_limits] {key}: expected a finite number, got {v!r}"
                 raise ConfigError(msg)
         lim = cls(**{k: float(v) for k, v in table.items()})
         if lim.z_min is not None and lim.z_max is not None and lim.z_min >= lim.z_max:
-            msg = (f"{path}: [setpoint_limits] z_min: expected z_min < z_max = {lim.z_max}, "
-                   f"got {lim.z_min}")
+            msg = (
+                f"{path}: [setpoint_limits] z_min: expected z_min < z_max = {lim.z_max}, "
+                f"got {lim.z_min}"
+            )
             raise ConfigError(msg)
         for key in ("radius_max", "tilt_max_deg"):
             v = getattr(lim, key)

@@ -52,8 +52,9 @@ def _inverse(M: bytes) -> _F64:
 
 
 @njit(cache=True)
-def _derivative(s: _F64, tau: _F64, M: _F64, M_inv: _F64, theta_hat: _F64, tau_d_hat: _F64,
-                out: _F64) -> None:  # pragma: no cover - compiled
+def _derivative(
+    s: _F64, tau: _F64, M: _F64, M_inv: _F64, theta_hat: _F64, tau_d_hat: _F64, out: _F64
+) -> None:  # pragma: no cover - compiled
     """x_dot (13,) of the nominal model (module docstring) at s (13,) under tau (6,), into out."""
     w, e1, e2, e3 = s[3], s[4], s[5], s[6]
     u, v, ww, p, qq, r = s[7], s[8], s[9], s[10], s[11], s[12]
@@ -95,8 +96,7 @@ def _derivative(s: _F64, tau: _F64, M: _F64, M_inv: _F64, theta_hat: _F64, tau_d
                       + M_inv[i, 3] * f3 + M_inv[i, 4] * f4 + M_inv[i, 5] * f5)  # fmt: skip
 
 
-def predict(M: Mat6, theta_hat: Vec, tau_d_hat: Vec, x: Vec, sent: Sequence[Vec],
-            dt: float) -> Vec:  # fmt: skip
+def predict(M: Mat6, theta_hat: Vec, tau_d_hat: Vec, x: Vec, sent: Sequence[Vec], dt: float) -> Vec:
     """The state (13,) = [p_n, q, nu] ``len(sent)`` periods of ``dt`` s after ``x``, under the
     wrenches ``sent`` (oldest first, each (6,), N and N m, held over one period), with the
     nominal inertia ``M`` (6, 6) and the estimates ``theta_hat`` (12,), ``tau_d_hat`` (6,).
@@ -116,8 +116,9 @@ def predict(M: Mat6, theta_hat: Vec, tau_d_hat: Vec, x: Vec, sent: Sequence[Vec]
 
 
 @njit(cache=True)
-def _propagate(x: _F64, sent: _F64, M: _F64, M_inv: _F64, theta_hat: _F64, tau_d_hat: _F64,
-               h: float) -> _F64:  # pragma: no cover - compiled
+def _propagate(
+    x: _F64, sent: _F64, M: _F64, M_inv: _F64, theta_hat: _F64, tau_d_hat: _F64, h: float
+) -> _F64:  # pragma: no cover - compiled
     """x (13,) carried over the rows of ``sent`` (n, 6), one classical RK4 step of h s each, q
     renormalised; it stops at a state that left the finite numbers. A new array."""
     s = x.copy()

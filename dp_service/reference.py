@@ -43,7 +43,6 @@ def _shortest_sign(ew: float, ex: float, ey: float, ez: float) -> float:
     return 1.0
 
 
-
 def error_quaternion(q: npt.ArrayLike, q_d: npt.ArrayLike) -> Vec:
     """dq = q_d* x q = [eta_e, eps_e], normalised, with eta_e >= 0 (shortest rotation).
 

@@ -126,8 +126,7 @@ class DpService:
         self._wrench_pub = session.declare_publisher(keys.wrench, express=True, **reliable)
         self._wrench_source = source_info(self._wrench_pub)
         self._status_pub = session.declare_publisher(keys.controller_status, **reliable)
-        self._input_pub = session.declare_publisher(keys.controller_input, express=True,
-                                                    **reliable)  # fmt: skip
+        self._input_pub = session.declare_publisher(keys.controller_input, express=True, **reliable)
         queue = zenoh.handlers.RingChannel
         self._setpoints = session.declare_subscriber(keys.setpoint, queue(INPUT_QUEUE))
         self._reset_puts = session.declare_subscriber(keys.reset, queue(INPUT_QUEUE))
@@ -141,14 +140,16 @@ class DpService:
             self._reset_puts,
             self._bridge_statuses,
             session.liveliness().declare_subscriber(keys.alive_any, self._on_peer, history=True),
-            session.liveliness().declare_subscriber(keys.alive_sources, self._on_peer,
-                                                    history=True),
+            session.liveliness().declare_subscriber(
+                keys.alive_sources, self._on_peer, history=True
+            ),
         ]
         self._loop_live()
         self._queryable = session.declare_queryable(keys.reset, self._on_reset_query)
         # Declared last: once peers see the tokens, the subscriptions above are in place.
         self._source_token = session.liveliness().declare_token(
-            keys.alive_source(Role.CONTROLLER, session.zid()))
+            keys.alive_source(Role.CONTROLLER, session.zid())
+        )
         self._token = session.liveliness().declare_token(keys.alive(Role.CONTROLLER))
 
     def _ros2_node(self, session: Any, options: dict[str, Any]) -> Ros2Node:
@@ -312,8 +313,11 @@ class DpService:
                     self._refuse_state(source)
                     return
                 loop.on_new_source()
-                log.info("following the states of %s (%s)", source or "a source without id",
-                         "live" if self.sources.followed_live else "no liveliness token")
+                log.info(
+                    "following the states of %s (%s)",
+                    source or "a source without id",
+                    "live" if self.sources.followed_live else "no liveliness token",
+                )
             self._loop_live()
             self._collect_inputs()
             if self._pending:

@@ -40,8 +40,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
     res = simulate(sc)
     m = res.metrics()
     n_sing = int(res.singular.sum())
-    print(f"  simulated {sc.duration:g} s ({sc.steps} control steps) in "
-          f"{res.wall_time_s:.2f} s wall")
+    print(
+        f"  simulated {sc.duration:g} s ({sc.steps} control steps) in {res.wall_time_s:.2f} s wall"
+    )
     print(f"  final position error  {m.final_position_error_m * 100:8.3f} cm   "
           f"settled (< {sc.position_tol_m * 100:g} cm) "
           f"after {_fmt_s(m.position_settling_s)}")  # fmt: skip
@@ -130,12 +131,18 @@ def cmd_run(args: argparse.Namespace) -> int:
               f"zero-thrust periods {ps.get('zero_thrust_periods', 0)}")  # fmt: skip
     rej_c = st.rejected_total if st else 0
     print(f"  rejected messages: controller {rej_c}, plant {ps.get('rejected_total', 0)}")
-    foreign_states = dict(zip(st.reject_reasons, st.reject_counts, strict=True)).get(
-        "foreign_state_source", 0) if st else 0
+    foreign_states = (
+        dict(zip(st.reject_reasons, st.reject_counts, strict=True)).get("foreign_state_source", 0)
+        if st
+        else 0
+    )
     foreign_wrenches = ps.get("rejected", {}).get("foreign_wrench_source", 0)
     if foreign_states or foreign_wrenches:
-        print(f"  a second source was refused: {foreign_states} states (controller), "
-              f"{foreign_wrenches} wrenches (plant)", file=sys.stderr)
+        print(
+            f"  a second source was refused: {foreign_states} states (controller), "
+            f"{foreign_wrenches} wrenches (plant)",
+            file=sys.stderr,
+        )
     print(f"  logs: {', '.join(str(p) for p in res.logs.values())}")
     recorded = _print_recording(res.recording, res.recorder_error)
     ok = m.finite and m.position_settling_s is not None and m.attitude_settling_s is not None
@@ -345,8 +352,11 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def _add_run_flags(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--duration", type=_DURATION, help="override the scenario's duration, s "
-                   f"(at most {MAX_DURATION_S:g})")
+    p.add_argument(
+        "--duration",
+        type=_DURATION,
+        help=f"override the scenario's duration, s (at most {MAX_DURATION_S:g})",
+    )
     p.add_argument("--mode", choices=("lockstep", "realtime"), help="override the scenario's mode")
     p.add_argument("--rate", type=cli.rate_hz, help="override the scenario's state rate, Hz")
     p.add_argument("--port", type=cli.port, default=7447,
@@ -354,10 +364,19 @@ def _add_run_flags(p: argparse.ArgumentParser) -> None:
                    "`hil setpoint --connect tcp/127.0.0.1:PORT` "
                    "reaches it (default 7447; in use: an error; 0 picks a free one and "
                    "prints it)")  # fmt: skip
-    p.add_argument("-n", "--namespace", type=cli.namespace, default=DEFAULT_NAMESPACE,
-                   help="key-expression namespace")
-    p.add_argument("--log-dir", type=cli.nonempty, default="recordings/logs",
-                   help="where the services' logs go")
+    p.add_argument(
+        "-n",
+        "--namespace",
+        type=cli.namespace,
+        default=DEFAULT_NAMESPACE,
+        help="key-expression namespace",
+    )
+    p.add_argument(
+        "--log-dir",
+        type=cli.nonempty,
+        default="recordings/logs",
+        help="where the services' logs go",
+    )
     p.add_argument("--record", "-o", type=cli.nonempty, default="recordings",
                    metavar="DIR|FILE.mcap",
                    help="where the recorder writes the run (a folder: <time>-<scenario>.mcap in "
@@ -388,15 +407,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    d = sub.add_parser("demo", help="the headline case: 90 deg pitch hold from level, as separate "
-                       "processes over Zenoh (same as: hil run pitch90)")
+    d = sub.add_parser(
+        "demo",
+        help="the headline case: 90 deg pitch hold from level, as separate "
+        "processes over Zenoh (same as: hil run pitch90)",
+    )
     _add_run_flags(d)
     d.set_defaults(func=cmd_run, scenario="pitch90")
 
-    r = sub.add_parser("run", help="run a scenario as separate processes "
-                       "(plant-service, dp-service) over Zenoh")
-    r.add_argument("scenario", type=cli.nonempty,
-                   help="built-in scenario name (see `hil scenarios`) or path to a .toml")
+    r = sub.add_parser(
+        "run", help="run a scenario as separate processes (plant-service, dp-service) over Zenoh"
+    )
+    r.add_argument(
+        "scenario",
+        type=cli.nonempty,
+        help="built-in scenario name (see `hil scenarios`) or path to a .toml",
+    )
     _add_run_flags(r)
     r.set_defaults(func=cmd_run)
 
@@ -405,9 +431,13 @@ def build_parser() -> argparse.ArgumentParser:
                        ("pitch", "deg"), ("yaw", "deg")):  # fmt: skip
         sp.add_argument(name, type=_ANGLE if unit == "deg" else _POSITION, help=unit)
     sp.add_argument("-n", "--namespace", type=cli.namespace, default=DEFAULT_NAMESPACE)
-    sp.add_argument("--wait", type=cli.seconds(), default=5.0,
-                    help="how long to wait for the controller, and then for it to apply the "
-                    "setpoint, s (default 5)")
+    sp.add_argument(
+        "--wait",
+        type=cli.seconds(),
+        default=5.0,
+        help="how long to wait for the controller, and then for it to apply the "
+        "setpoint, s (default 5)",
+    )
     add_zenoh_arguments(sp, identity="operator")
     sp.set_defaults(func=cmd_setpoint)
 
@@ -464,16 +494,22 @@ def build_parser() -> argparse.ArgumentParser:
     campaign_cli.add_arguments(cp)
     cp.set_defaults(func=campaign_cli.run_args)
 
-    mg = sub.add_parser("margin", help="the largest loop delay and the lowest state rate a "
-                        "scenario still settles with (bisection in process)")
+    mg = sub.add_parser(
+        "margin",
+        help="the largest loop delay and the lowest state rate a "
+        "scenario still settles with (bisection in process)",
+    )
     from hil import margin
 
     margin.add_arguments(mg)
     mg.set_defaults(func=margin.run_args)
 
     s = sub.add_parser("sim", help="run a scenario in one process (no network)")
-    s.add_argument("scenario", type=cli.nonempty,
-                   help="built-in scenario name (e.g. pitch90) or path to a .toml")
+    s.add_argument(
+        "scenario",
+        type=cli.nonempty,
+        help="built-in scenario name (e.g. pitch90) or path to a .toml",
+    )
     s.add_argument("--duration", type=_DURATION, help="override the scenario's duration, s")
     s.set_defaults(func=cmd_sim)
     return p

@@ -412,8 +412,9 @@ def campaign_from_dict(data: dict[str, Any], *, path: str, config: str | None = 
             base.setdefault("criteria", {})[key] = float(crit[key])
     time_limit = crit.get("time_limit_s")
     if time_limit is not None and (not _finite(time_limit) or time_limit <= 0):
-        msg = (f"{where}: criteria.time_limit_s: expected a number of seconds > 0, "
-               f"got {time_limit!r}")
+        msg = (
+            f"{where}: criteria.time_limit_s: expected a number of seconds > 0, got {time_limit!r}"
+        )
         raise ConfigError(msg)
     vary_tree = data.get("vary", {})
     if not isinstance(vary_tree, dict):

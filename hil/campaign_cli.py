@@ -27,32 +27,65 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     """The flags of ``hil campaign``."""
     from hil.campaign import MAX_RUNS, builtin_campaigns
 
-    p.add_argument("campaign", nargs="?", type=cli.nonempty,
-                   help=f"campaign file, or a built-in one: {', '.join(builtin_campaigns())}")
-    p.add_argument("--rerun", nargs=2, metavar=("RESULTS", "ROW"),
-                   help="run row ROW (its run index) of a results table again, exactly as the "
-                   "campaign drew it, and compare with the row (exit 1 if it differs)")
-    p.add_argument("--workers", type=cli.integer(1, 1024, what="a number of workers"),
-                   help="local worker processes (default: every core; 1: in this process)")
-    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
-                   help="run on this Dask distributed scheduler instead of local workers "
-                   "(needs the 'cluster' extra: dask, distributed)")
-    p.add_argument("--separate-processes", action="store_true",
-                   help="each run as a lockstep `hil run` (plant-service, dp-service over Zenoh "
-                   "on its own loopback port and namespace) instead of in process")
-    p.add_argument("--record-failures", action="store_true",
-                   help="record each failed run (as a lockstep `hil run` with the recorder) to "
-                   "DIR/failures/run-N.mcap, for hil replay and hil report")
-    p.add_argument("--config", type=cli.nonempty,
-                   help="controller config (gains) for every run, overriding the campaign's")
-    p.add_argument("--runs", type=cli.integer(1, MAX_RUNS, what="a number of runs"),
-                   help="override the campaign's number of runs")
-    p.add_argument("--seed", type=cli.integer(0, 2**63 - 1, what="a seed"),
-                   help="override the campaign's seed")
-    p.add_argument("--duration", type=cli.seconds(hi=MAX_DURATION_S),
-                   help="override the runs' duration, s")
-    p.add_argument("-o", "--out", type=cli.nonempty, metavar="DIR",
-                   help="where the results go (default campaigns/<time>-<name>)")
+    p.add_argument(
+        "campaign",
+        nargs="?",
+        type=cli.nonempty,
+        help=f"campaign file, or a built-in one: {', '.join(builtin_campaigns())}",
+    )
+    p.add_argument(
+        "--rerun",
+        nargs=2,
+        metavar=("RESULTS", "ROW"),
+        help="run row ROW (its run index) of a results table again, exactly as the "
+        "campaign drew it, and compare with the row (exit 1 if it differs)",
+    )
+    p.add_argument(
+        "--workers",
+        type=cli.integer(1, 1024, what="a number of workers"),
+        help="local worker processes (default: every core; 1: in this process)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help="run on this Dask distributed scheduler instead of local workers "
+        "(needs the 'cluster' extra: dask, distributed)",
+    )
+    p.add_argument(
+        "--separate-processes",
+        action="store_true",
+        help="each run as a lockstep `hil run` (plant-service, dp-service over Zenoh "
+        "on its own loopback port and namespace) instead of in process",
+    )
+    p.add_argument(
+        "--record-failures",
+        action="store_true",
+        help="record each failed run (as a lockstep `hil run` with the recorder) to "
+        "DIR/failures/run-N.mcap, for hil replay and hil report",
+    )
+    p.add_argument(
+        "--config",
+        type=cli.nonempty,
+        help="controller config (gains) for every run, overriding the campaign's",
+    )
+    p.add_argument(
+        "--runs",
+        type=cli.integer(1, MAX_RUNS, what="a number of runs"),
+        help="override the campaign's number of runs",
+    )
+    p.add_argument(
+        "--seed", type=cli.integer(0, 2**63 - 1, what="a seed"), help="override the campaign's seed"
+    )
+    p.add_argument(
+        "--duration", type=cli.seconds(hi=MAX_DURATION_S), help="override the runs' duration, s"
+    )
+    p.add_argument(
+        "-o",
+        "--out",
+        type=cli.nonempty,
+        metavar="DIR",
+        help="where the results go (default campaigns/<time>-<name>)",
+    )
 
 
 def _check(args: argparse.Namespace) -> None:
@@ -89,18 +122,30 @@ def run_args(args: argparse.Namespace) -> int:
     out = Path(args.out or f"campaigns/{time.strftime('%Y%m%d-%H%M%S')}-{camp.name}")
     cli.writable_dir(out, "--out")
     workers = args.workers or default_workers()
-    settings = RunSettings(config=args.config, runs=args.runs, seed=args.seed,
-                           duration=args.duration, separate_processes=args.separate_processes)
+    settings = RunSettings(
+        config=args.config,
+        runs=args.runs,
+        seed=args.seed,
+        duration=args.duration,
+        separate_processes=args.separate_processes,
+    )
     print(f"campaign {camp.name}: {camp.description}")
     where = f"Dask scheduler {args.scheduler}" if args.scheduler else (
         f"{workers} local worker{'s' if workers > 1 else ''}")  # fmt: skip
-    print(f"  {camp.runs} runs of {Path(camp.base_path).stem} ({camp.base['duration']:g} s each), "
-          f"seed {camp.seed}, {len(camp.vary) + len(camp.plant_scale)} randomised fields; "
-          f"{'as separate processes' if args.separate_processes else 'in process'} on {where}")
+    print(
+        f"  {camp.runs} runs of {Path(camp.base_path).stem} ({camp.base['duration']:g} s each), "
+        f"seed {camp.seed}, {len(camp.vary) + len(camp.plant_scale)} randomised fields; "
+        f"{'as separate processes' if args.separate_processes else 'in process'} on {where}"
+    )
     warm_kernels()  # once here; forked workers inherit the loaded kernels
-    outcome = run_campaign(camp, workers=workers, scheduler=args.scheduler,
-                           separate_processes=args.separate_processes,
-                           record_failures=args.record_failures, progress_out=sys.stderr)
+    outcome = run_campaign(
+        camp,
+        workers=workers,
+        scheduler=args.scheduler,
+        separate_processes=args.separate_processes,
+        record_failures=args.record_failures,
+        progress_out=sys.stderr,
+    )
     rows = outcome.rows
     if outcome.interrupted:
         print(f"  interrupted: {len(rows)} of {camp.runs} runs finished and are kept",
@@ -120,8 +165,11 @@ def run_args(args: argparse.Namespace) -> int:
     print(f"  results: {table}\n  figure: {png}")
     if failures:
         n_mcap = sum(p.suffix == ".mcap" for p in failures)
-        print(f"  failed runs: {out / 'failures'} ({len(failures) - n_mcap} scenario files"
-              + (f", {n_mcap} recordings" if n_mcap else "") + ")")
+        print(
+            f"  failed runs: {out / 'failures'} ({len(failures) - n_mcap} scenario files"
+            + (f", {n_mcap} recordings" if n_mcap else "")
+            + ")"
+        )
     print(f"  re-run a row: hil campaign --rerun {table} ROW")
     if outcome.interrupted:
         return 130
@@ -150,8 +198,10 @@ def _rerun(args: argparse.Namespace) -> int:
                f"(0..{camp.runs - 1}, {len(rows)} rows)")  # fmt: skip
         raise ConfigError(msg)
     old = by_run[run]
-    print(f"campaign {camp.name}, seed {camp.seed}, run {run}: running it again "
-          f"({'as separate processes' if settings.separate_processes else 'in process'})")
+    print(
+        f"campaign {camp.name}, seed {camp.seed}, run {run}: running it again "
+        f"({'as separate processes' if settings.separate_processes else 'in process'})"
+    )
     new = run_task(RunTask(camp, run, separate_processes=settings.separate_processes))
     if new["error"]:
         print(f"  the run could not be done: {new['error']}", file=sys.stderr)
@@ -166,8 +216,7 @@ def _rerun(args: argparse.Namespace) -> int:
     if drawn:
         print(f"  the draws differ too: {', '.join(drawn)}", file=sys.stderr)
     if differ or drawn:
-        print(f"  run {run} differs from the table ({', '.join(differ + drawn)})",
-              file=sys.stderr)  # fmt: skip
+        print(f"  run {run} differs from the table ({', '.join(differ + drawn)})", file=sys.stderr)
         return 1
     print(f"  run {run} reproduces the table's row exactly")
     return 0

@@ -95,10 +95,21 @@ def load_results(path: Path) -> tuple[Campaign, RunSettings, list[dict[str, Any]
         msg = f"{path}: not a campaign's results table (no {META_KEY.decode()} metadata)"
         raise ConfigError(msg)
     m = json.loads(raw)
-    settings = RunSettings(config=m["config"], runs=m["runs"], seed=m["seed"],
-                           duration=m["duration"], separate_processes=m["separate_processes"])
-    camp = campaign_from_dict(m["source"], path=m["path"], config=settings.config,
-                              runs=settings.runs, seed=settings.seed, duration=settings.duration)
+    settings = RunSettings(
+        config=m["config"],
+        runs=m["runs"],
+        seed=m["seed"],
+        duration=m["duration"],
+        separate_processes=m["separate_processes"],
+    )
+    camp = campaign_from_dict(
+        m["source"],
+        path=m["path"],
+        config=settings.config,
+        runs=settings.runs,
+        seed=settings.seed,
+        duration=settings.duration,
+    )
     if camp.base != m["base"]:
         import dataclasses
 
@@ -119,8 +130,10 @@ def summary(camp: Campaign, rows: list[dict[str, Any]], worst: int = 5) -> str:
              + (f"; {len(errors)} could not be run" if errors else "")]  # fmt: skip
     for key, what in (("position_settling_s", "position"), ("attitude_settling_s", "attitude")):
         vals = [float(r[key]) for r in rows if not math.isnan(float(r[key]))]
-        lines.append(f"  {what} settling (s): p50 {_pct(vals, 50)}, p90 {_pct(vals, 90)}, "
-                     f"p99 {_pct(vals, 99)}, max {_pct(vals, 100)}; never {n - len(vals)}")
+        lines.append(
+            f"  {what} settling (s): p50 {_pct(vals, 50)}, p90 {_pct(vals, 90)}, "
+            f"p99 {_pct(vals, 99)}, max {_pct(vals, 100)}; never {n - len(vals)}"
+        )
 
     def badness(r: dict[str, Any]) -> tuple[bool, float]:
         e = float(r["final_position_error_m"])
@@ -128,16 +141,21 @@ def summary(camp: Campaign, rows: list[dict[str, Any]], worst: int = 5) -> str:
 
     bad = sorted(rows, key=badness)[:worst]
     if bad and not all(r["pass"] for r in bad):
-        lines.append(f"  worst runs (failed first, by final position error; pass within "
-                     f"{camp.time_limit_s if camp.time_limit_s is not None else 'the run'} s):")
+        lines.append(
+            f"  worst runs (failed first, by final position error; pass within "
+            f"{camp.time_limit_s if camp.time_limit_s is not None else 'the run'} s):"
+        )
     for r in bad:
         if r["pass"]:
             break
         drawn = ", ".join(f"{k} {_short(v)}" for k, v in camp.draw(int(r["run"])).values.items())
-        lines.append(f"    run {r['run']}: final {float(r['final_position_error_m']) * 100:.2f} cm,"
-                     f" {float(r['final_attitude_error_deg']):.2f} deg; settled "
-                     f"{_s(r['position_settling_s'])} / {_s(r['attitude_settling_s'])}"
-                     + (f"; {r['error']}" if r.get("error") else "") + f"\n      drew {drawn}")
+        lines.append(
+            f"    run {r['run']}: final {float(r['final_position_error_m']) * 100:.2f} cm,"
+            f" {float(r['final_attitude_error_deg']):.2f} deg; settled "
+            f"{_s(r['position_settling_s'])} / {_s(r['attitude_settling_s'])}"
+            + (f"; {r['error']}" if r.get("error") else "")
+            + f"\n      drew {drawn}"
+        )
     return "\n".join(lines)
 
 
@@ -203,8 +221,11 @@ def write_failures(camp: Campaign, rows: list[dict[str, Any]], folder: Path) -> 
         folder.mkdir(parents=True, exist_ok=True)
         run = int(r["run"])
         draw = camp.draw(run)
-        data = dict(draw.scenario, name=f"{camp.name}-run-{run:06d}",
-                    description=f"campaign {camp.name} (seed {camp.seed}), run {run}")
+        data = dict(
+            draw.scenario,
+            name=f"{camp.name}-run-{run:06d}",
+            description=f"campaign {camp.name} (seed {camp.seed}), run {run}",
+        )
         if draw.plant_scale:
             try:
                 _, vdata = plant_of(str(data.get("vehicle", "bluerov2_heavy")), draw.plant_scale,

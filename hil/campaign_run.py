@@ -182,8 +182,12 @@ def _run_separate(sc: Scenario, run: int, folder: Path, recording: Path | None) 
 
     ns = f"campaign/p{os.getpid()}/r{run}"
     # two services start per run, several runs at once: on a loaded machine that takes a while
-    return run_scenario(sc, RunOptions(port=0, namespace=ns, log_dir=folder, recording=recording,
-                                       startup_timeout=120.0))
+    return run_scenario(
+        sc,
+        RunOptions(
+            port=0, namespace=ns, log_dir=folder, recording=recording, startup_timeout=120.0
+        ),
+    )
 
 
 def run_task(task: RunTask) -> dict[str, Any]:
@@ -400,8 +404,7 @@ def run_campaign(camp: Campaign, *, workers: int = 1, scheduler: str | None = No
     """
     indices = list(range(camp.runs)) if runs is None else runs
     tasks = [RunTask(camp, i, separate_processes, record_failures) for i in indices]
-    where = (f"Dask at {scheduler}" if scheduler else
-             f"{workers} worker{'s' if workers > 1 else ''}")  # fmt: skip
+    where = f"Dask at {scheduler}" if scheduler else f"{workers} worker{'s' if workers > 1 else ''}"
     progress = Progress(len(tasks), progress_out, where)
     out = Outcome()
     t0 = time.monotonic()
@@ -423,8 +426,7 @@ def run_campaign(camp: Campaign, *, workers: int = 1, scheduler: str | None = No
                 if on_pool is not None:
                     on_pool(pool)
                 try:
-                    out.worker_deaths = pool.run(tasks, on_row, progress,
-                                                 lambda: stop["requested"])
+                    out.worker_deaths = pool.run(tasks, on_row, progress, lambda: stop["requested"])
                 except KeyboardInterrupt:
                     stop["requested"] = True
                     in_flight = sum(w.task is not None for w in pool.workers)
@@ -452,8 +454,7 @@ def _run_dask(address: str, tasks: list[RunTask], on_row: Callable[[dict[str, An
     try:
         import distributed
     except ImportError:
-        msg = ("--scheduler: dask and distributed are not installed "
-               "(pip install 'dp-hil[cluster]')")  # fmt: skip
+        msg = "--scheduler: dask and distributed are not installed (pip install 'dp-hil[cluster]')"
         raise ConfigError(msg) from None
     dist: Any = distributed  # untyped
     try:
@@ -489,4 +490,3 @@ def default_workers() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:
         return os.cpu_count() or 1
-

@@ -122,8 +122,9 @@ def delay_margin(sc: Scenario, cfg: ControllerConfig, count: list[int]) -> float
         count[0] += 1
         c = cfg
         if cfg.predictor_delay:
-            c = cfg.__reduce__()[0](predictor_delay=min(n / sc.rate_hz + extra,
-                                                        MAX_PREDICTOR_DELAY_S))
+            c = cfg.__reduce__()[0](
+                predictor_delay=min(n / sc.rate_hz + extra, MAX_PREDICTOR_DELAY_S)
+            )
         return settles(with_loop_delay(sc, n), c)
 
     n0 = round((sc.link.state.delay + sc.link.wrench.delay) * sc.rate_hz)
@@ -165,10 +166,17 @@ def find_margins(sc: Scenario, cfg: ControllerConfig) -> Margin:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", type=cli.nonempty,
-                   help="built-in scenario name (e.g. pitch90) or path to a .toml")
-    p.add_argument("--config", type=cli.nonempty, metavar="FILE.toml",
-                   help="controller config to use instead of the scenario's")
+    p.add_argument(
+        "scenario",
+        type=cli.nonempty,
+        help="built-in scenario name (e.g. pitch90) or path to a .toml",
+    )
+    p.add_argument(
+        "--config",
+        type=cli.nonempty,
+        metavar="FILE.toml",
+        help="controller config to use instead of the scenario's",
+    )
 
 
 def run_args(args: argparse.Namespace) -> int:
@@ -177,15 +185,19 @@ def run_args(args: argparse.Namespace) -> int:
     cfg = load_controller_config(args.config or sc.controller)
     guard = f", delay guard {cfg.predictor_delay * 1e3:g} ms" if cfg.predictor_delay else ""
     print(f"scenario {sc.name}: {sc.description}")
-    print(f"  controller {args.config or sc.controller}{guard}; {sc.duration:g} s at "
-          f"{sc.rate_hz:g} Hz, bisection in whole periods ({1e3 / sc.rate_hz:g} ms)")
+    print(
+        f"  controller {args.config or sc.controller}{guard}; {sc.duration:g} s at "
+        f"{sc.rate_hz:g} Hz, bisection in whole periods ({1e3 / sc.rate_hz:g} ms)"
+    )
     m = find_margins(sc, cfg)
     band = f"(< {sc.position_tol_m * 100:g} cm, < {sc.attitude_tol_deg:g} deg)"
     if m.delay_s is None:
         print(f"  delay margin: none: it does not settle {band} even without loop delay")
     else:
-        print(f"  delay margin: settles {band} with up to {m.delay_s * 1e3:.0f} ms of loop delay"
-              + (" (the most tried)" if m.delay_s >= MAX_DELAY_S else ""))
+        print(
+            f"  delay margin: settles {band} with up to {m.delay_s * 1e3:.0f} ms of loop delay"
+            + (" (the most tried)" if m.delay_s >= MAX_DELAY_S else "")
+        )
     if m.min_rate_hz is None:
         print(f"  rate margin: none: it does not settle {band} at {sc.rate_hz:g} Hz")
     else:

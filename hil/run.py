@@ -153,7 +153,10 @@ class _Watcher:
         self._subs = [
             session.liveliness().declare_subscriber(keys.alive_any, self._on_alive, history=True),
             session.declare_subscriber(keys.state, self._on_state),
-            session.declare_subscriber(keys.controller_status, self._on_status,),
+            session.declare_subscriber(
+                keys.controller_status,
+                self._on_status,
+            ),
             session.declare_subscriber(keys.truth, self._on_truth),
         ]
         self._zenoh = zenoh
@@ -318,8 +321,10 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
             for c in children:
                 code = c.proc.poll()
                 if code is not None:
-                    msg = (f"{c.name} exited with code {code} before the run ended; "
-                           f"its log ({c.log_path}):\n{c.tail()}")
+                    msg = (
+                        f"{c.name} exited with code {code} before the run ended; "
+                        f"its log ({c.log_path}):\n{c.tail()}"
+                    )
                     raise RunFailed(msg)
 
         try:
@@ -342,14 +347,17 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
                             *to_recorder, *opts.extra_args.get("plant", [])], opts.secure),
                            opts.log_dir / f"{run_id}-plant-service.log")  # fmt: skip
             children.append(plant)
-            watcher.wait_alive({Role.CONTROLLER.value, Role.PLANT.value}, opts.startup_timeout,
-                               check)
+            watcher.wait_alive(
+                {Role.CONTROLLER.value, Role.PLANT.value}, opts.startup_timeout, check
+            )
             log.info("both services live on %s (rendezvous tcp/127.0.0.1:%d)", keys.namespace, port)
             _follow(scenario, watcher, plant, ctrl, opts.progress)
             code = plant.proc.wait()
             if code != 0:
-                msg = (f"plant-service exited with code {code}; "
-                       f"its log ({plant.log_path}):\n{plant.tail()}")
+                msg = (
+                    f"plant-service exited with code {code}; "
+                    f"its log ({plant.log_path}):\n{plant.tail()}"
+                )
                 raise RunFailed(msg)
             if ctrl.proc.poll() is not None:
                 check()

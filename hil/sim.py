@@ -87,8 +87,7 @@ def simulate(
     x_meas = np.full((n, 13), np.nan)
     x = np.concatenate([scenario.eta0, scenario.nu0])
     est = Estimates.zero()
-    state_ch, wrench_ch = channels(scenario.link, scenario.sensors, scenario.rate_hz,
-                                   scenario.seed)  # fmt: skip
+    state_ch, wrench_ch = channels(scenario.link, scenario.sensors, scenario.rate_hz, scenario.seed)
     period_ns = round(1e9 / scenario.rate_hz)
     actuator = Actuator(scenario.actuation, veh, period_ns / 1e9)
     k_last = -1

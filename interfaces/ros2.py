@@ -60,28 +60,39 @@ depth, as rmw_zenoh writes them)."""
 MAX_DOMAIN_ID: Final = 232
 
 TYPE_HASHES: Final[dict[str, str]] = {
-    "nav_msgs/msg/Odometry":
-        "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0",
-    "geometry_msgs/msg/WrenchStamped":
-        "RIHS01_8dc3deaf06b2ab281f9f9a742a8961c328ca7cec16e3fd6586d3a5c83fa78f77",
-    "geometry_msgs/msg/PoseStamped":
-        "RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8",
-    "tf2_msgs/msg/TFMessage":
-        "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087",
-    "rosgraph_msgs/msg/Clock":
-        "RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564",
-    "dp_hil_msgs/msg/ControllerStatus":
-        "RIHS01_5da0898c342d558f07d0da51f98573aa5ba63be9c598731bf4690601f4e9e77f",
-    "dp_hil_msgs/msg/ThrusterCommand":
-        "RIHS01_c480485c2e19ad3217db8417fa22462c9ea243c074c5d08b5899b63e63bef860",
-    "dp_hil_msgs/msg/BridgeStatus":
-        "RIHS01_13b759148b392981d576fa0a3cbb49547bb4bde88387513a979ab0ff624a65bc",
-    "dp_hil_msgs/msg/ControllerInput":
-        "RIHS01_899f083bdfe464400f95f096d8c593b7b32e093a266934f246ed6fdad043a1e9",
-    "dp_hil_msgs/msg/LivelinessEvent":
-        "RIHS01_02249fcb6b44dda1e0bc200408b901d4e71445a70bd17166dd64151f08cf40f4",
-    "dp_hil_msgs/msg/RawSample":
-        "RIHS01_397d61016cd3d00d209421c675bacbf37de93069ec4379366f8ddc580839302e",
+    "nav_msgs/msg/Odometry": (
+        "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0"
+    ),
+    "geometry_msgs/msg/WrenchStamped": (
+        "RIHS01_8dc3deaf06b2ab281f9f9a742a8961c328ca7cec16e3fd6586d3a5c83fa78f77"
+    ),
+    "geometry_msgs/msg/PoseStamped": (
+        "RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8"
+    ),
+    "tf2_msgs/msg/TFMessage": (
+        "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"
+    ),
+    "rosgraph_msgs/msg/Clock": (
+        "RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564"
+    ),
+    "dp_hil_msgs/msg/ControllerStatus": (
+        "RIHS01_5da0898c342d558f07d0da51f98573aa5ba63be9c598731bf4690601f4e9e77f"
+    ),
+    "dp_hil_msgs/msg/ThrusterCommand": (
+        "RIHS01_c480485c2e19ad3217db8417fa22462c9ea243c074c5d08b5899b63e63bef860"
+    ),
+    "dp_hil_msgs/msg/BridgeStatus": (
+        "RIHS01_13b759148b392981d576fa0a3cbb49547bb4bde88387513a979ab0ff624a65bc"
+    ),
+    "dp_hil_msgs/msg/ControllerInput": (
+        "RIHS01_899f083bdfe464400f95f096d8c593b7b32e093a266934f246ed6fdad043a1e9"
+    ),
+    "dp_hil_msgs/msg/LivelinessEvent": (
+        "RIHS01_02249fcb6b44dda1e0bc200408b901d4e71445a70bd17166dd64151f08cf40f4"
+    ),
+    "dp_hil_msgs/msg/RawSample": (
+        "RIHS01_397d61016cd3d00d209421c675bacbf37de93069ec4379366f8ddc580839302e"
+    ),
 }
 """RIHS01 hash of every type a recording or a live rmw_zenoh topic carries, by type name. The
 standard types' are the public Jazzy values; all of them are what an independent implementation

@@ -20,9 +20,28 @@ import numpy as np
 from interfaces.arrays import Vec, as_vector
 from interfaces.cdr import MAX_STAMP_NS, MAX_UINT64, encode_string
 
-__all__ = ["MAX_DURATION_S", "MAX_RATE_HZ", "MAX_UINT32", "MAX_WAIT_S", "QUAT_NORM_TOLERANCE",
-           "UNIT_EPS", "array", "finite", "flag", "flags", "floats", "frame",
-           "integer", "pose7", "read_only", "sequence", "stamp", "uint32", "uint64", "vector"]
+__all__ = [
+    "MAX_DURATION_S",
+    "MAX_RATE_HZ",
+    "MAX_UINT32",
+    "MAX_WAIT_S",
+    "QUAT_NORM_TOLERANCE",
+    "UNIT_EPS",
+    "array",
+    "finite",
+    "flag",
+    "flags",
+    "floats",
+    "frame",
+    "integer",
+    "pose7",
+    "read_only",
+    "sequence",
+    "stamp",
+    "uint32",
+    "uint64",
+    "vector",
+]
 
 MAX_DURATION_S: Final = 86_400.0
 """The longest run any command accepts, s (24 h): longer than any trial or soak of a DP
@@ -52,8 +71,6 @@ def array(values: Sequence[float]) -> Vec:
 def read_only(a: Vec) -> Vec:
     a.flags.writeable = False
     return a
-
-
 
 
 def floats(x: object, n: int, name: str) -> list[float]:

@@ -249,6 +249,7 @@ def channels(link: LinkSpec, sensors: SensorSpec, rate_hz: float,
 
 # --- the scenario tables ---------------------------------------------------------------------
 
+
 def _table(d: object, where: str, path: str, allowed: tuple[str, ...]) -> dict[str, Any]:
     if not isinstance(d, dict):
         msg = f"{path}: {where}: expected a table, got {d!r}"

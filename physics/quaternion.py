@@ -26,7 +26,6 @@ __all__ = [
 ]
 
 
-
 def skew(v: Vec3) -> Mat3:
     """Skew-symmetric matrix S(v) with S(v) w = v x w (Fossen 2021, Eq. 2.10)."""
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])

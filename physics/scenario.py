@@ -23,9 +23,20 @@ from physics.actuation import ActuationSpec, actuation_from_dict
 from physics.link import QUANTITIES, LinkSpec, SensorSpec, link_from_dict, sensors_from_dict
 from physics.quaternion import check_unit_quaternion, quat_from_euler
 
-__all__ = ["MAX_ANGLE_DEG", "MAX_POSITION_M", "MAX_STEPS", "Mode", "Scenario", "SetpointStep",
-           "builtin_scenarios", "check_steps", "due_steps", "is_due", "load_scenario",
-           "scenario_path"]
+__all__ = [
+    "MAX_ANGLE_DEG",
+    "MAX_POSITION_M",
+    "MAX_STEPS",
+    "Mode",
+    "Scenario",
+    "SetpointStep",
+    "builtin_scenarios",
+    "check_steps",
+    "due_steps",
+    "is_due",
+    "load_scenario",
+    "scenario_path",
+]
 
 MAX_STEPS = 10_000_000
 """The most control periods (duration x rate) a run may have. What a run keeps per period grows
@@ -55,8 +66,10 @@ def check_steps(duration: float, rate_hz: float, where: str) -> None:
     periods."""
     steps = round(duration * rate_hz)
     if steps > MAX_STEPS:
-        msg = (f"{where}: expected at most {MAX_STEPS} control periods (duration x rate), got "
-               f"{duration:g} s at {rate_hz:g} Hz = {steps} (see physics.scenario.MAX_STEPS)")
+        msg = (
+            f"{where}: expected at most {MAX_STEPS} control periods (duration x rate), got "
+            f"{duration:g} s at {rate_hz:g} Hz = {steps} (see physics.scenario.MAX_STEPS)"
+        )
         raise ConfigError(msg)
 
 
@@ -183,8 +196,12 @@ class Scenario:
                     lines += [f"rate_hz = {f(qs.rate_hz)}"]
                 lines += [f"noise = {f(qs.noise)}", f"bias_walk = {f(qs.bias_walk)}", ""]
         if not self.actuation.per_axis:
-            lines += ["[actuation]", f"model = {q(self.actuation.model)}",
-                      f"motor_time_constant = {f(self.actuation.motor_time_constant)}", ""]
+            lines += [
+                "[actuation]",
+                f"model = {q(self.actuation.model)}",
+                f"motor_time_constant = {f(self.actuation.motor_time_constant)}",
+                "",
+            ]
         if self.ros2 != Ros2Spec():
             lines += ["[ros2]", f"enabled = {str(self.ros2.enabled).lower()}"]
             if self.ros2.domain_id is not None:
@@ -196,8 +213,9 @@ class Scenario:
     def from_toml(cls, path: str | Path) -> Scenario:
         """Load and validate a scenario file; ConfigError names the file and the field."""
         p = Path(path)
-        data = load_toml(p, "scenario file",
-                         f"built-in scenarios: {', '.join(builtin_scenarios())}")
+        data = load_toml(
+            p, "scenario file", f"built-in scenarios: {', '.join(builtin_scenarios())}"
+        )
         return cls.from_dict(data, path=str(p))
 
     @classmethod
@@ -257,8 +275,9 @@ class Scenario:
                     msg = f"{path}: {e}"
                     raise ConfigError(msg) from None
             else:
-                rpy = vec(d, "rpy_deg", 3, [0.0, 0.0, 0.0], f"{field}.rpy_deg", MAX_ANGLE_DEG,
-                          "deg")
+                rpy = vec(
+                    d, "rpy_deg", 3, [0.0, 0.0, 0.0], f"{field}.rpy_deg", MAX_ANGLE_DEG, "deg"
+                )
                 q = quat_from_euler(*np.radians(rpy))
             return np.concatenate([p_n, q])
 

@@ -181,8 +181,10 @@ class VehicleParams:
                 e = ur.vector("direction", 3)
                 n = float(np.linalg.norm(e))
                 if abs(n - 1.0) > 0.01:
-                    msg = (f"{path}: [thrusters.unit[{i}]] direction: expected a unit vector, "
-                           f"got norm {n:.4g}")
+                    msg = (
+                        f"{path}: [thrusters.unit[{i}]] direction: expected a unit vector, "
+                        f"got norm {n:.4g}"
+                    )
                     raise ConfigError(msg)
                 thrusters.append(
                     Thruster(position=ur.vector("position", 3), direction=e / n,
@@ -266,8 +268,10 @@ def _solve_actuation(thrusters: tuple[Thruster, ...], where: str) -> tuple[Any, 
             res = linprog(sign * B[k], A_eq=B[others], b_eq=np.zeros(5), bounds=bounds,
                           method="highs")  # fmt: skip
             if not res.success:
-                msg = (f"{where}: [thrusters] could not compute the wrench limit of axis {k}: "
-                       f"{res.message}")
+                msg = (
+                    f"{where}: [thrusters] could not compute the wrench limit of axis {k}: "
+                    f"{res.message}"
+                )
                 raise ConfigError(msg)
             out[k] = float(B[k] @ res.x)
     for arr in (B, tau_min, tau_max):

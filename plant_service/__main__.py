@@ -46,28 +46,59 @@ def build_parser() -> argparse.ArgumentParser:
         description="Simulated 6-DOF vehicle (Fossen model, RK4) publishing nav_msgs/Odometry "
         "state on {ns}/state and applying geometry_msgs/WrenchStamped from {ns}/wrench.",
     )
-    p.add_argument("--scenario", type=cli.nonempty,
-                   help="scenario name or .toml: initial state, current, rate, mode, duration")
-    p.add_argument("--vehicle", type=cli.nonempty,
-                   help="vehicle name or .toml (default: the scenario's, else bluerov2_heavy)")
-    p.add_argument("--mode", choices=[m.value for m in Mode],
-                   help="lockstep or realtime (default: scenario's, else realtime)")
-    p.add_argument("--rate", type=cli.rate_hz,
-                   help="state rate, Hz (default: scenario's, else 100; up to 2000)")
-    p.add_argument("--plant-step", type=cli.number(0.0, 0.005, lo_open=True,
-                                                   what="step in s"),
-                   help="RK4 internal step, s (default 0.001, at most 0.005)")
-    p.add_argument("--steps", type=_steps, help="stop after this many periods "
-                   "(default: scenario duration; none: run until stopped)")
-    p.add_argument("--wrench-timeout", type=cli.seconds(), help="realtime: zero thrust when the "
-                   "last wrench is older than this, s (default 0.1)")
-    p.add_argument("--no-wait", action="store_true",
-                   help="realtime: start at once instead of waiting for the controller's "
-                   "liveliness token")
-    p.add_argument("-n", "--namespace", type=cli.namespace, default=DEFAULT_NAMESPACE,
-                   help=f"key-expression namespace (default {DEFAULT_NAMESPACE})")
-    p.add_argument("--summary", type=cli.nonempty, metavar="FILE.json",
-                   help="write the run's figures (steps, latency, late periods) here at exit")
+    p.add_argument(
+        "--scenario",
+        type=cli.nonempty,
+        help="scenario name or .toml: initial state, current, rate, mode, duration",
+    )
+    p.add_argument(
+        "--vehicle",
+        type=cli.nonempty,
+        help="vehicle name or .toml (default: the scenario's, else bluerov2_heavy)",
+    )
+    p.add_argument(
+        "--mode",
+        choices=[m.value for m in Mode],
+        help="lockstep or realtime (default: scenario's, else realtime)",
+    )
+    p.add_argument(
+        "--rate",
+        type=cli.rate_hz,
+        help="state rate, Hz (default: scenario's, else 100; up to 2000)",
+    )
+    p.add_argument(
+        "--plant-step",
+        type=cli.number(0.0, 0.005, lo_open=True, what="step in s"),
+        help="RK4 internal step, s (default 0.001, at most 0.005)",
+    )
+    p.add_argument(
+        "--steps",
+        type=_steps,
+        help="stop after this many periods (default: scenario duration; none: run until stopped)",
+    )
+    p.add_argument(
+        "--wrench-timeout",
+        type=cli.seconds(),
+        help="realtime: zero thrust when the last wrench is older than this, s (default 0.1)",
+    )
+    p.add_argument(
+        "--no-wait",
+        action="store_true",
+        help="realtime: start at once instead of waiting for the controller's liveliness token",
+    )
+    p.add_argument(
+        "-n",
+        "--namespace",
+        type=cli.namespace,
+        default=DEFAULT_NAMESPACE,
+        help=f"key-expression namespace (default {DEFAULT_NAMESPACE})",
+    )
+    p.add_argument(
+        "--summary",
+        type=cli.nonempty,
+        metavar="FILE.json",
+        help="write the run's figures (steps, latency, late periods) here at exit",
+    )
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_arguments(p, identity="plant")
     realtime.add_realtime_arguments(p)

@@ -23,8 +23,18 @@ from numba import njit
 from runtime import wirekernel
 from runtime.wirekernel import odometry_bytes, wrench_bytes, wrench_values
 
-__all__ = ["K_SIZE", "L_SIZE", "R_CLIPPED", "R_SIZE", "R_TAU", "derivative",
-           "lockstep_constants", "lockstep_period", "rk4_period", "warm"]
+__all__ = [
+    "K_SIZE",
+    "L_SIZE",
+    "R_CLIPPED",
+    "R_SIZE",
+    "R_TAU",
+    "derivative",
+    "lockstep_constants",
+    "lockstep_period",
+    "rk4_period",
+    "warm",
+]
 
 _M_RB, _M_A, _M_INV, _D_LIN, _D_QUAD, _W_B, _RGB = 0, 36, 72, 108, 114, 120, 121
 K_SIZE = 124
@@ -194,8 +204,9 @@ def lockstep_period(data: bytes, s: _F64, L: _F64, K: _F64, stamp: int,
         if v != t:
             clipped = 1.0
         tau[i] = v
-    x = rk4_period(s[:13].copy(), tau, L[_L_VC:_L_VC + 3].copy(), K, int(L[_L_N]), L[_L_H],
-                   L[_L_HLAST])
+    x = rk4_period(
+        s[:13].copy(), tau, L[_L_VC : _L_VC + 3].copy(), K, int(L[_L_N]), L[_L_H], L[_L_HLAST]
+    )
     payload = odometry_bytes(next_stamp, x)
     r[:13] = x
     r[R_TAU] = tau
@@ -236,7 +247,8 @@ def _lockstep_agrees() -> bool:
     r, payload = lockstep_period(pack_wrench(stamp, command), s, L, K, stamp, next_stamp)
     _, tau = unpack_wrench(pack_wrench(stamp, command))
     applied = [min(max(t, a), b) for t, a, b in zip(tau, lo.tolist(), hi.tolist(), strict=True)]
-    x = rk4_period(s.copy(), np.array(applied), np.array([0.1, 0.0, 0.0]), K, 2, 1e-3,
-                   5e-4).tolist()
+    x = rk4_period(
+        s.copy(), np.array(applied), np.array([0.1, 0.0, 0.0]), K, 2, 1e-3, 5e-4
+    ).tolist()
     return (payload.tobytes() == pack_state(next_stamp, x[:7], x[7:]) and r[:13].tolist() == x
             and r[R_TAU].tolist() == applied and r[R_CLIPPED] == 1.0)  # fmt: skip

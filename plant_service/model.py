@@ -75,6 +75,7 @@ Q = slice(3, 7)
 NU = slice(7, 13)
 """x[NU]: body-frame velocity [u, v, w, p, q, r], m/s and rad/s."""
 
+
 @dataclass(frozen=True, slots=True, eq=False)
 class PlantModel:
     """The constant part of the model, computed once from a VehicleParams.

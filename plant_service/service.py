@@ -171,8 +171,9 @@ class PlantService:
                                       h=config.plant_step)  # fmt: skip
         self._tau_min = config.vehicle.tau_min.tolist()
         self._tau_max = config.vehicle.tau_max.tolist()
-        self._L, self._K = self._stepper.lockstep_constants(config.vehicle.tau_min,
-                                                            config.vehicle.tau_max)
+        self._L, self._K = self._stepper.lockstep_constants(
+            config.vehicle.tau_min, config.vehicle.tau_max
+        )
         self._period_ns = config.period_ns
         self._x = np.concatenate([config.eta0, config.nu0])  # x = [p_n, q, nu]: its first 13 floats
         self._k = 0
@@ -194,8 +195,7 @@ class PlantService:
         self._pub = session.declare_publisher(keys.state, express=True, **reliable)
         self._state_source = source_info(self._pub)
         self._applied_pub = session.declare_publisher(keys.applied_wrench, **reliable)
-        self._truth_pub = (None if self._ideal
-                           else session.declare_publisher(keys.truth, **reliable))  # fmt: skip
+        self._truth_pub = None if self._ideal else session.declare_publisher(keys.truth, **reliable)
         self._sub = session.declare_subscriber(keys.wrench, self._on_wrench)
         self.ros2 = None
         if config.ros2_domain is not None:  # also the ROS 2 node plant_service (runtime.ros2_node)
@@ -213,7 +213,8 @@ class PlantService:
             f"{keys.alive(Role.CONTROLLER)}/*", self._on_controller_source, history=True
         )
         self._source_token = session.liveliness().declare_token(
-            keys.alive_source(Role.PLANT, session.zid()))
+            keys.alive_source(Role.PLANT, session.zid())
+        )
         self._token = session.liveliness().declare_token(keys.alive(Role.PLANT))
 
     @property
@@ -263,8 +264,11 @@ class PlantService:
                     source or "without source id", self.sources.followed or "no source id",
                     self.sources.refused)  # fmt: skip
                 return False
-        log.info("applying the wrenches of %s (%s)", source or "a source without id",
-                 "live" if self.sources.is_live(source) else "no liveliness token")
+        log.info(
+            "applying the wrenches of %s (%s)",
+            source or "a source without id",
+            "live" if self.sources.is_live(source) else "no liveliness token",
+        )
         return True
 
     def _on_controller_source(self, sample: Any) -> None:
@@ -477,5 +481,4 @@ class PlantService:
 
     def write_summary(self, path: str | Path) -> None:
         """Write the run's figures as JSON (hil run reads it)."""
-        Path(path).write_text(json.dumps(self.stats.as_dict(self.rejects, self.sources),
-                                         indent=2))  # fmt: skip
+        Path(path).write_text(json.dumps(self.stats.as_dict(self.rejects, self.sources), indent=2))

@@ -450,4 +450,3 @@ def _bytes(buf: bytes | memoryview, off: int, end: int) -> tuple[bytes, int]:
         msg = f"a byte array of {n} bytes runs past the record's end"
         raise _FieldError(msg)
     return bytes(buf[off : off + n]), off + n
-

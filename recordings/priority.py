@@ -10,6 +10,7 @@ __all__ = ["lower_priority", "renice"]
 
 log = logging.getLogger("recorder")
 
+
 def lower_priority(n: int) -> None:
     """Make every thread of this process ``n`` steps nicer (Linux sets nice per thread)."""
     task = Path("/proc/self/task")

@@ -423,12 +423,12 @@ class Recorder:
         """What the file holds after a failed write (stats synced)."""
         lost = sum(self._seq.values()) - self.stats.total
         damaged = self._writer.damaged
-        return (
-            f"{self.stats.total} messages were written, {lost} received ones were not; "
-            + (f"the file may be unreadable: {damaged}" if damaged else
-               f"the file is readable up to them (`hil recover {self.cfg.output}` adds the "
-               "summary and index)")
-        )  # fmt: skip
+        return f"{self.stats.total} messages were written, {lost} received ones were not; " + (
+            f"the file may be unreadable: {damaged}"
+            if damaged
+            else f"the file is readable up to them (`hil recover {self.cfg.output}` adds the "
+            "summary and index)"
+        )
 
     def _schema(self, name: str, encoding: str, text: str) -> int:
         sid = self._schemas.get(name)
@@ -590,9 +590,7 @@ class Recorder:
                 )
             )
             log_ns, pub = self._times(recv_ns, st.stamp_ns)
-            self._writer.add_message(
-                channel_id=cid, log_time=log_ns, data=static, publish_time=pub
-            )
+            self._writer.add_message(channel_id=cid, log_time=log_ns, data=static, publish_time=pub)
             self._count(TF_STATIC_TOPIC)
             self._tf_channel = self._derived_channel(TF_TOPIC, tf_type)
         log_ns, pub = self._times(recv_ns, stamp_ns)

@@ -289,6 +289,7 @@ def run_args(args: argparse.Namespace) -> int:
         print(f"recorder: {e}", file=sys.stderr, flush=True)
         return EXIT_SETUP_FAILED
 
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``python -m recordings.recorder``."""
     from runtime.cli import setup_logging
@@ -296,4 +297,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging("recorder", args.verbose)
     return run_args(args)
-

@@ -382,7 +382,7 @@ class _AppliedInputs:
         return self._when(loop) is not None
 
     def _when(self, loop: ControllerLoop) -> str | None:
-        """"on time" or "late" when the next record applies now, else None."""
+        """ "on time" or "late" when the next record applies now, else None."""
         if self.next >= len(self._records):
             return None
         rec = self._records[self.next]
@@ -559,8 +559,7 @@ def replay(
     try:
         for kind, data, first, stop in _blocks(kinds, payloads):
             if kind == _STATE:
-                r, k = _answer_states(loop, arrays, first, stop, applied, tau_out, fresh,
-                                      compiled)  # fmt: skip
+                r, k = _answer_states(loop, arrays, first, stop, applied, tau_out, fresh, compiled)
                 runs, interpreted = runs + r, interpreted + k
             elif kind == _SETPOINT:
                 n_setpoints += 1
@@ -633,12 +632,16 @@ def format_result(r: ReplayResult) -> str:
     if not r.complete:
         lines.append("  note: the file was not finished (recorder killed?); replayed what it holds")
     if r.inputs == BY_RECEIVE_TIME and (r.setpoints or r.resets):
-        lines.append("  note: the file has no controller/input channel (recorded before dp-service "
-                     "published it): inputs placed by receive time, which can differ by a step")
+        lines.append(
+            "  note: the file has no controller/input channel (recorded before dp-service "
+            "published it): inputs placed by receive time, which can differ by a step"
+        )
     if r.inputs_late or r.inputs_unapplied or r.inputs_lost:
-        lines.append(f"  note: of the inputs dp-service applied, {r.inputs_lost} are missing from "
-                     f"the file, {r.inputs_late} followed a state the file lacks (applied late) "
-                     f"and {r.inputs_unapplied} came after the last state replayed")
+        lines.append(
+            f"  note: of the inputs dp-service applied, {r.inputs_lost} are missing from "
+            f"the file, {r.inputs_late} followed a state the file lacks (applied late) "
+            f"and {r.inputs_unapplied} came after the last state replayed"
+        )
     lines.append("  axis        max |diff|      RMS diff   max relative")
     for i, (ax, unit) in enumerate(zip(AXES, _UNITS, strict=True)):
         lines.append(

@@ -40,10 +40,27 @@ BY_STAMP, BY_STEPS = 0, 1
 
 @njit(cache=True)
 def answer_run(  # pragma: no cover - compiled
-    P: _F64, off: _I64, S: _F64, stamp_ns: _I64, eta: _F64, nu: _F64, valid: npt.NDArray[np.bool_],
-    start: int, stop: int, last_ns: int, t0_ns: int, steps: int, gap_ns: float, dt_min: float,
-    dt_max: float, schedule_t: float, input_mode: int, input_stamp_ns: int, input_steps: int,
-    tau: _F64, fresh: npt.NDArray[np.bool_],
+    P: _F64,
+    off: _I64,
+    S: _F64,
+    stamp_ns: _I64,
+    eta: _F64,
+    nu: _F64,
+    valid: npt.NDArray[np.bool_],
+    start: int,
+    stop: int,
+    last_ns: int,
+    t0_ns: int,
+    steps: int,
+    gap_ns: float,
+    dt_min: float,
+    dt_max: float,
+    schedule_t: float,
+    input_mode: int,
+    input_stamp_ns: int,
+    input_steps: int,
+    tau: _F64,
+    fresh: npt.NDArray[np.bool_],
 ) -> tuple[int, _F64, int, int, float, float, bool]:
     """Answer states ``start`` .. at most ``stop - 1`` as ``ControllerLoop.answer`` does.
 
@@ -105,9 +122,11 @@ def answer_run(  # pragma: no cover - compiled
         last_ns, last_dt, t_rel, was_fresh = stamp, dt, tr, True
         steps += 1
         i += 1
-        if input_mode != NO_INPUT and (stamp == input_stamp_ns or (
-                stamp > input_stamp_ns if input_mode == BY_STAMP else steps > input_steps)):
-            break  # fmt: skip
+        if input_mode != NO_INPUT and (
+            stamp == input_stamp_ns
+            or (stamp > input_stamp_ns if input_mode == BY_STAMP else steps > input_steps)
+        ):
+            break
     return i, S, last_ns, steps, last_dt, t_rel, was_fresh
 
 

@@ -427,8 +427,10 @@ def _format_truth(tm: TruthMetrics) -> list[str]:
             f"{m.rms:9.4f} {unit:3s}  {m.final:+10.5f} {unit}"
         )
     lines.append(f"  final true attitude error {tm.final_attitude_deg:.4f} deg (total angle)")
-    lines.append(f"  measured minus true at the same stamp ({tm.compared} states; "
-                 f"{tm.lost} of {tm.true_states} true states not seen by the controller):")
+    lines.append(
+        f"  measured minus true at the same stamp ({tm.compared} states; "
+        f"{tm.lost} of {tm.true_states} true states not seen by the controller):"
+    )
     lines.append("  component        mean          RMS          max")
     for c, unit in zip(MEASURED_COMPONENTS, _MEASURED_UNITS, strict=True):
         mean, rms, mx = tm.measured[c]
@@ -461,8 +463,17 @@ def plot_report(rec: Recording, report: RunReport, png: Path) -> Path:
     truth = len(rec.truth_stamp_ns) > 0
     if truth:  # measured (solid) against true (dotted), errors of both from the same setpoints
         tt = (rec.truth_stamp_ns - t0) / 1e9
-        eta_d_true = eta_d[np.clip(np.searchsorted(stamps, rec.truth_stamp_ns, side="right") - 1,
-                                   0, max(len(stamps) - 1, 0))] if len(stamps) else eta_d
+        eta_d_true = (
+            eta_d[
+                np.clip(
+                    np.searchsorted(stamps, rec.truth_stamp_ns, side="right") - 1,
+                    0,
+                    max(len(stamps) - 1, 0),
+                )
+            ]
+            if len(stamps)
+            else eta_d
+        )
         _, angle_true = errors(rec.eta_true, eta_d_true)
     for i, name in enumerate(("x (north)", "y (east)", "z (down)")):
         a.plot(t, rec.eta[idx, i], color=colors[i], label=name)

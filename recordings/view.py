@@ -179,10 +179,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("-n", "--namespace", type=cli.namespace, default=DEFAULT_NAMESPACE,
                    help=f"namespace to show (default {DEFAULT_NAMESPACE})")  # fmt: skip
-    p.add_argument("--port", type=cli.port, default=DEFAULT_PORT,
-                   help=f"WebSocket port (default {DEFAULT_PORT}; 0: a free one, printed)")
-    p.add_argument("--host", type=cli.nonempty, default="127.0.0.1",
-                   help="address to serve on (default 127.0.0.1: this machine only)")
+    p.add_argument(
+        "--port",
+        type=cli.port,
+        default=DEFAULT_PORT,
+        help=f"WebSocket port (default {DEFAULT_PORT}; 0: a free one, printed)",
+    )
+    p.add_argument(
+        "--host",
+        type=cli.nonempty,
+        default="127.0.0.1",
+        help="address to serve on (default 127.0.0.1: this machine only)",
+    )
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_arguments(p, identity="recorder")
 
@@ -219,8 +227,12 @@ def run_args(args: argparse.Namespace) -> int:
         stop.wait()
         sub.undeclare()
     viewer.close()
-    log.info("served %d samples (%d dropped, at most %d queued)", viewer.sent, viewer.dropped,
-             viewer.most_queued)
+    log.info(
+        "served %d samples (%d dropped, at most %d queued)",
+        viewer.sent,
+        viewer.dropped,
+        viewer.most_queued,
+    )
     return 0
 
 

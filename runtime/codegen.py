@@ -32,6 +32,12 @@ def _blob(message: layouts.FlatMessage) -> bytes:
     return bytes(out)
 
 
+def _bytes_literal(raw: bytes) -> str:
+    """``raw`` as a double-quoted bytes literal, as ``ruff format`` writes it (``make lint``)."""
+    text = "".join(chr(b) if 32 <= b < 127 and b not in b'"\\' else f"\\x{b:02x}" for b in raw)
+    return f'b"{text}"'
+
+
 def wirekernel_literals() -> str:
     """The literal block of ``runtime/wirekernel.py`` for today's declarations."""
     o, w = layouts.ODOMETRY, layouts.WRENCH
@@ -40,10 +46,10 @@ def wirekernel_literals() -> str:
     lines = [
         _BEGIN,
         f"ODOMETRY_SIZE = {o.size(o.default_strings)}",
-        f"ODOMETRY_BLOB = np.frombuffer(\n    {_blob(o)!r},\n    dtype=np.uint8,\n)",
+        f"ODOMETRY_BLOB = np.frombuffer(\n    {_bytes_literal(_blob(o))},\n    dtype=np.uint8,\n)",
         f"_ODOM_POSE, _ODOM_COV1, _ODOM_TWIST, _ODOM_COV2 = {pose}, {cov1}, {twist}, {cov2}",
         f"WRENCH_SIZE = {w.size(w.default_strings)}",
-        f"WRENCH_BLOB = np.frombuffer(\n    {_blob(w)!r},\n    dtype=np.uint8,\n)",
+        f"WRENCH_BLOB = np.frombuffer(\n    {_bytes_literal(_blob(w))},\n    dtype=np.uint8,\n)",
         f"_WRENCH_TAU = {w.default_at('wrench.force')}",
         f"_BLOB_AT = {layouts.STRINGS_AT}",
         _END,

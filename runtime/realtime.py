@@ -88,8 +88,13 @@ def add_realtime_arguments(parser: argparse.ArgumentParser) -> None:
                    help="run every thread in SCHED_FIFO at priority N (1-99) with memory locked; "
                         "needs CAP_SYS_NICE or `ulimit -r N`, else it says so and runs as "
                         "usual")  # fmt: skip
-    g.add_argument("--cpus", type=cpu_list, default=None, metavar="LIST",
-                   help="pin every thread to these CPUs, e.g. 1 or 0-1")
+    g.add_argument(
+        "--cpus",
+        type=cpu_list,
+        default=None,
+        metavar="LIST",
+        help="pin every thread to these CPUs, e.g. 1 or 0-1",
+    )
 
 
 def settings_from_args(args: argparse.Namespace) -> RealtimeSettings:

@@ -204,7 +204,8 @@ class Ros2Node:
                   **options: Any) -> _Mirror:  # fmt: skip
         """``plain`` (declared on ``key``) and its twin on the rmw_zenoh key."""
         ros = self._session.declare_publisher(
-            topic_key(self._domain, key, ros_type, type_hash), **options)
+            topic_key(self._domain, key, ros_type, type_hash), **options
+        )
         token = self._token("MP", key, ros_type, type_hash)
         if self._node in DP_HIL_NODES:  # our own, before any sample of it can come back
             self._graph.gids.add(gid(token))

@@ -98,8 +98,9 @@ class Grant:
     keys: tuple[str, ...]
 
 
-_WATCH_ALIVE: Final = Grant(("declare_liveliness_subscriber", "liveliness_query"),
-                            ("alive/*", "alive/*/*"))
+_WATCH_ALIVE: Final = Grant(
+    ("declare_liveliness_subscriber", "liveliness_query"), ("alive/*", "alive/*/*")
+)
 
 
 def _token(role: str) -> Grant:
@@ -224,8 +225,10 @@ def check_cert_files(settings: SecureSettings) -> None:
             msg = f"--secure {settings.cert_dir}: {what} {path} cannot be read: {e.strerror}"
             raise ConfigError(msg) from None
         if marker not in text:
-            msg = (f"--secure {settings.cert_dir}: {what} {path} holds no PEM "
-                   f"'{marker.strip('-')}' block")
+            msg = (
+                f"--secure {settings.cert_dir}: {what} {path} holds no PEM "
+                f"'{marker.strip('-')}' block"
+            )
             raise ConfigError(msg)
 
 
@@ -275,9 +278,15 @@ def access_control(namespace: str | None = DEFAULT_NAMESPACE, *,
         for i, g in enumerate(grants):
             rid = f"{ident}-in-{i}"
             ids.append(rid)
-            rules.append({"id": rid, "permission": "allow", "flows": ["ingress"],
-                          "messages": list(g.messages),
-                          "key_exprs": [_join(prefix, k) for k in g.keys]})
+            rules.append(
+                {
+                    "id": rid,
+                    "permission": "allow",
+                    "flows": ["ingress"],
+                    "messages": list(g.messages),
+                    "key_exprs": [_join(prefix, k) for k in g.keys],
+                }
+            )
         policies.append({"id": f"{ident}-in", "rules": ids, "subjects": [ident]})
     rules.append({"id": "egress-to-known", "permission": "allow", "flows": ["egress"],
                   "messages": list(ALL_MESSAGES), "key_exprs": ["**"]})  # fmt: skip
@@ -307,7 +316,10 @@ def secure_profile(settings: SecureSettings, mode: str = "peer") -> dict[str, An
 
 
 def profile_document(
-    settings: SecureSettings, *, listen: Sequence[str] = (), connect: Sequence[str] = (),
+    settings: SecureSettings,
+    *,
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
     mode: str = "peer",
 ) -> dict[str, Any]:
     """A whole Zenoh config (e.g. for a ``zenohd`` router) holding :func:`secure_profile`."""
@@ -331,10 +343,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         "e.g. for a zenohd router: zenohd -c FILE.json5.",
     )
     p.add_argument("cert_dir", metavar="DIR", help="folder made by scripts/make-test-certs.sh")
-    p.add_argument("--identity", required=True,
-                   help=f"certificate to present ({', '.join(IDENTITIES)})")
-    p.add_argument("-n", "--namespace", default=DEFAULT_NAMESPACE,
-                   help=f"namespace of the policy (default {DEFAULT_NAMESPACE}; '*' for any)")
+    p.add_argument(
+        "--identity", required=True, help=f"certificate to present ({', '.join(IDENTITIES)})"
+    )
+    p.add_argument(
+        "-n",
+        "--namespace",
+        default=DEFAULT_NAMESPACE,
+        help=f"namespace of the policy (default {DEFAULT_NAMESPACE}; '*' for any)",
+    )
     p.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT")
     p.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT")
     p.add_argument("--mode", choices=("peer", "client", "router"), default="peer")

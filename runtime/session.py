@@ -248,9 +248,13 @@ def _apply_secure(conf: zenoh.Config, secure: SecureSettings) -> None:
     check_cert_files(secure)
     for path, value in secure_profile(secure, mode).items():
         conf.insert_json5(path, json.dumps(value))
-    log.info("secure: mutual TLS as %r (%s, CA %s); access control on %s, default deny",
-             secure.identity, secure.cert_path, secure.ca_path,
-             secure.namespace or "any namespace")
+    log.info(
+        "secure: mutual TLS as %r (%s, CA %s); access control on %s, default deny",
+        secure.identity,
+        secure.cert_path,
+        secure.ca_path,
+        secure.namespace or "any namespace",
+    )
 
 
 @functools.cache
@@ -280,30 +284,65 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, identity: str | None
     from runtime import cli
 
     g = parser.add_argument_group("zenoh")
-    g.add_argument("-e", "--connect", action="append", default=[], metavar="ENDPOINT",
-                   type=cli.endpoint,
-                   help="endpoint to connect to, e.g. tcp/192.168.2.1:7447 (repeatable)")
-    g.add_argument("-l", "--listen", action="append", default=[], metavar="ENDPOINT",
-                   type=cli.endpoint,
-                   help=f"endpoint to listen on (repeatable; default {DEFAULT_LISTEN}, "
-                   "loopback only)")
-    g.add_argument("--zenoh-config", type=cli.nonempty, metavar="FILE.json5",
-                   help="Zenoh JSON5 config file; --connect/--listen override its endpoints")
-    g.add_argument("--zenoh-mode", choices=("peer", "client"), default=None,
-                   help="Zenoh session mode (default: peer, or the --zenoh-config file's)")
-    g.add_argument("--multicast", action="store_true",
-                   help="enable multicast scouting (off by default so runs never cross-connect)")
-    g.add_argument("--lease-ms", type=cli.lease_ms, default=None, metavar="MS",
-                   help="transport lease: a hung peer is declared gone after this long "
-                   f"(default {DEFAULT_LEASE_MS}, or the --zenoh-config file's; "
-                   "Zenoh's own is 10000)")
-    g.add_argument("--secure", type=cli.nonempty, metavar="DIR",
-                   help="mutual TLS and access control with the certificates in DIR (ca.pem, "
-                   "IDENTITY.pem, IDENTITY-key.pem; test ones: scripts/make-test-certs.sh DIR); "
-                   f"tls/ endpoints only, default listen {DEFAULT_SECURE_LISTEN}")
-    g.add_argument("--identity", default=identity, metavar="NAME",
-                   help="with --secure: the certificate DIR/NAME.pem to present, one of "
-                   f"{', '.join(IDENTITIES)} (default: {identity or 'none, give it'})")
+    g.add_argument(
+        "-e",
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        type=cli.endpoint,
+        help="endpoint to connect to, e.g. tcp/192.168.2.1:7447 (repeatable)",
+    )
+    g.add_argument(
+        "-l",
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        type=cli.endpoint,
+        help=f"endpoint to listen on (repeatable; default {DEFAULT_LISTEN}, loopback only)",
+    )
+    g.add_argument(
+        "--zenoh-config",
+        type=cli.nonempty,
+        metavar="FILE.json5",
+        help="Zenoh JSON5 config file; --connect/--listen override its endpoints",
+    )
+    g.add_argument(
+        "--zenoh-mode",
+        choices=("peer", "client"),
+        default=None,
+        help="Zenoh session mode (default: peer, or the --zenoh-config file's)",
+    )
+    g.add_argument(
+        "--multicast",
+        action="store_true",
+        help="enable multicast scouting (off by default so runs never cross-connect)",
+    )
+    g.add_argument(
+        "--lease-ms",
+        type=cli.lease_ms,
+        default=None,
+        metavar="MS",
+        help="transport lease: a hung peer is declared gone after this long "
+        f"(default {DEFAULT_LEASE_MS}, or the --zenoh-config file's; "
+        "Zenoh's own is 10000)",
+    )
+    g.add_argument(
+        "--secure",
+        type=cli.nonempty,
+        metavar="DIR",
+        help="mutual TLS and access control with the certificates in DIR (ca.pem, "
+        "IDENTITY.pem, IDENTITY-key.pem; test ones: scripts/make-test-certs.sh DIR); "
+        f"tls/ endpoints only, default listen {DEFAULT_SECURE_LISTEN}",
+    )
+    g.add_argument(
+        "--identity",
+        default=identity,
+        metavar="NAME",
+        help="with --secure: the certificate DIR/NAME.pem to present, one of "
+        f"{', '.join(IDENTITIES)} (default: {identity or 'none, give it'})",
+    )
 
 
 def settings_from_args(args: argparse.Namespace) -> SessionSettings:
@@ -344,8 +383,9 @@ def _secure_from_args(args: argparse.Namespace) -> SecureSettings | None:
                f"--identity NAME (one of {', '.join(IDENTITIES)})")  # fmt: skip
         raise ConfigError(msg)
     ns = getattr(args, "namespace", None)
-    return SecureSettings(cert_dir=cert_dir, identity=identity,
-                          namespace=ns if isinstance(ns, str) else None)
+    return SecureSettings(
+        cert_dir=cert_dir, identity=identity, namespace=ns if isinstance(ns, str) else None
+    )
 
 
 def free_tcp_port() -> int:

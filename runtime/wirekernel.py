@@ -36,8 +36,17 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-__all__ = ["ODOMETRY_SIZE", "WRENCH_SIZE", "check_constants", "odometry_bytes", "odometry_values",
-           "refresh", "warm", "wrench_bytes", "wrench_values"]
+__all__ = [
+    "ODOMETRY_SIZE",
+    "WRENCH_SIZE",
+    "check_constants",
+    "odometry_bytes",
+    "odometry_values",
+    "refresh",
+    "warm",
+    "wrench_bytes",
+    "wrench_values",
+]
 
 log = logging.getLogger("dp-hil")
 
@@ -57,13 +66,13 @@ UNIT_EPS = 4e-15
 # BEGIN layouts: written by `python -m runtime.codegen` from interfaces.layouts
 ODOMETRY_SIZE = 724
 ODOMETRY_BLOB = np.frombuffer(
-    b'\x04\x00\x00\x00ned\x00\x0e\x00\x00\x00base_link_frd\x00\x00\x00\x00\x00\x00\x00',
+    b"\x04\x00\x00\x00ned\x00\x0e\x00\x00\x00base_link_frd\x00\x00\x00\x00\x00\x00\x00",
     dtype=np.uint8,
 )
 _ODOM_POSE, _ODOM_COV1, _ODOM_TWIST, _ODOM_COV2 = 44, 100, 388, 436
 WRENCH_SIZE = 84
 WRENCH_BLOB = np.frombuffer(
-    b'\x0e\x00\x00\x00base_link_frd\x00\x00\x00\x00\x00\x00\x00',
+    b"\x0e\x00\x00\x00base_link_frd\x00\x00\x00\x00\x00\x00\x00",
     dtype=np.uint8,
 )
 _WRENCH_TAU = 36

@@ -43,8 +43,11 @@ CONTRACTS: tuple[tuple[str, tuple[str, ...], str], ...] = (
     ("physics", _all_but("physics", "interfaces"), "physics imports only interfaces"),
     ("runtime", _all_but("runtime", "interfaces"), "runtime imports only interfaces"),
     *(
-        (s, tuple(o for o in SERVICES if o != s), "dp_service, plant_service and bridge never "
-         "import each other")
+        (
+            s,
+            tuple(o for o in SERVICES if o != s),
+            "dp_service, plant_service and bridge never import each other",
+        )
         for s in SERVICES
     ),
     ("recordings", ("hil",), "recordings never imports hil"),

@@ -47,6 +47,7 @@ def _own_signal_handlers() -> Iterator[None]:
 def net() -> Net:
     return Net(port=free_tcp_port(), keys=Keys(f"test/t{uuid.uuid4().hex[:10]}"))
 
+
 @pytest.fixture
 def spawn(tmp_path: Path) -> Iterator[Callable[..., Service]]:
     started: list[Service] = []
@@ -60,6 +61,7 @@ def spawn(tmp_path: Path) -> Iterator[Callable[..., Service]]:
     for s in started:
         s.close()
 
+
 @pytest.fixture
 def session(net: Net) -> Iterator[Any]:
     """The test's own Zenoh session, listening on the rendezvous port."""
@@ -68,11 +70,13 @@ def session(net: Net) -> Iterator[Any]:
     with zenoh.open(zenoh_config(SessionSettings(listen=(net.endpoint,)))) as s:
         yield s
 
+
 @pytest.fixture
 def alive(session: Any, net: Net) -> Alive:
     a = Alive()
     a._sub = session.liveliness().declare_subscriber(net.keys.alive_any, a, history=True)  # type: ignore[attr-defined]
     return a
+
 
 @pytest.fixture
 def inbox(session: Any) -> Iterator[Callable[[str, Callable[[bytes], Any]], Inbox]]:

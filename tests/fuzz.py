@@ -84,8 +84,10 @@ def hostile(kind: str, n: int, seed: int = 0, *, stamps: Iterator[int] | None = 
     if kind == "reset":
         for i in range(n):
             size = rng.choice([1, 2, 5, 16, 100, 1000])
-            yield (bytes(rng.randrange(256) for _ in range(size)) if i % 2
-                   else b"reset!" * size), "reject"
+            yield (
+                (bytes(rng.randrange(256) for _ in range(size)) if i % 2 else b"reset!" * size),
+                "reject",
+            )
         return
     prev = b""
     for i in range(n):

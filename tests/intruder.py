@@ -59,8 +59,7 @@ def main() -> int:
                 with lock:
                     if stopped[0]:
                         return
-                    pub.put(Wrench(stamp_ns=st.stamp_ns, tau=args.tau).to_bytes(),
-                            source_info=info)  # fmt: skip
+                    pub.put(Wrench(stamp_ns=st.stamp_ns, tau=args.tau).to_bytes(), source_info=info)
                     sent[0] += 1
 
         _sub = s.declare_subscriber(keys.state, on_state)

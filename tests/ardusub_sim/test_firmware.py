@@ -14,20 +14,28 @@ def test_joystick_channels() -> None:
     # joystick.cpp: rpyScale 0.4 g, throttleScale 0.8 g JS_THR_GAIN, throttleBase int(1500 - 500 s)
     # g = 1: ch3 = int(750 * 0.8 + 1100) = 1700, ch4 = int(250 * 0.4 + 1500) = 1600,
     # ch5 = 1000 * 0.4 + 1500 = 1900, ch6 = int(-500 * 0.4 + 1500) = 1300; ch1, ch2 the trims.
-    assert fw.manual_control_channels(1000, -500, 750, 250, gain=1.0, thr_gain=1.0,
-                                      features=MID) == (1500, 1500, 1700, 1600, 1900, 1300)
+    assert fw.manual_control_channels(
+        1000, -500, 750, 250, gain=1.0, thr_gain=1.0, features=MID
+    ) == (1500, 1500, 1700, 1600, 1900, 1300)
     # g = 0.5: base int(1500 - 200) = 1300; z 499 -> int(1499.6) = 1499 but z 501 -> 1500:
     # truncation, not rounding; x 1000 -> 1700 (half authority).
-    assert fw.manual_control_channels(1000, 0, 499, 0, gain=0.5, thr_gain=1.0,
-                                      features=MID) == (1500, 1500, 1499, 1500, 1700, 1500)
-    assert fw.manual_control_channels(0, 0, 501, 0, gain=0.5, thr_gain=1.0,
-                                      features=MID)[2] == 1500
+    assert fw.manual_control_channels(1000, 0, 499, 0, gain=0.5, thr_gain=1.0, features=MID) == (
+        1500,
+        1500,
+        1499,
+        1500,
+        1700,
+        1500,
+    )
+    assert fw.manual_control_channels(0, 0, 501, 0, gain=0.5, thr_gain=1.0, features=MID)[2] == 1500
     # JS_THR_GAIN 0.5 at g = 1: throttleScale 0.4, z 1000 -> int(400 + 1300) = 1700
-    assert fw.manual_control_channels(0, 0, 1000, 0, gain=1.0, thr_gain=0.5,
-                                      features=MID)[2] == 1700
+    assert (
+        fw.manual_control_channels(0, 0, 1000, 0, gain=1.0, thr_gain=0.5, features=MID)[2] == 1700
+    )
     # x -3 -> int(1498.8) = 1498; clamped to 1100..1900
-    assert fw.manual_control_channels(-3, 5000, 500, 0, gain=1.0, thr_gain=1.0,
-                                      features=MID)[4:] == (1498, 1900)
+    assert fw.manual_control_channels(-3, 5000, 500, 0, gain=1.0, thr_gain=1.0, features=MID)[
+        4:
+    ] == (1498, 1900)
 
 
 def test_s_and_t_drive_pitch_and_roll_in_us_without_the_gain_where_the_firmware_has_them() -> None:
@@ -81,8 +89,7 @@ def test_vectored_6dof_normalises_each_group_and_applies_the_direction_inside() 
     out = fw.vectored_6dof((0.5, 0.5, 0, 0.5, 0, 0), [1.0] * 8)
     assert out[4:] == pytest.approx((-1 / 3, -1.0, 1 / 3, -1 / 3), abs=1e-15)
     # MOT_2_DIRECTION -1 flips motor 2's output, after the normalisation
-    assert fw.vectored_6dof((0, 0, 0, 0, 1, 1), [1.0, -1.0] + [1.0] * 6)[:4] == (0.0, 1.0, 1.0,
-                                                                                 0.0)
+    assert fw.vectored_6dof((0, 0, 0, 0, 1, 1), [1.0, -1.0] + [1.0] * 6)[:4] == (0.0, 1.0, 1.0, 0.0)
     # both groups add, then the clamp: yaw 1 + forward 1 on M4 -> 2 -> (yfl max 2) 1
     assert fw.vectored_6dof((0, 0, 1, 0, 1, 0), [1.0] * 8)[:4] == (0.0, -1.0, 0.0, 1.0)
 

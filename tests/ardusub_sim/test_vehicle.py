@@ -108,8 +108,13 @@ def test_passthrough_outputs_follow_their_rc_channel_armed_or_not() -> None:
     # SRV_Channel::output_ch: k_rcin1..16 write the channel's radio_in, with no arming gate
     # outputs 1..8 pass RC channels 7..14 through
     params = {f"SERVO{i}_FUNCTION": float(fw.SERVO_RCIN1 + 6 + i - 1) for i in range(1, 9)}
-    sim = ArduSubSim(SimConfig(connection=f"udpout:127.0.0.1:{free_udp_port()}",
-                               vehicle=load_vehicle("bluerov2_heavy"), params=params))
+    sim = ArduSubSim(
+        SimConfig(
+            connection=f"udpout:127.0.0.1:{free_udp_port()}",
+            vehicle=load_vehicle("bluerov2_heavy"),
+            params=params,
+        )
+    )
     mav = mavutil_v2().mavlink
     try:
         channels = (65535,) * 6 + tuple(range(1600, 1680, 10)) + (65535,) * 4
@@ -128,8 +133,13 @@ def test_passthrough_outputs_follow_their_rc_channel_armed_or_not() -> None:
 
 def test_without_a_receiver_an_expired_override_keeps_its_value() -> None:
     params = {"SERVO1_FUNCTION": float(fw.SERVO_RCIN1 + 7), "FS_PILOT_INPUT": 0.0}
-    sim = ArduSubSim(SimConfig(connection=f"udpout:127.0.0.1:{free_udp_port()}",
-                               vehicle=load_vehicle("bluerov2_heavy"), params=params))
+    sim = ArduSubSim(
+        SimConfig(
+            connection=f"udpout:127.0.0.1:{free_udp_port()}",
+            vehicle=load_vehicle("bluerov2_heavy"),
+            params=params,
+        )
+    )
     mav = mavutil_v2().mavlink
     try:
         channels = (65535,) * 7 + (1800,) + (65535,) * 10
@@ -153,7 +163,8 @@ class Gcs:
 
     def __init__(self, port: int) -> None:
         self.conn = mavutil_v2().mavlink_connection(
-            f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+            f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
+        )
         self.mav = self.conn.mav
         self._lock = threading.Lock()
         self._q: queue.SimpleQueue[Any] = queue.SimpleQueue()

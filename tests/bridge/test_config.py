@@ -27,9 +27,18 @@ def test_shipped_config_is_the_bluerov2_heavy_on_ardusub() -> None:
     assert (c.vehicle.name, c.n_thrusters) == ("BlueROV2 Heavy", 8)
     m = c.mavlink
     assert (m.connection, m.system_id, m.component_id, m.target_system, m.target_component) == (
-        "udpin:0.0.0.0:14551", 255, 190, 0, 1)
+        "udpin:0.0.0.0:14551",
+        255,
+        190,
+        0,
+        1,
+    )
     assert (m.heartbeat_rate_hz, m.heartbeat_timeout, m.flight_mode, m.set_mode) == (
-        1.0, 3.0, ARDUSUB_MANUAL, True)
+        1.0,
+        3.0,
+        ARDUSUB_MANUAL,
+        True,
+    )
     assert ARDUSUB_MANUAL == 19
     o = c.output
     assert (o.mode, o.rate_hz, o.wrench_timeout, o.voltage) == (OutputMode.PILOT, 50.0, 0.25, 16.0)
@@ -37,8 +46,11 @@ def test_shipped_config_is_the_bluerov2_heavy_on_ardusub() -> None:
     assert o.thrusters.channels == (1, 2, 3, 4, 5, 6, 7, 8)
     assert (o.thrusters.sense, o.thrusters.pwm_min, o.thrusters.pwm_max) == (None, 1100, 1900)
     t = c.telemetry
-    assert (t.state_rate_hz, t.request_rate_hz, t.position_source) == (50.0, 50.0,
-                                                                       PositionSource.AUTO)
+    assert (t.state_rate_hz, t.request_rate_hz, t.position_source) == (
+        50.0,
+        50.0,
+        PositionSource.AUTO,
+    )
     assert c.status_rate_hz == 1.0
     assert (c.dry_run, c.arm, c.keys) == (False, False, Keys())
 
@@ -52,12 +64,17 @@ def test_an_empty_table_takes_every_default() -> None:
 
 
 def test_overrides_replace_file_values_and_keys_dry_run_arm_pass_through() -> None:
-    overrides = {"output.rate_hz": (20.0, "--rate"),
-                 "mavlink.connection": ("udpout:10.0.0.2:14551", "--connection"),
-                 "output.pilot.joystick_gain": (0.5, "--joystick-gain")}
+    overrides = {
+        "output.rate_hz": (20.0, "--rate"),
+        "mavlink.connection": ("udpout:10.0.0.2:14551", "--connection"),
+        "output.pilot.joystick_gain": (0.5, "--joystick-gain"),
+    }
     c = load_bridge_config(overrides=overrides, keys=Keys("lab/rov"), dry_run=True, arm=True)
     assert (c.output.rate_hz, c.mavlink.connection, c.output.pilot.joystick_gain) == (
-        20.0, "udpout:10.0.0.2:14551", 0.5)
+        20.0,
+        "udpout:10.0.0.2:14551",
+        0.5,
+    )
     assert (c.keys.namespace, c.dry_run, c.arm) == ("lab/rov", True, True)
 
 
@@ -106,49 +123,81 @@ def _toml(v: Any) -> str:
 @pytest.mark.parametrize(
     ("data", "message"),
     [
-        ({"output": {"mode": "servo"}},
-         "[output] mode: expected one of 'pilot', 'thrusters', got 'servo'"),
+        (
+            {"output": {"mode": "servo"}},
+            "[output] mode: expected one of 'pilot', 'thrusters', got 'servo'",
+        ),
         ({"output": {"rate_hz": 0.5}}, "[output] rate_hz: expected a number in [1, 400], got 0.5"),
-        ({"output": {"wrench_timeout": "fast"}},
-         "[output] wrench_timeout: expected a number in [0.01, 5], got 'fast'"),
-        ({"output": {"voltage": 24.0}},
-         "[output] voltage: expected a number in [10, 20], got 24.0"),
-        ({"output": {"pilot": {"joystick_gain": 1.5}}},
-         "[output.pilot] joystick_gain: expected a number in [0.1, 1], got 1.5"),
-        ({"output": {"pilot": {"transport": "mavros"}}},
-         "[output.pilot] transport: expected one of 'manual_control', 'rc_override', got 'mavros'"),
-        ({"output": {"mode": "thrusters", "thrusters": {"channels": [1, 2, 3]}}},
-         "[output.thrusters] channels: expected one channel per thruster (8 in BlueROV2 Heavy), "
-         "got [1, 2, 3]"),
-        ({"output": {"thrusters": {"channels": [1, 2, 3, 4, 5, 6, 7, 7]}}},
-         "[output.thrusters] channels: expected distinct channels, got [1, 2, 3, 4, 5, 6, 7, 7]"),
-        ({"output": {"thrusters": {"channels": [0, 2, 3, 4, 5, 6, 7, 8]}}},
-         "[output.thrusters] channels: expected a list of RC channel numbers 1..18"),
-        ({"output": {"thrusters": {"sense": [1, 1]}}},
-         "[output.thrusters] sense: expected 'ardusub' or a list of 8 values +1 or -1, got [1, 1]"),
-        ({"output": {"thrusters": {"pwm_max": 2000}}},
-         "[output.thrusters] pwm_max: expected an integer 1501..1900, got 2000"),
+        (
+            {"output": {"wrench_timeout": "fast"}},
+            "[output] wrench_timeout: expected a number in [0.01, 5], got 'fast'",
+        ),
+        (
+            {"output": {"voltage": 24.0}},
+            "[output] voltage: expected a number in [10, 20], got 24.0",
+        ),
+        (
+            {"output": {"pilot": {"joystick_gain": 1.5}}},
+            "[output.pilot] joystick_gain: expected a number in [0.1, 1], got 1.5",
+        ),
+        (
+            {"output": {"pilot": {"transport": "mavros"}}},
+            "[output.pilot] transport: expected one of 'manual_control', 'rc_override', "
+            "got 'mavros'",
+        ),
+        (
+            {"output": {"mode": "thrusters", "thrusters": {"channels": [1, 2, 3]}}},
+            "[output.thrusters] channels: expected one channel per thruster (8 in BlueROV2 Heavy), "
+            "got [1, 2, 3]",
+        ),
+        (
+            {"output": {"thrusters": {"channels": [1, 2, 3, 4, 5, 6, 7, 7]}}},
+            "[output.thrusters] channels: expected distinct channels, got [1, 2, 3, 4, 5, 6, 7, 7]",
+        ),
+        (
+            {"output": {"thrusters": {"channels": [0, 2, 3, 4, 5, 6, 7, 8]}}},
+            "[output.thrusters] channels: expected a list of RC channel numbers 1..18",
+        ),
+        (
+            {"output": {"thrusters": {"sense": [1, 1]}}},
+            "[output.thrusters] sense: expected 'ardusub' or a list of 8 values +1 or -1, "
+            "got [1, 1]",
+        ),
+        (
+            {"output": {"thrusters": {"pwm_max": 2000}}},
+            "[output.thrusters] pwm_max: expected an integer 1501..1900, got 2000",
+        ),
         ({"mavlink": {"system_id": 0}}, "[mavlink] system_id: expected an integer 1..255, got 0"),
-        ({"mavlink": {"connection": "udpin:0.0.0.0"}},
-         "[mavlink] connection: expected 'udpin:HOST:PORT' with a port 1..65535, got "
-         "'udpin:0.0.0.0'"),
+        (
+            {"mavlink": {"connection": "udpin:0.0.0.0"}},
+            "[mavlink] connection: expected 'udpin:HOST:PORT' with a port 1..65535, got "
+            "'udpin:0.0.0.0'",
+        ),
         ({"mavlink": {"connection": ""}}, "[mavlink] connection: expected a pymavlink connection"),
         ({"mavlink": {"set_mode": 1}}, "[mavlink] set_mode: expected true or false, got 1"),
-        ({"mavlink": {"heartbeat_timeout": 0.1}},
-         "[mavlink] heartbeat_timeout: expected a number in [0.5, 60], got 0.1"),
-        ({"telemetry": {"position_source": "gps"}},
-         "[telemetry] position_source: expected one of 'auto', 'local_position_ned', 'odometry', "
-         "got 'gps'"),
-        ({"telemetry": {"state_rate": 50}},
-         "[telemetry]: unknown key 'state_rate' (expected one of odometry_timeout, "
-         "position_source, request_rate_hz, state_rate_hz)"),
-        ({"outputs": {}}, "the top level: unknown key 'outputs' (expected one of mavlink, output, "
-                          "status, telemetry, vehicle)"),
+        (
+            {"mavlink": {"heartbeat_timeout": 0.1}},
+            "[mavlink] heartbeat_timeout: expected a number in [0.5, 60], got 0.1",
+        ),
+        (
+            {"telemetry": {"position_source": "gps"}},
+            "[telemetry] position_source: expected one of 'auto', 'local_position_ned', "
+            "'odometry', got 'gps'",
+        ),
+        (
+            {"telemetry": {"state_rate": 50}},
+            "[telemetry]: unknown key 'state_rate' (expected one of odometry_timeout, "
+            "position_source, request_rate_hz, state_rate_hz)",
+        ),
+        (
+            {"outputs": {}},
+            "the top level: unknown key 'outputs' (expected one of mavlink, output, "
+            "status, telemetry, vehicle)",
+        ),
         ({"vehicle": "no_such_vehicle"}, "vehicle: "),
     ],
 )
-def test_errors_name_the_file_and_field(data: dict[str, Any], message: str,
-                                        tmp_path: Path) -> None:  # fmt: skip
+def test_errors_name_the_file_and_field(data: dict[str, Any], message: str, tmp_path: Path) -> None:
     text = _error(data, tmp_path)
     assert text.startswith(f"{tmp_path / 'bridge.toml'}: "), text
     assert message in text, text
@@ -158,8 +207,9 @@ def test_an_override_error_names_the_flag() -> None:
     with pytest.raises(ConfigError) as err:
         load_bridge_config(overrides={"output.rate_hz": (1000.0, "--rate")})
     assert str(err.value).startswith("--rate (overriding ")
-    assert str(err.value).endswith("bluerov2_heavy.toml: [output] rate_hz): expected a number in "
-                                   "[1, 400], got 1000.0")
+    assert str(err.value).endswith(
+        "bluerov2_heavy.toml: [output] rate_hz): expected a number in [1, 400], got 1000.0"
+    )
 
 
 def test_missing_file_and_bad_toml(tmp_path: Path) -> None:
@@ -184,6 +234,7 @@ def test_pilot_mode_needs_the_vectored_6dof_geometry(tmp_path: Path) -> None:
     # the same vehicle is fine in thrusters mode with an explicit sense
     (tmp_path / "ok.toml").write_text(
         'vehicle = "swapped.toml"\n[output]\nmode = "thrusters"\n'
-        "[output.thrusters]\nsense = [1, 1, 1, 1, 1, 1, 1, 1]\n")
+        "[output.thrusters]\nsense = [1, 1, 1, 1, 1, 1, 1, 1]\n"
+    )
     c = load_bridge_config(tmp_path / "ok.toml")
     assert c.output.thrusters.sense == (1.0,) * 8

@@ -25,6 +25,7 @@ def test_the_link_drops_what_queued_while_the_process_stalled(cfg: BridgeConfig)
                        clock=clock)  # fmt: skip
     vehicle = mavutil_v2().mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1)
     try:
+
         def send(n: int) -> None:
             for k in range(n):
                 vehicle.mav.statustext_send(6, f"m{k}".encode())

@@ -70,8 +70,7 @@ def _channels(cmd: ActuatorCommand, gain: float = 1.0) -> list[int]:
         if isinstance(m, ManualControlOut):
             channels = _ardusub_channels(m, gain)
         else:
-            channels = [c if c != RC_IGNORE else channels[i]
-                        for i, c in enumerate(m.channels[:6])]  # fmt: skip
+            channels = [c if c != RC_IGNORE else channels[i] for i, c in enumerate(m.channels[:6])]
     return channels
 
 
@@ -198,7 +197,8 @@ def test_manual_control_lands_on_the_channels_rc_override_would_set(
     for axis in range(2, 6):  # throttle, yaw, forward, lateral: as asked, or at the gain's cap
         lo = int(1500 - 400 * gain) if axis != 2 else int(1500 - 500 * 0.8 * gain)
         assert got[axis] == min(max(target[axis], lo), cap) or (
-            abs(target[axis] - 1500) > 400 * gain - 1 and abs(got[axis] - target[axis]) <= 400)
+            abs(target[axis] - 1500) > 400 * gain - 1 and abs(got[axis] - target[axis]) <= 400
+        )
     assert got[0:2] == target[0:2]
     assert sent == inputs_from_rc_override(got).tolist()
     (rc6,), sent6 = m._rc_override(u.tolist())
@@ -227,7 +227,9 @@ def test_the_fast_inverse_gives_the_pure_cores_inputs_or_defers_to_it(
         near = pilot._inverse.nearest_inputs(f)
         got = mixer.sense * curve.pwm_to_force(motor_pwm(mix(near, mixer)))
         assert ref.residual_norm > 1e-9 or np.abs(got - ref.forces).max() <= 1e-6, (
-            ref.residual_norm, got - ref.forces)
+            ref.residual_norm,
+            got - ref.forces,
+        )
         return
     forces = mixer.sense * curve.pwm_to_force(motor_pwm(mix(u, mixer)))
     np.testing.assert_allclose(forces, f, rtol=0, atol=1e-9)  # exact, as the core's

@@ -91,8 +91,9 @@ def balance(w: Arr, n: Arr, curve: T200Curve) -> float:
     return float(z[k] + (0.0 - g0) * (z[k + 1] - z[k]) / (g1 - g0))
 
 
-def reference_realizable_forces(f: npt.ArrayLike, curve: T200Curve, B: npt.ArrayLike,
-                                 mixer: Mixer) -> Vec:
+def reference_realizable_forces(
+    f: npt.ArrayLike, curve: T200Curve, B: npt.ArrayLike, mixer: Mixer
+) -> Vec:
     """The former ``bridge.ardusub.realizable_forces``."""
     n = mixer.n_motors
     fv = as_vector(f, n, "f")
@@ -144,7 +145,8 @@ class ReferencePilot:
         db = curve.deadband
         self.dead_band = ((db[0] - PWM_NEUTRAL) / PWM_RANGE, (db[1] - PWM_NEUTRAL) / PWM_RANGE)
         self.encode: Callable[[Vec6], tuple[tuple[object, ...], Vec6]] = (
-            self._manual_control if transport == "manual_control" else self._rc_override)
+            self._manual_control if transport == "manual_control" else self._rc_override
+        )
 
     def inputs(self, tau: Vec6) -> tuple[Vec, Vec6]:
         """(realizable forces, pilot inputs) for tau."""
@@ -203,6 +205,7 @@ class ReferencePilot:
         sent[_RC_AXES] = d / PWM_RANGE
         channels = {c: int(PWM_NEUTRAL + v) for c, v in enumerate(d.tolist(), start=1)}
         return (_rc(channels),), sent
+
 
 # --- the tests ----------------------------------------------------------------------------------
 
@@ -299,8 +302,12 @@ def test_pilot_commands_match_the_former_pipeline(transport: PilotTransport, gai
         if u is None or u_old is None:
             # not exactly reachable: the bounded least squares (``nearest_inputs``) against
             # the former global search, on how far each lands from the allocated wrench
-            misses.append((float(np.linalg.norm(cmd.tau_achieved - res.tau_achieved)),
-                           float(np.linalg.norm(tau_achieved - res.tau_achieved))))
+            misses.append(
+                (
+                    float(np.linalg.norm(cmd.tau_achieved - res.tau_achieved)),
+                    float(np.linalg.norm(tau_achieved - res.tau_achieved)),
+                )
+            )
             continue
         assert _fields(cmd.messages) == _fields(msgs)
         np.testing.assert_array_equal(cmd.pwm, pwm)

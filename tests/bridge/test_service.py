@@ -56,10 +56,16 @@ class FakeLink:
         return m
 
     def heartbeat(self) -> None:
-        self.inbox.put(self.vehicle_message(self.mav.MAVLink_heartbeat_message(
-            12, 3, self.base_mode, self.custom_mode, 4, 3)))
-        self.inbox.put(self.vehicle_message(self.mav.MAVLink_local_position_ned_message(
-            0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)))
+        self.inbox.put(
+            self.vehicle_message(
+                self.mav.MAVLink_heartbeat_message(12, 3, self.base_mode, self.custom_mode, 4, 3)
+            )
+        )
+        self.inbox.put(
+            self.vehicle_message(
+                self.mav.MAVLink_local_position_ned_message(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            )
+        )
 
     def receive(self, timeout: float) -> list[Any]:
         try:
@@ -80,17 +86,37 @@ class FakeLink:
     def send_command(self, target: tuple[int, int], command: int, params: Any,
                      confirmation: int) -> None:  # fmt: skip
         self.commands.append(command)
-        self.inbox.put(self.vehicle_message(self.mav.MAVLink_command_ack_message(
-            command, 0, 0, 0, 255, 190)))
+        self.inbox.put(
+            self.vehicle_message(self.mav.MAVLink_command_ack_message(command, 0, 0, 0, 255, 190))
+        )
         if command == 512:  # REQUEST_MESSAGE AUTOPILOT_VERSION
-            self.inbox.put(self.vehicle_message(self.mav.MAVLink_autopilot_version_message(
-                0, fw.flight_sw_version(fw.Generation.V4_6), 0, 0, 0, b"\0" * 8, b"\0" * 8,
-                b"\0" * 8, 0, 0, 0)))
+            self.inbox.put(
+                self.vehicle_message(
+                    self.mav.MAVLink_autopilot_version_message(
+                        0,
+                        fw.flight_sw_version(fw.Generation.V4_6),
+                        0,
+                        0,
+                        0,
+                        b"\0" * 8,
+                        b"\0" * 8,
+                        b"\0" * 8,
+                        0,
+                        0,
+                        0,
+                    )
+                )
+            )
 
     def send_param_request(self, target: tuple[int, int], name: str) -> None:
         if name in self.params:
-            self.inbox.put(self.vehicle_message(self.mav.MAVLink_param_value_message(
-                name.encode(), self.params[name], 9, len(self.params), 0)))
+            self.inbox.put(
+                self.vehicle_message(
+                    self.mav.MAVLink_param_value_message(
+                        name.encode(), self.params[name], 9, len(self.params), 0
+                    )
+                )
+            )
 
     def close(self) -> None:
         pass
@@ -153,7 +179,9 @@ def test_service_rejects_bad_wrenches_counts_them_and_keeps_serving(
         assert isinstance(mc, ManualControlOut) and mc.extensions == 3
         st_ = _until(statuses, lambda st_: st_.output == "active")
         assert dict(zip(st_.reject_reasons, st_.reject_counts, strict=True)) == {
-            "bad_string": 1, "truncated": 2}
+            "bad_string": 1,
+            "truncated": 2,
+        }
         assert runner.is_alive()
     finally:
         stop.set()

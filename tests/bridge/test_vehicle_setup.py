@@ -55,8 +55,9 @@ def test_no_version_or_a_missing_parameter_is_refused() -> None:
     assert not pre.ok and "AUTOPILOT_VERSION" in _refused(pre)
     p = fw.default_params(G.V4_6)
     del p["MOT_3_DIRECTION"]
-    assert "not read" in _refused(assess(fw.flight_sw_version(G.V4_6), p, _cfg()))[
-        "MOT_3_DIRECTION"]
+    assert (
+        "not read" in _refused(assess(fw.flight_sw_version(G.V4_6), p, _cfg()))["MOT_3_DIRECTION"]
+    )
 
 
 def test_gcs_system_id_under_either_name() -> None:
@@ -99,16 +100,33 @@ def test_other_frame_or_pwm_range_is_refused() -> None:
     assert "MOT_PWM_MAX" in _refused(_pre(G.V4_1, MOT_PWM_MAX=1950))
 
 
-def _sim_wrench(cmd_messages: tuple[object, ...], gen: G, params: dict[str, float],
-                gain: float, directions: tuple[float, ...], B: np.ndarray) -> np.ndarray:
+def _sim_wrench(
+    cmd_messages: tuple[object, ...],
+    gen: G,
+    params: dict[str, float],
+    gain: float,
+    directions: tuple[float, ...],
+    B: np.ndarray,
+) -> np.ndarray:
     """What ardusub_sim's firmware makes of the bridge's messages, as body wrench."""
     f = fw.FEATURES[gen]
     ch = [1500] * 6
     for m in cmd_messages:  # in order, as the vehicle handles them
         if isinstance(m, ManualControlOut):
-            ch = list(fw.manual_control_channels(m.x, m.y, m.z, m.r, gain=gain,
-                                                 thr_gain=params["JS_THR_GAIN"], features=f,
-                                                 s=m.s, t=m.t, extensions=m.extensions))
+            ch = list(
+                fw.manual_control_channels(
+                    m.x,
+                    m.y,
+                    m.z,
+                    m.r,
+                    gain=gain,
+                    thr_gain=params["JS_THR_GAIN"],
+                    features=f,
+                    s=m.s,
+                    t=m.t,
+                    extensions=m.extensions,
+                )
+            )
         elif isinstance(m, RcOverrideOut):
             for c in range(6):
                 if m.channels[c] != 65535:
@@ -165,9 +183,13 @@ def test_pitch_and_roll_travel_in_s_and_t_on_46_and_in_an_override_before() -> N
 def test_no_position_keeps_the_output_neutral_and_says_why() -> None:
     # hazard 8
     cfg = _cfg()
-    cfg = dataclasses.replace(cfg, output=dataclasses.replace(
-        cfg.output, pilot=dataclasses.replace(cfg.output.pilot,
-                                              transport=PilotTransport.MANUAL_CONTROL)))
+    cfg = dataclasses.replace(
+        cfg,
+        output=dataclasses.replace(
+            cfg.output,
+            pilot=dataclasses.replace(cfg.output.pilot, transport=PilotTransport.MANUAL_CONTROL),
+        ),
+    )
     mapper = PilotMapper(cfg.vehicle, cfg.output)
     core = BridgeCore(mapper=mapper, output=cfg.output, heartbeat_timeout=3.0, flight_mode=19,
                       dry_run=False, require_position=True)  # fmt: skip

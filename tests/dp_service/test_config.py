@@ -16,8 +16,9 @@ from physics.vehicle import load_vehicle, vehicle_path
 
 HEAVY = load_vehicle("bluerov2_heavy")
 WU = load_vehicle("bluerov2_heavy_wu2018")
-GAINS = ('[gains]\nK1 = 2.0\nK2 = [60.0, 60.0, 60.0, 6.0, 6.0, 6.0]\ngamma_theta = 0.2\n'
-         'gamma_d = 20.0\n')
+GAINS = (
+    "[gains]\nK1 = 2.0\nK2 = [60.0, 60.0, 60.0, 6.0, 6.0, 6.0]\ngamma_theta = 0.2\ngamma_d = 20.0\n"
+)
 
 
 def kwargs(**kw: object) -> dict[str, object]:
@@ -133,8 +134,11 @@ def test_config_pickles_to_an_equal_read_only_copy() -> None:
     for name in ("M", "K1", "K2", "gamma_theta", "gamma_d", "tau_min", "tau_max"):
         np.testing.assert_array_equal(getattr(copy, name), getattr(cfg, name))
         assert not getattr(copy, name).flags.writeable
-    assert copy.freeze_on_saturation and copy.source == cfg.source and all(
-        np.array_equal(a, b) for a, b in zip(copy._kernel, cfg._kernel, strict=True))
+    assert (
+        copy.freeze_on_saturation
+        and copy.source == cfg.source
+        and all(np.array_equal(a, b) for a, b in zip(copy._kernel, cfg._kernel, strict=True))
+    )
 
 
 def test_infinite_tau_limits_mean_no_limit_on_that_axis() -> None:

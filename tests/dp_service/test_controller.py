@@ -696,7 +696,6 @@ def test_estimates_of_the_wrong_type_raise(shipped: ControllerConfig) -> None:
         step(shipped, (np.zeros(12), np.zeros(6)), **GOOD)  # type: ignore[arg-type]
 
 
-
 @pytest.mark.parametrize("guards", ["shipped", "bare", "all"])
 def test_step_values_is_step_bit_for_bit_and_leaves_its_lists_alone(
     shipped: ControllerConfig, guards: str

@@ -128,8 +128,9 @@ def test_a_scheduled_setpoint_out_of_bounds_is_a_config_error() -> None:
 def test_setpoint_limits_from_toml_name_the_field(tmp_path: Path) -> None:
     p = tmp_path / "c.toml"
     p.write_text("[setpoint_limits]\nz_min = 5.0\nz_max = 1.0\n")
-    with pytest.raises(ConfigError,
-                       match=r"c.toml: \[setpoint_limits\] z_min: expected z_min < z_max"):
+    with pytest.raises(
+        ConfigError, match=r"c.toml: \[setpoint_limits\] z_min: expected z_min < z_max"
+    ):
         SetpointLimits.from_toml(p)
     p.write_text("[setpoint_limits]\ndepth = 5.0\n")
     with pytest.raises(ConfigError, match=r"\[setpoint_limits\] depth: unknown key"):
@@ -174,13 +175,15 @@ def test_the_estimates_reset_when_the_bridge_drives_the_vehicle_again(
         assert loop.on_bridge_status(off) is None and loop.driving is False, t
         assert loop.estimates is wound  # not driven: nothing resets yet
     assert loop.on_bridge_status(_bridge(3.5)) == (
-        "the bridge drives the vehicle again after 2.5 s")  # timed from the first of them
+        "the bridge drives the vehicle again after 2.5 s"
+    )  # timed from the first of them
     assert not np.any(loop.estimates.theta_hat) and not np.any(loop.estimates.tau_d_hat)
     _wind_up(loop, 20)
     assert loop.on_bridge_status(_bridge(4.5)) is None  # still driven: the estimates stay
     assert np.abs(loop.estimates.tau_d_hat).max() > 1e-3
     assert ControllerLoop.not_driving_reason(_bridge(0.0, "neutral", reason="wrong_mode")) == (
-        "output neutral (wrong_mode)")
+        "output neutral (wrong_mode)"
+    )
 
 
 def test_a_short_gap_in_driving_keeps_what_was_learnt(loop: ControllerLoop) -> None:
@@ -198,7 +201,8 @@ def test_a_bridge_on_a_new_clock_counts_as_a_long_gap(loop: ControllerLoop) -> N
     _wind_up(loop, 0)
     # the bridge restarted (another host, a reboot): its stamps start again from far less
     assert loop.on_bridge_status(_bridge(2.0)) == (
-        "a new bridge drives the vehicle (its clock restarted)")
+        "a new bridge drives the vehicle (its clock restarted)"
+    )
     assert not np.any(loop.estimates.tau_d_hat)
     _wind_up(loop, 20)
     assert loop.on_bridge_status(_bridge(1.0, armed=False)) is None  # back again, not driving

@@ -27,8 +27,9 @@ PERIOD_NS = 10_000_000
 
 
 def _state(k: int, p: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> bytes:
-    return VehicleState(stamp_ns=k * PERIOD_NS, eta=[*p, 1.0, 0.0, 0.0, 0.0],
-                        nu=[0.0] * 6).to_bytes()
+    return VehicleState(
+        stamp_ns=k * PERIOD_NS, eta=[*p, 1.0, 0.0, 0.0, 0.0], nu=[0.0] * 6
+    ).to_bytes()
 
 
 def test_one_wrench_per_state_with_its_stamp_and_bad_input_is_counted(
@@ -73,8 +74,9 @@ def test_reset_query_zeroes_the_estimates(spawn: Any, net: Any, session: Any, al
     # a moving vehicle makes the adaptation integrate
     moving = [0.3, 0.2, 0.1, 0.2, 0.1, 0.3]
     for k in range(20):
-        pub.put(VehicleState(stamp_ns=k * PERIOD_NS, eta=[0, 0, 0, 1, 0, 0, 0],
-                             nu=moving).to_bytes())
+        pub.put(
+            VehicleState(stamp_ns=k * PERIOD_NS, eta=[0, 0, 0, 1, 0, 0, 0], nu=moving).to_bytes()
+        )
     _, before = status.wait_for(lambda m: m.steps == 20)
     assert np.abs(before.theta_hat).max() > 1e-3
     replies = list(session.get(net.keys.reset, timeout=10.0))

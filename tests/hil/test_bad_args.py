@@ -304,8 +304,9 @@ def results(folder: Path) -> dict[int, dict[str, Any]]:
     return out
 
 
-@pytest.mark.parametrize("i", range(len(CASES)),
-                         ids=[f"{m.split('.')[0]}:{' '.join(a)}" for m, a, _ in CASES])
+@pytest.mark.parametrize(
+    "i", range(len(CASES)), ids=[f"{m.split('.')[0]}:{' '.join(a)}" for m, a, _ in CASES]
+)
 def test_a_bad_argument_is_refused_in_one_line(i: int, results: dict[int, dict[str, Any]],
                                                folder: Path) -> None:  # fmt: skip
     _, _, needle = CASES[i]
@@ -329,7 +330,7 @@ SCRIPT_CASES = [
     (["plant-service", "--wrench-timeout", "nan"], "plant_service", "argument --wrench-timeout"),
     (["dp-service", "--rate", "0"], "dp_service", "argument --rate"),
     (["mavlink-bridge", "--system-id", "0"], "bridge", "argument --system-id"),
-]  # fmt: skip
+]
 
 
 def test_each_console_script_refuses_a_bad_flag() -> None:

@@ -52,12 +52,14 @@ def test_dp_service_refuses_a_non_positive_definite_M(tmp_path: Path) -> None:
     rows = ",\n".join("[" + ", ".join("-1.0" if i == j else "0.0" for j in range(6)) + "]"
                       for i in range(6))  # fmt: skip
     bad = tmp_path / "ctrl.toml"
-    bad.write_text(f"M = [\n{rows}]\n"
-                   "[gains]\nK1 = 2.0\nK2 = 60.0\ngamma_theta = 0.2\ngamma_d = 20.0\n")
+    bad.write_text(
+        f"M = [\n{rows}]\n[gains]\nK1 = 2.0\nK2 = 60.0\ngamma_theta = 0.2\ngamma_d = 20.0\n"
+    )
     out = _run("dp_service", "--config", str(bad))
     assert out.returncode == 2
-    assert (str(bad) in out.stderr and "M" in out.stderr
-            and "positive definite" in out.stderr), out.stderr
+    assert str(bad) in out.stderr and "M" in out.stderr and "positive definite" in out.stderr, (
+        out.stderr
+    )
 
 
 def test_dp_service_refuses_a_negative_gain_naming_the_field(tmp_path: Path) -> None:

@@ -96,8 +96,9 @@ def test_reference_campaign_is_a_real_mix(reference: list[dict[str, Any]]) -> No
     assert 0 < passed < 8, "the tiny campaign should have both passes and failures"
     for r in reference:
         assert 0.8 <= r["draw.plant_scale.mass"] <= 1.2
-        assert math.isclose(r["current_speed_m_s"], math.hypot(r["draw.current.0"],
-                                                               r["draw.current.1"]))
+        assert math.isclose(
+            r["current_speed_m_s"], math.hypot(r["draw.current.0"], r["draw.current.1"])
+        )
         assert r["draw.current.2"] == 0.0
         settled = (r["position_settling_s"], r["attitude_settling_s"])
         assert r["pass"] == all(not math.isnan(s) and s <= 1.2 for s in settled)
@@ -106,17 +107,27 @@ def test_reference_campaign_is_a_real_mix(reference: list[dict[str, Any]]) -> No
 def test_draws_depend_only_on_seed_run_and_field(folder: Path) -> None:
     camp = load_campaign(folder / "tiny_campaign.toml")
     more = folder / "more.toml"
-    more.write_text(CAMPAIGN.replace("[vary]", '[vary]\n"initial.rpy_deg" = { uniform = '
-                                     '[[-5.0, 5.0], [-5.0, 5.0], [-5.0, 5.0]] }'))
+    more.write_text(
+        CAMPAIGN.replace(
+            "[vary]",
+            '[vary]\n"initial.rpy_deg" = { uniform = [[-5.0, 5.0], [-5.0, 5.0], [-5.0, 5.0]] }',
+        )
+    )
     other = load_campaign(more)
     # a field the base scenario leaves at its default, and a table field named like a kind
     extra = folder / "extra.toml"
-    extra.write_text(CAMPAIGN.replace("[vary]", '[vary]\nwrench_timeout = { uniform = [0.05, '
-                                      '0.2] }\ninitial.speed = { uniform = [0.0, 1.0] }'))
+    extra.write_text(
+        CAMPAIGN.replace(
+            "[vary]",
+            "[vary]\nwrench_timeout = { uniform = [0.05, "
+            "0.2] }\ninitial.speed = { uniform = [0.0, 1.0] }",
+        )
+    )
     with pytest.raises(ConfigError, match=r"initial.speed: unknown key"):
         load_campaign(extra)
-    extra.write_text(CAMPAIGN.replace("[vary]", '[vary]\nwrench_timeout = { uniform = [0.05, '
-                                      '0.2] }'))
+    extra.write_text(
+        CAMPAIGN.replace("[vary]", "[vary]\nwrench_timeout = { uniform = [0.05, 0.2] }")
+    )
     drawn = load_campaign(extra)
     timeouts = {drawn.scenario_of(drawn.draw(r)).wrench_timeout for r in range(4)}
     assert len(timeouts) == 4 and all(0.05 <= t <= 0.2 for t in timeouts)
@@ -163,8 +174,9 @@ def test_a_killed_worker_is_reported_and_its_run_done_again(
     assert len(killed) == 1
     pid, run = killed[0]
     assert len(out.worker_deaths) == 1
-    assert f"worker {pid} died (signal 9) during run {run}: running it again" in (
-        out.worker_deaths[0])
+    assert (
+        f"worker {pid} died (signal 9) during run {run}: running it again" in (out.worker_deaths[0])
+    )
     assert _comparable(out.rows) == _comparable(reference)
 
 
@@ -232,21 +244,33 @@ BAD = [
     ("seed = 7", "seed = 7\nworkers = 3", "workers: unknown key"),
     ("[criteria]", "[criteria]\nband = 1", "criteria.band: unknown key"),
     ("time_limit_s = 1.2", "time_limit_s = -1", "criteria.time_limit_s: expected a number"),
-    ("[0.0, 0.5]]", "[0.5, 0.0]]", "vary.setpoints.0.position.uniform[2]: expected a number or "
-     "[lo, hi] with finite lo <= hi, got [0.5, 0.0]"),
-    ("[-30.0, 30.0]", "[-30.0, 400.0]", "vary: a value at the end of a range gives an invalid "
-     "scenario: "),
-    ('"setpoints.0.position"', '"setpoints.3.position"', "vary.setpoints.3.position: setpoints.3: "
-     "the base scenario has no item 3 (it has 1)"),
+    (
+        "[0.0, 0.5]]",
+        "[0.5, 0.0]]",
+        "vary.setpoints.0.position.uniform[2]: expected a number or "
+        "[lo, hi] with finite lo <= hi, got [0.5, 0.0]",
+    ),
+    (
+        "[-30.0, 30.0]",
+        "[-30.0, 400.0]",
+        "vary: a value at the end of a range gives an invalid scenario: ",
+    ),
+    (
+        '"setpoints.0.position"',
+        '"setpoints.3.position"',
+        "vary.setpoints.3.position: setpoints.3: the base scenario has no item 3 (it has 1)",
+    ),
     ("current = { speed", "current = { sped = 1, speed", "vary.current.sped: unknown key"),
     ("mass = [0.8, 1.2]", "mass = [0.0, 1.2]", "plant_scale.mass: expected factors in (0, 10]"),
     ("mass = [0.8, 1.2]", "volume = [0.8, 1.2]", "plant_scale.volume: unknown key"),
     ('scenario = "tiny.toml"', 'scenario = "nowhere.toml"', "scenario file not found"),
-    ('scenario = "tiny.toml"', 'scenario = "tiny.toml"\nconfig = "no-gains.toml"',
-     "no-gains.toml"),
+    ('scenario = "tiny.toml"', 'scenario = "tiny.toml"\nconfig = "no-gains.toml"', "no-gains.toml"),
     ("[vary]", "[vary]\nrate_hz = 5", "vary.rate_hz: expected a distribution"),
-    ("[vary]", '[vary]\n"initial.nu" = { uniform = [1, 2] }', "initial.nu: expected a list of 6 "
-     "finite numbers, got 1.0"),
+    (
+        "[vary]",
+        '[vary]\n"initial.nu" = { uniform = [1, 2] }',
+        "initial.nu: expected a list of 6 finite numbers, got 1.0",
+    ),
 ]
 
 
@@ -289,7 +313,9 @@ def test_builtin_campaigns_load_and_draw_what_they_say(name: str) -> None:
         scales = [camp.draw(r).plant_scale for r in range(20)]
         assert all(0.8 <= f <= 1.2 for s in scales for v in s.values() for f in v)
         assert {camp.draw(r).values["vehicle"] for r in range(20)} == {
-            "bluerov2_heavy", "bluerov2_heavy_wu2018"}
+            "bluerov2_heavy",
+            "bluerov2_heavy_wu2018",
+        }
 
 
 @pytest.mark.integration
@@ -298,8 +324,7 @@ def test_separate_processes_give_the_in_process_row_and_record_failures(
         capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
     camp = load_campaign(folder / "tiny_campaign.toml")
     run = next(r["run"] for r in reference if not r["pass"])
-    out = run_campaign(camp, workers=1, separate_processes=True, record_failures=True,
-                       runs=[run])  # fmt: skip
+    out = run_campaign(camp, workers=1, separate_processes=True, record_failures=True, runs=[run])
     (row,) = out.rows
     assert row["error"] == ""
     # lockstep over Zenoh is the in-process loop, state for state; its times come from integer

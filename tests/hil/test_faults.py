@@ -92,9 +92,9 @@ def test_controller_fault_zero_thrust_then_rejoins(how: str, spawn: Any, net: An
 
 
 @pytest.mark.parametrize("how", ["kill", "stop"])
-def test_plant_fault_is_noticed_and_a_new_plant_is_followed(how: str, spawn: Any, net: Any,
-                                                            session: Any, alive: Any,
-                                                            inbox: Any) -> None:  # fmt: skip
+def test_plant_fault_is_noticed_and_a_new_plant_is_followed(
+    how: str, spawn: Any, net: Any, session: Any, alive: Any, inbox: Any
+) -> None:
     states = inbox(net.keys.state, VehicleState.from_bytes)
     ctrl, plant, applied = _start_loop(spawn, net, session, alive, inbox)
     t0 = time.monotonic_ns()

@@ -78,8 +78,11 @@ def _log_line_time(service: Any, pattern: str, after: float, timeout: float = 10
 
 
 def _event(kind: str, after_ns: int, **fields: Any) -> Callable[[dict[str, Any]], bool]:
-    return lambda e: e["event"] == kind and e["t_ns"] >= after_ns and all(
-        e.get(k) == v for k, v in fields.items())
+    return lambda e: (
+        e["event"] == kind
+        and e["t_ns"] >= after_ns
+        and all(e.get(k) == v for k, v in fields.items())
+    )
 
 
 def _settle(states: Any, below_deg: float = 1.0, timeout: float = 30.0) -> int:
@@ -130,26 +133,38 @@ def _no_burst_no_stale(monitor: SimMonitor, states: Any, records: Any, t_c: int,
     # arrived at the earliest); one queued during the stop would be up to the stop's length
     state_before = max(((t_c - m.stamp_ns - offset) / 1e9 for _, m in st), default=0.0)
     cmd_before = max(((t_c - m.stamp_ns - offset) / 1e9 for _, m in rec), default=0.0)
-    fig = {"window_s": window_s,
-           "first_input_s": (inputs[0]["t_ns"] - t_c) / 1e9 if inputs else -1.0,
-           "inputs": len(mc), "max_per_200ms": per_200ms, "states": len(st),
-           "max_state_age_s": state_age, "commands": len(rec), "max_command_age_s": cmd_age,
-           "state_before_s": state_before, "command_before_s": cmd_before,
-           "first_att_err_deg": att[0] if att else float("nan"),
-           "under_1deg_s": next(((t - t_c) / 1e9 for (t, _), a in zip(st, att, strict=True)
-                                 if a < 1.0), float("nan")),
-           "max_att_err_deg": max(att, default=float("nan"))}
+    fig = {
+        "window_s": window_s,
+        "first_input_s": (inputs[0]["t_ns"] - t_c) / 1e9 if inputs else -1.0,
+        "inputs": len(mc),
+        "max_per_200ms": per_200ms,
+        "states": len(st),
+        "max_state_age_s": state_age,
+        "commands": len(rec),
+        "max_command_age_s": cmd_age,
+        "state_before_s": state_before,
+        "command_before_s": cmd_before,
+        "first_att_err_deg": att[0] if att else float("nan"),
+        "under_1deg_s": next(
+            ((t - t_c) / 1e9 for (t, _), a in zip(st, att, strict=True) if a < 1.0), float("nan")
+        ),
+        "max_att_err_deg": max(att, default=float("nan")),
+    }
     # the stream's rate, and re-sends next to a wrench or a busy machine's delay bunching a few
     # (the queue of a 1 s stop would be 50 at once)
     within("most MANUAL_CONTROL in 200 ms after SIGCONT", per_200ms, 0.2 * RATE_HZ, 4, "msgs")
-    within("oldest state published after SIGCONT, stamped before it", state_before, 0.0, 0.1,
-           "s")  # fmt: skip
+    within("oldest state published after SIGCONT, stamped before it", state_before, 0.0, 0.1, "s")
     within("oldest command after SIGCONT, stamped before it", cmd_before, 0.0, 0.1, "s")
     return fig
 
 
 def test_bridge_killed_the_vehicle_fails_safe_and_a_new_bridge_rejoins(
-    spawn: Any, net: Any, session: Any, alive: Any, inbox: Any, monitor: SimMonitor,
+    spawn: Any,
+    net: Any,
+    session: Any,
+    alive: Any,
+    inbox: Any,
+    monitor: SimMonitor,
     tmp_path: Path,
 ) -> None:
     states = inbox(net.keys.state, VehicleState.from_bytes)
@@ -213,7 +228,12 @@ def _first_after(box: Any, t_ns: int, timeout: float = 20.0) -> tuple[int, Any]:
 
 
 def test_bridge_stopped_then_continued_resumes_without_a_burst(
-    spawn: Any, net: Any, session: Any, alive: Any, inbox: Any, monitor: SimMonitor,
+    spawn: Any,
+    net: Any,
+    session: Any,
+    alive: Any,
+    inbox: Any,
+    monitor: SimMonitor,
     tmp_path: Path,
 ) -> None:
     states = inbox(net.keys.state, VehicleState.from_bytes)
@@ -262,9 +282,11 @@ def test_bridge_stopped_then_continued_resumes_without_a_burst(
     t_c = time.monotonic_ns()
     rig.bridge.signal(signal.SIGCONT)
     long = _no_burst_no_stale(monitor, states, records, t_c, offset, window_s=2.0)
-    print(f"  SIGSTOP past the failsafe: neutral outputs {(neutral['t_ns'] - t0) / 1e9:.3f} s, "
-          f"disarmed {(disarmed['t_ns'] - t0) / 1e9:.3f} s after the stop ({quiet_s:.3f} s after "
-          f"the last input); SIGCONT after {(t_c - t0) / 1e9:.2f} s: {_fmt(long)}")
+    print(
+        f"  SIGSTOP past the failsafe: neutral outputs {(neutral['t_ns'] - t0) / 1e9:.3f} s, "
+        f"disarmed {(disarmed['t_ns'] - t0) / 1e9:.3f} s after the stop ({quiet_s:.3f} s after "
+        f"the last input); SIGCONT after {(t_c - t0) / 1e9:.2f} s: {_fmt(long)}"
+    )
     _assert_failsafe_timing(quiet_s)
     assert "stalled for" in rig.bridge.log()
     # the bridge says what it found: the link up again, the vehicle disarmed (by its failsafe)
@@ -282,10 +304,12 @@ def _assert_failsafe_timing(quiet_s: float) -> None:
 
 
 def _fmt(fig: dict[str, float]) -> str:
-    return (f"first input to the vehicle {1e3 * fig['first_input_s']:.0f} ms after, "
-            f"{fig['inputs']:.0f} MANUAL_CONTROL in {fig['window_s']:g} s (at most "
-            f"{fig['max_per_200ms']:.0f} in 200 ms), the oldest state published "
-            f"{1e3 * fig['max_state_age_s']:.0f} ms and command "
-            f"{1e3 * fig['max_command_age_s']:.0f} ms old, stamped at most "
-            f"{1e3 * fig['state_before_s']:.0f} / {1e3 * fig['command_before_s']:.0f} ms before "
-            "SIGCONT")
+    return (
+        f"first input to the vehicle {1e3 * fig['first_input_s']:.0f} ms after, "
+        f"{fig['inputs']:.0f} MANUAL_CONTROL in {fig['window_s']:g} s (at most "
+        f"{fig['max_per_200ms']:.0f} in 200 ms), the oldest state published "
+        f"{1e3 * fig['max_state_age_s']:.0f} ms and command "
+        f"{1e3 * fig['max_command_age_s']:.0f} ms old, stamped at most "
+        f"{1e3 * fig['state_before_s']:.0f} / {1e3 * fig['command_before_s']:.0f} ms before "
+        "SIGCONT"
+    )

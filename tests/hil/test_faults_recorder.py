@@ -229,15 +229,13 @@ def test_recorder_kill_9_leaves_the_loop_alone_and_a_new_recorder_rejoins(
     _assert_undisturbed(after, 2.5)
     assert not done and len(pub_t) >= 0.5 * RATE_HZ  # what was flushed is readable
     assert pub_t == sorted(pub_t)  # and has no holes
-    within("longest hole in the killed file", np.diff(pub_t).max() / 1e6, PERIOD_MS,
-           4 * PERIOD_MS)  # fmt: skip
+    within("longest hole in the killed file", np.diff(pub_t).max() / 1e6, PERIOD_MS, 4 * PERIOD_MS)
     assert lost_ms >= 0.0
     within("unflushed tail of the killed file", lost_ms, FLUSH_S * 1e3, 250.0)
     assert done2 and len(pub2) >= RATE_HZ  # the new recorder records the running loop
     assert np.median(periods2) == pytest.approx(PERIOD_MS, abs=SLACK * 0.5)
     # once it gets the stream, it gets all of it
-    within("longest stamp step the new recorder recorded", periods2.max(), PERIOD_MS,
-           4 * PERIOD_MS)  # fmt: skip
+    within("longest stamp step the new recorder recorded", periods2.max(), PERIOD_MS, 4 * PERIOD_MS)
     _assert_plant_steady(summary)
 
 

@@ -49,8 +49,9 @@ def test_hostile_payloads_on_every_input_key(spawn: Any, net: Any, session: Any,
         got_state.set()
 
     # only the plant's states, not this test's own hostile ones
-    _sub = session.declare_subscriber(net.keys.state, on_state,
-                                      allowed_origin=zenoh.Locality.REMOTE)
+    _sub = session.declare_subscriber(
+        net.keys.state, on_state, allowed_origin=zenoh.Locality.REMOTE
+    )
     summary = tmp_path / "plant.json"
     ctrl = spawn("dp_service", *net.service_args(), "--status-rate", "0")
     plant = spawn("plant_service", *net.service_args(), "--mode", "realtime", "--rate", "100",
@@ -96,8 +97,10 @@ def test_hostile_payloads_on_every_input_key(spawn: Any, net: Any, session: Any,
     assert ctrl.wait(30) == 0
     reasons = dict(zip(last.reject_reasons, last.reject_counts, strict=True))
     inputs = must_reject["setpoint"] + must_reject["reset"]
-    print(f"dp-service rejected {last.rejected_total} ({N} foreign states, at most {inputs} "
-          f"setpoints and resets): {reasons}")
+    print(
+        f"dp-service rejected {last.rejected_total} ({N} foreign states, at most {inputs} "
+        f"setpoints and resets): {reasons}"
+    )
     print(f"plant-service rejected {fig['rejected_total']} (must: {must_reject['wrench']}): "
           f"{fig['rejected']}; stale wrenches {fig['stale_wrenches']}; late periods "
           f"{fig['late_periods']} of {fig['steps']}")  # fmt: skip

@@ -60,8 +60,11 @@ def test_a_second_plant_and_a_second_controller_are_refused_and_counted(
     reasons = dict(zip(last.reject_reasons, last.reject_counts, strict=True))
     taus = np.array([w.tau for _, w in iter(lambda: applied.q.get() if not applied.q.empty()
                                             else None, None)])  # fmt: skip
-    real = [st for _, st in iter(lambda: states.q.get() if not states.q.empty() else None, None)
-            if st.eta[0] < 2.0]  # the forged states sit at x = 3 m
+    real = [
+        st
+        for _, st in iter(lambda: states.q.get() if not states.q.empty() else None, None)
+        if st.eta[0] < 2.0
+    ]  # the forged states sit at x = 3 m
     print(f"intruders: {forged} forged states, {answered} foreign wrenches; controller refused "
           f"{reasons.get('foreign_state_source', 0)} states, rejects {reasons}; plant refused "
           f"{fig['rejected'].get('foreign_wrench_source', 0)} wrenches, applied {len(taus)}, "

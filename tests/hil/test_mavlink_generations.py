@@ -48,8 +48,9 @@ class Controller:
             while not self._states.q.empty():
                 stamp = self._states.q.get()[1].stamp_ns
             if stamp:
-                self._session.put(self._keys.wrench, Wrench(stamp_ns=stamp,
-                                                            tau=self.tau).to_bytes())
+                self._session.put(
+                    self._keys.wrench, Wrench(stamp_ns=stamp, tau=self.tau).to_bytes()
+                )
 
     def close(self) -> None:
         self._stop.set()
@@ -77,8 +78,14 @@ def _settled_outputs(monitor: SimMonitor) -> dict[str, Any]:
     ("4.6", "manual_control"),
 ])  # fmt: skip
 def test_wrenches_are_realised_and_a_killed_bridge_leaves_every_thruster_neutral(
-    generation: str, transport: str, spawn: Any, net: Any, session: Any, inbox: Any,
-    monitor: SimMonitor, tmp_path: Path,
+    generation: str,
+    transport: str,
+    spawn: Any,
+    net: Any,
+    session: Any,
+    inbox: Any,
+    monitor: SimMonitor,
+    tmp_path: Path,
 ) -> None:
     port = free_udp_port()
     directions = [a for i, d in enumerate(DIRECTIONS, 1) if d < 0
@@ -105,8 +112,10 @@ def test_wrenches_are_realised_and_a_killed_bridge_leaves_every_thruster_neutral
             out = _settled_outputs(monitor)
             got = thruster_wrench(out["pwm"], curve, sense, DIRECTIONS, B)
             err = np.linalg.norm(got[:3] - tau[:3]) / np.linalg.norm(tau[:3])
-            print(f"{generation} {transport}: asked {np.round(tau, 2).tolist()}, the thrusters "
-                  f"gave {np.round(got, 2).tolist()}: force error {100 * err:.2f} %")
+            print(
+                f"{generation} {transport}: asked {np.round(tau, 2).tolist()}, the thrusters "
+                f"gave {np.round(got, 2).tolist()}: force error {100 * err:.2f} %"
+            )
             assert err <= 0.05, (tau, got, out)
         t_kill = time.monotonic_ns()  # before the signal: a fast reaction still counts
         bridge.signal(signal.SIGKILL)
@@ -124,7 +133,12 @@ def test_wrenches_are_realised_and_a_killed_bridge_leaves_every_thruster_neutral
 
 
 def test_no_position_from_the_vehicle_is_said_once_and_keeps_the_outputs_neutral(
-    spawn: Any, net: Any, session: Any, inbox: Any, monitor: SimMonitor, tmp_path: Path,
+    spawn: Any,
+    net: Any,
+    session: Any,
+    inbox: Any,
+    monitor: SimMonitor,
+    tmp_path: Path,
 ) -> None:
     port = free_udp_port()
     sim = spawn("ardusub_sim", "--connection", f"udpout:127.0.0.1:{port}", "--no-position",

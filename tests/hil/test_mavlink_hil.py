@@ -46,8 +46,10 @@ def _stop(bridge: Any, sim: Any, tmp_path: Path) -> tuple[dict[str, Any], dict[s
     assert sim.wait(20) == 0
     fig = json.loads((tmp_path / "sim.json").read_text())
     b = json.loads((tmp_path / "bridge.json").read_text())
-    print(f"  bridge: wrench receipt -> sent p50 {b['wrench_to_send_us_p50']:.0f} us, p99 "
-          f"{b['wrench_to_send_us_p99']:.0f} us; sim: {fig['late_steps']} late physics steps")
+    print(
+        f"  bridge: wrench receipt -> sent p50 {b['wrench_to_send_us_p50']:.0f} us, p99 "
+        f"{b['wrench_to_send_us_p99']:.0f} us; sim: {fig['late_steps']} late physics steps"
+    )
     return fig, b
 
 
@@ -92,7 +94,12 @@ def _assert_telemetry_rate(per_s: float) -> None:
 
 
 def test_dp_service_holds_pitch90_through_the_bridge_and_disarms_on_exit(
-    spawn: Any, net: Any, session: Any, alive: Any, inbox: Any, monitor: SimMonitor,
+    spawn: Any,
+    net: Any,
+    session: Any,
+    alive: Any,
+    inbox: Any,
+    monitor: SimMonitor,
     tmp_path: Path,
 ) -> None:
     states = inbox(net.keys.state, VehicleState.from_bytes)
@@ -135,7 +142,11 @@ def test_dp_service_holds_pitch90_through_the_bridge_and_disarms_on_exit(
 
 
 def test_thrusters_mode_on_passthrough_outputs_is_refused_before_anything_is_sent(
-    spawn: Any, net: Any, alive: Any, monitor: SimMonitor, tmp_path: Path,
+    spawn: Any,
+    net: Any,
+    alive: Any,
+    monitor: SimMonitor,
+    tmp_path: Path,
 ) -> None:
     # RCIN passthrough is not gated by arming and the pilot-input failsafe neutralises RC
     # channels 1..6 only: a dead bridge would leave thrusters 7 and 8 running
@@ -154,7 +165,12 @@ def test_thrusters_mode_on_passthrough_outputs_is_refused_before_anything_is_sen
 
 
 def test_a_dead_or_hung_controller_means_neutral_at_the_vehicle(
-    spawn: Any, net: Any, session: Any, alive: Any, inbox: Any, monitor: SimMonitor,
+    spawn: Any,
+    net: Any,
+    session: Any,
+    alive: Any,
+    inbox: Any,
+    monitor: SimMonitor,
     tmp_path: Path,
 ) -> None:
     timeout_s = 0.25
@@ -189,7 +205,12 @@ def test_a_dead_or_hung_controller_means_neutral_at_the_vehicle(
 
 
 def test_dry_run_sends_nothing_and_a_dead_vehicle_is_reported(
-    spawn: Any, net: Any, session: Any, alive: Any, inbox: Any, monitor: SimMonitor,
+    spawn: Any,
+    net: Any,
+    session: Any,
+    alive: Any,
+    inbox: Any,
+    monitor: SimMonitor,
     tmp_path: Path,
 ) -> None:
     records = inbox(net.keys.thrusters, ThrusterCommand.from_bytes)
@@ -207,8 +228,10 @@ def test_dry_run_sends_nothing_and_a_dead_vehicle_is_reported(
     sim.signal(signal.SIGTERM)
     assert sim.wait(20) == 0
     t_lost, lost = statuses.wait_for(lambda s: s.link == "lost", timeout=10)
-    print(f"vehicle gone: the bridge reports the lost link {(t_lost - t_kill) / 1e9:.2f} s after "
-          f"the kill, {lost.heartbeat_age:.3f} s after the last heartbeat (timeout 3 s)")
+    print(
+        f"vehicle gone: the bridge reports the lost link {(t_lost - t_kill) / 1e9:.2f} s after "
+        f"the kill, {lost.heartbeat_age:.3f} s after the last heartbeat (timeout 3 s)"
+    )
     # the heartbeat timeout (3 s), by the bridge's clock and by ours (heartbeats come at 1 Hz)
     assert lost.heartbeat_age >= 3.0, lost
     within("heartbeat age when the link is reported lost", lost.heartbeat_age, 3.0, 0.1, "s")
@@ -240,7 +263,7 @@ def _drain_times(box: Any, after_ns: int) -> list[int]:
 
 def test_config_errors_name_the_file_and_field(spawn: Any, tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
-    bad.write_text('[output]\nrate_hz = 0.0\n')
+    bad.write_text("[output]\nrate_hz = 0.0\n")
     p = spawn("bridge", "--config", str(bad))
     assert p.wait(30) == 2
     assert f"mavlink-bridge: {bad}: [output] rate_hz: expected a number in [1, 400], got 0.0" \

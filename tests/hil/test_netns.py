@@ -270,8 +270,9 @@ def test_pitch90_across_hosts_survives_a_2s_cable_pull(hosts: Hosts, ps: Procs,
 SETTINGS = {
     "none": Impairment(),
     "light": Impairment(delay_ms=20, jitter_ms=5, loss=0.02, stall_ms=60),
-    "heavy": Impairment(delay_ms=50, jitter_ms=20, loss=0.05, stall_ms=200,
-                        cut_every_s=2.0, cut_ms=300),
+    "heavy": Impairment(
+        delay_ms=50, jitter_ms=20, loss=0.05, stall_ms=200, cut_every_s=2.0, cut_ms=300
+    ),
 }
 """Per direction of the topside link. A proxy's "lost" chunk arrives stall_ms late (a TCP
 retransmission); "heavy" also drops the connection every 2 s for 0.3 s (proxy only)."""
@@ -292,7 +293,7 @@ def test_delay_jitter_and_loss_degrade_gracefully(setting: str, hosts: Hosts, ps
     clamped = int(np.sum(dt_ms > 5 * PERIOD_MS) + np.sum(dt_ms < 0.2 * PERIOD_MS))
     states = sorted(seen.seen["S"], key=lambda s: s.stamp_ns)
     errors = np.array([attitude_error_deg(s) for s in states])
-    final_deg = float(np.median(errors[-int(RATE_HZ):]))  # over the last 1 s
+    final_deg = float(np.median(errors[-int(RATE_HZ) :]))  # over the last 1 s
     outside = np.flatnonzero(errors >= 1.0)  # settled: within 1 deg from then on
     settled_s = (None if outside[-1] == len(states) - 1
                  else (states[outside[-1] + 1].stamp_ns - states[0].stamp_ns) / 1e9)  # fmt: skip

@@ -84,7 +84,8 @@ def test_a_ros2_node_on_rmw_zenoh_receives_every_state_in_order(
     for name, domain in (("dp", DOMAIN), ("plant", DOMAIN + 1)):
         scenarios[name] = tmp_path / f"{name}.toml"
         scenarios[name].write_text(
-            f"{scenario_path('pitch90').read_text()}\n[ros2]\ndomain_id = {domain}\n")
+            f"{scenario_path('pitch90').read_text()}\n[ros2]\ndomain_id = {domain}\n"
+        )
     spawn("dp_service", *net.service_args(), "--scenario", str(scenarios["dp"]),
           "--status-rate", "0")  # fmt: skip
     plant = spawn("plant_service", *net.service_args(), "--scenario", str(scenarios["plant"]),

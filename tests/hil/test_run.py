@@ -21,8 +21,9 @@ pytestmark = pytest.mark.integration
 
 
 def _opts(tmp_path: Path) -> RunOptions:
-    return RunOptions(port=0, namespace=f"test/t{uuid.uuid4().hex[:10]}", log_dir=tmp_path,
-                      recording=tmp_path)
+    return RunOptions(
+        port=0, namespace=f"test/t{uuid.uuid4().hex[:10]}", log_dir=tmp_path, recording=tmp_path
+    )
 
 
 def test_lockstep_pitch90_converges_across_processes(tmp_path: Path) -> None:
@@ -66,8 +67,9 @@ def _pids_with(text: str) -> list[int]:
     return pids
 
 
-@pytest.mark.parametrize(("victim", "name"), [("plant_service", "plant-service"),
-                                             ("dp_service", "dp-service")])
+@pytest.mark.parametrize(
+    ("victim", "name"), [("plant_service", "plant-service"), ("dp_service", "dp-service")]
+)
 def test_a_killed_service_makes_hil_run_fail_naming_it(
     victim: str, name: str, tmp_path: Path
 ) -> None:

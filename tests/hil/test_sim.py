@@ -43,13 +43,13 @@ def test_headline_pitch90_meets_the_issue_targets() -> None:
 @pytest.mark.parametrize(
     ("rpy0", "rpy_d"),
     [
-        ([0.0, 0.0, 0.0], [90.0, 0.0, 0.0]),     # 90 deg roll
-        ([0.0, 0.0, 0.0], [0.0, -90.0, 0.0]),    # -90 deg pitch
-        ([0.0, 0.0, 0.0], [0.0, 0.0, 170.0]),    # 170 deg away (yaw)
-        ([0.0, 90.0, 0.0], [0.0, 90.0, 60.0]),   # yaw while at 90 deg pitch: gimbal lock for Euler
+        ([0.0, 0.0, 0.0], [90.0, 0.0, 0.0]),  # 90 deg roll
+        ([0.0, 0.0, 0.0], [0.0, -90.0, 0.0]),  # -90 deg pitch
+        ([0.0, 0.0, 0.0], [0.0, 0.0, 170.0]),  # 170 deg away (yaw)
+        ([0.0, 90.0, 0.0], [0.0, 90.0, 60.0]),  # yaw while at 90 deg pitch: gimbal lock for Euler
         ([10.0, 20.0, 30.0], [-100.0, -40.0, -120.0]),
     ],
-)  # fmt: skip
+)
 def test_no_gimbal_lock_attitudes_converge(rpy0: list[float], rpy_d: list[float]) -> None:
     sc = _scenario(rpy0, rpy_d)
     res = simulate(sc)

@@ -82,11 +82,14 @@ def test_soak_realtime_with_recorder(tmp_path: Path) -> None:
           f"{ps.get('overruns', 0)}, latency p50 {ps['latency_us_p50']:.0f} us, p99 "
           f"{ps['latency_us_p99']:.0f} us; recording holds {n_states} states")  # fmt: skip
     # latency over time from the recording: wrench log time minus the answered state's log time
-    first_log = dict(zip(recd.state_stamp_ns.tolist()[::-1], recd.state_log_ns.tolist()[::-1],
-                         strict=True))
-    pairs = [(first_log[s], w - first_log[s]) for s, w in
-             zip(recd.wrench_stamp_ns.tolist(), recd.wrench_log_ns.tolist(), strict=True)
-             if s in first_log]
+    first_log = dict(
+        zip(recd.state_stamp_ns.tolist()[::-1], recd.state_log_ns.tolist()[::-1], strict=True)
+    )
+    pairs = [
+        (first_log[s], w - first_log[s])
+        for s, w in zip(recd.wrench_stamp_ns.tolist(), recd.wrench_log_ns.tolist(), strict=True)
+        if s in first_log
+    ]
     t_log = np.array([p[0] for p in pairs], dtype=np.float64)
     lat = np.array([p[1] for p in pairs], dtype=np.float64) / 1e3
     window = max(10.0, seconds / 30) * 1e9

@@ -46,8 +46,9 @@ def test_decoders_reject_with_a_reason_and_never_raise_anything_else(kind: str) 
 
 def test_the_controller_loop_survives_every_decodable_hostile_state_and_setpoint() -> None:
     cfg = load_controller_config("bluerov2_heavy")
-    loop = ControllerLoop(cfg, LoopSettings(setpoint_limits=SetpointLimits(z_min=-1.0,
-                                                                           z_max=100.0)))
+    loop = ControllerLoop(
+        cfg, LoopSettings(setpoint_limits=SetpointLimits(z_min=-1.0, z_max=100.0))
+    )
     assert cfg.tau_min is not None and cfg.tau_max is not None
     answered = 0
     states = hostile("state", N, seed=2, stamps=itertools.count(0, 10_000_000))
@@ -66,8 +67,10 @@ def test_the_controller_loop_survives_every_decodable_hostile_state_and_setpoint
         tau = out.wrench.tau
         assert np.isfinite(tau).all()
         assert (tau >= cfg.tau_min).all() and (tau <= cfg.tau_max).all()
-        assert (np.isfinite(loop.estimates.theta_hat).all()
-                and np.isfinite(loop.estimates.tau_d_hat).all())
+        assert (
+            np.isfinite(loop.estimates.theta_hat).all()
+            and np.isfinite(loop.estimates.tau_d_hat).all()
+        )
     counts = dict(zip(*loop.rejects.as_lists(), strict=True))
     assert answered > 1000
     assert counts.get("implausible_state", 0) > 0 and counts.get("setpoint_out_of_bounds", 0) > 0

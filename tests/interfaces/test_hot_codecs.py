@@ -126,8 +126,10 @@ def test_encoders_refuse_what_the_messages_refuse() -> None:
         pack_wrench(2**80, [0.0] * 6)
     # a quaternion within tolerance of unit norm is normalised, as VehicleState does
     near = [0.0, 0.0, 1.0, 1.0 + 1e-9, 0.0, 0.0, 0.0]
-    assert (pack_state(1, near, [0.0] * 6)
-            == VehicleState(stamp_ns=1, eta=near, nu=[0.0] * 6).to_bytes())
+    assert (
+        pack_state(1, near, [0.0] * 6)
+        == VehicleState(stamp_ns=1, eta=near, nu=[0.0] * 6).to_bytes()
+    )
 
 
 def test_a_fixed_layout_refuses_zero_runs_that_overlap_or_overrun() -> None:

@@ -338,9 +338,16 @@ def example(cls: type[Message]) -> Message:
         )
     if cls is ControllerInput:
         sp = Setpoint(stamp_ns=STAMP, eta_d=[4.0, 5.0, 6.0, *Q])
-        return ControllerInput(stamp_ns=STAMP, after_state=True, steps=41, sequence=3,
-                               kind=ControllerInput.SETPOINT, superseded=2,
-                               refused="depth z = 6 m is below z_max = 5 m", payload=sp.to_bytes())
+        return ControllerInput(
+            stamp_ns=STAMP,
+            after_state=True,
+            steps=41,
+            sequence=3,
+            kind=ControllerInput.SETPOINT,
+            superseded=2,
+            refused="depth z = 6 m is below z_max = 5 m",
+            payload=sp.to_bytes(),
+        )
     assert cls is ThrusterCommand
     return ThrusterCommand(
         stamp_ns=STAMP,

@@ -79,7 +79,8 @@ def test_the_motor_lag_gives_the_hand_worked_mean_forces(vehicle) -> None:  # ty
     ({"model": "thrusters", "motor_time_constant": -1}, "actuation.motor_time_constant: expected"),
     ({"motor_time_constant": 0.05}, "actuation.motor_time_constant: applies to model = 'thr"),
 ])  # fmt: skip
-def test_bad_actuation_tables_are_refused_naming_the_field(table: dict[str, object],
-                                                           message: str) -> None:
+def test_bad_actuation_tables_are_refused_naming_the_field(
+    table: dict[str, object], message: str
+) -> None:
     with pytest.raises(ConfigError, match="^f.toml: " + message):
         actuation_from_dict(table, "f.toml")

@@ -32,8 +32,13 @@ def limits(alloc: Allocator) -> list[tuple[float, float]]:
 
 def feasible(tau: npt.ArrayLike, alloc: Allocator) -> bool:
     """Is there f within the limits with B f = tau (LP, HiGHS)?"""
-    res = linprog(np.zeros(alloc.n_thrusters), A_eq=alloc.B, b_eq=np.asarray(tau, float),
-                  bounds=limits(alloc), method="highs")
+    res = linprog(
+        np.zeros(alloc.n_thrusters),
+        A_eq=alloc.B,
+        b_eq=np.asarray(tau, float),
+        bounds=limits(alloc),
+        method="highs",
+    )
     return bool(res.status == 0)
 
 
@@ -194,8 +199,7 @@ def test_huge_surge_with_modest_yaw_keeps_the_yaw_exact(alloc: Allocator) -> Non
     r = allocate(tau, alloc)
     np.testing.assert_allclose(r.tau_error[1:], np.zeros(5), rtol=0, atol=1e-9)
     # Surge is the most the thrusters give with N = 2 and the rest 0 (an LP): 121.68 N.
-    res = linprog(-alloc.B[0], A_eq=alloc.B[1:], b_eq=tau[1:],
-                  bounds=limits(alloc), method="highs")
+    res = linprog(-alloc.B[0], A_eq=alloc.B[1:], b_eq=tau[1:], bounds=limits(alloc), method="highs")
     assert r.tau_achieved[0] == pytest.approx(-res.fun, rel=1e-9)
     assert r.tau_achieved[0] == pytest.approx(121.682, abs=1e-3)
 
@@ -208,8 +212,7 @@ def test_attitude_beats_depth_and_depth_beats_surge(alloc: Allocator) -> None:
     tau = np.array([0.0, 0.0, -300.0, 0.0, 15.0, 0.0])
     r = allocate(tau, alloc)
     np.testing.assert_allclose(r.tau_error[3:], np.zeros(3), rtol=0, atol=1e-9)
-    lp = linprog(alloc.B[2], A_eq=alloc.B[3:], b_eq=tau[3:],
-                 bounds=limits(alloc), method="highs")
+    lp = linprog(alloc.B[2], A_eq=alloc.B[3:], b_eq=tau[3:], bounds=limits(alloc), method="highs")
     assert r.tau_achieved[2] == pytest.approx(lp.fun, rel=1e-9)
     assert r.tau_achieved[2] == pytest.approx(-172.24, abs=0.01)
     assert r.tau_achieved[0] == pytest.approx(SURGE_MAX, rel=1e-9)
@@ -219,8 +222,7 @@ def test_attitude_beats_depth_and_depth_beats_surge(alloc: Allocator) -> None:
     tau = np.array([200.0, 0.0, 150.0, 0.0, 0.0, 0.0])
     r = allocate(tau, alloc)
     np.testing.assert_allclose(r.tau_error[1:], np.zeros(5), rtol=0, atol=1e-9)
-    lp = linprog(-alloc.B[0], A_eq=alloc.B[1:], b_eq=tau[1:],
-                 bounds=limits(alloc), method="highs")
+    lp = linprog(-alloc.B[0], A_eq=alloc.B[1:], b_eq=tau[1:], bounds=limits(alloc), method="highs")
     assert r.tau_achieved[0] == pytest.approx(-lp.fun, rel=1e-9)
     assert r.tau_achieved[0] == pytest.approx(13.571, abs=1e-3)
 

@@ -170,8 +170,9 @@ def test_channels_are_deterministic_per_seed_and_do_not_mutate_their_input() -> 
     ({"uplink": {}}, "link.uplink: unknown key"),
     ({"state": 3}, "link.state: expected a table"),
 ])  # fmt: skip
-def test_bad_link_tables_are_refused_naming_the_file_and_field(table: dict[str, object],
-                                                               message: str) -> None:
+def test_bad_link_tables_are_refused_naming_the_file_and_field(
+    table: dict[str, object], message: str
+) -> None:
     with pytest.raises(ConfigError, match=r"^f\.toml: " + message.replace("[", r"\[")
                        .replace(")", r"\)").replace("(", r"\(")):  # fmt: skip
         link_from_dict(table, "f.toml")
@@ -184,8 +185,9 @@ def test_bad_link_tables_are_refused_naming_the_file_and_field(table: dict[str, 
     ({"heading": {}}, "sensors.heading: unknown key"),
     ({"rate": {"bias_walk": True}}, "sensors.rate.bias_walk: expected a finite number"),
 ])  # fmt: skip
-def test_bad_sensor_tables_are_refused_naming_the_file_and_field(table: dict[str, object],
-                                                                 message: str) -> None:
+def test_bad_sensor_tables_are_refused_naming_the_file_and_field(
+    table: dict[str, object], message: str
+) -> None:
     with pytest.raises(ConfigError, match=r"^f\.toml: " + message):
         sensors_from_dict(table, "f.toml", RATE)
 
@@ -196,8 +198,12 @@ def test_scenario_link_and_sensors_round_trip_and_default_files_are_unchanged(tm
     assert "link" not in sc.to_toml() and "sensors" not in sc.to_toml()
     import dataclasses
 
-    sc2 = dataclasses.replace(sc, seed=42, link=LinkSpec(state=PathSpec(0.05, 0.01, 0.02)),
-                              sensors=SensorSpec(position=QuantitySpec(5.0, 0.03, 0.001)))
+    sc2 = dataclasses.replace(
+        sc,
+        seed=42,
+        link=LinkSpec(state=PathSpec(0.05, 0.01, 0.02)),
+        sensors=SensorSpec(position=QuantitySpec(5.0, 0.03, 0.001)),
+    )
     p = tmp_path / "s.toml"
     p.write_text(sc2.to_toml())
     back = Scenario.from_toml(p)

@@ -62,8 +62,10 @@ BASE = {"duration": 1.0, "setpoints": [{"t": 0.0}]}
         ({"current": [0.1, 0.2]}, "current: expected a list of 3 finite numbers"),
         ({"setpoints": []}, "setpoints: expected at least one"),
         ({"setpoints": [{"t": 1.0}]}, r"setpoints\[0\].t: expected the first setpoint at t = 0"),
-        ({"initial": {"quaternion": [2.0, 0, 0, 0]}},
-         "initial.quaternion: expected a unit quaternion"),
+        (
+            {"initial": {"quaternion": [2.0, 0, 0, 0]}},
+            "initial.quaternion: expected a unit quaternion",
+        ),
         ({"initial": {"quaternion": [1.0, 0, 0, 0], "rpy_deg": [0, 0, 0]}}, "not both"),
         ({"setpoints": [{"t": 0.0, "rpy_deg": [0, float("nan"), 0]}]}, r"setpoints\[0\].rpy_deg"),
     ],

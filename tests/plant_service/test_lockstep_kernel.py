@@ -42,8 +42,9 @@ def test_lockstep_period_is_clip_advance_and_pack_state(
         stamp = int(rng.integers(0, 10**12))
         s = np.array(x)
         before = s.copy()
-        r, payload = kernel.lockstep_period(pack_wrench(stamp, command), s, L, K, stamp,
-                                            stamp + period_ns)
+        r, payload = kernel.lockstep_period(
+            pack_wrench(stamp, command), s, L, K, stamp, stamp + period_ns
+        )
         np.testing.assert_array_equal(s, before)  # pure: the state passed in is not changed
         applied = tuple(map(min, map(max, command, lo), hi))
         x_next = stepper.advance(x, applied)

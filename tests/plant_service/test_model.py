@@ -65,8 +65,6 @@ def vec(elements: st.SearchStrategy[float], n: int) -> st.SearchStrategy[np.ndar
     return st.lists(elements, min_size=n, max_size=n).map(lambda v: np.array(v, dtype=np.float64))
 
 
-
-
 # --- inertia and Coriolis -------------------------------------------------------------------
 
 

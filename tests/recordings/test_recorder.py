@@ -555,7 +555,11 @@ def test_the_file_is_indexed_and_checksummed_as_the_mcap_spec_says(
         assert summary is not None and summary.statistics is not None
         st = summary.statistics
         assert (st.message_count, st.chunk_count, st.channel_count, st.metadata_count) == (
-            len(streamed), len(chunks), 4, 2)  # fmt: skip (run, rosbag2)
+            len(streamed),
+            len(chunks),
+            4,
+            2,
+        )  # fmt: skip (run, rosbag2)
         assert st.message_start_time == min(m[1] for m in streamed)
         assert st.message_end_time == max(m[1] for m in streamed)
         topics = {summary.channels[c].topic: n for c, n in st.channel_message_counts.items()}

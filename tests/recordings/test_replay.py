@@ -113,8 +113,14 @@ def _synthetic_run(tmp_path: Path, *, record_reset: bool, bridge: bool = False,
     def published(kind: int, payload: bytes, k: int) -> None:
         nonlocal sequence
         last = loop.last_stamp
-        record = ControllerInput(stamp_ns=last or 0, after_state=last is not None,
-                                 steps=loop.steps, sequence=sequence, kind=kind, payload=payload)
+        record = ControllerInput(
+            stamp_ns=last or 0,
+            after_state=last is not None,
+            steps=loop.steps,
+            sequence=sequence,
+            kind=kind,
+            payload=payload,
+        )
         sequence += 1
         late[k + 5] = record.to_bytes()
 

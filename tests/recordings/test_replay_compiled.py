@@ -67,8 +67,14 @@ def steered(tmp_path_factory: pytest.TempPathFactory) -> Path:
         nonlocal sequence
         loop.apply_input(kind, payload)
         last = loop.last_stamp
-        record = ControllerInput(stamp_ns=last or 0, after_state=last is not None,
-                                 steps=loop.steps, sequence=sequence, kind=kind, payload=payload)
+        record = ControllerInput(
+            stamp_ns=last or 0,
+            after_state=last is not None,
+            steps=loop.steps,
+            sequence=sequence,
+            kind=kind,
+            payload=payload,
+        )
         sequence += 1
         feed(keys.controller_input, record.to_bytes())
 

@@ -29,12 +29,15 @@ SCHEMAS = {
 }
 
 JAZZY_PUBLISHED = {
-    "nav_msgs/msg/Odometry":
-        "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0",
-    "geometry_msgs/msg/PoseStamped":
-        "RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8",
-    "geometry_msgs/msg/WrenchStamped":
-        "RIHS01_8dc3deaf06b2ab281f9f9a742a8961c328ca7cec16e3fd6586d3a5c83fa78f77",
+    "nav_msgs/msg/Odometry": (
+        "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0"
+    ),
+    "geometry_msgs/msg/PoseStamped": (
+        "RIHS01_10f3786d7d40fd2b54367835614bff85d4ad3b5dab62bf8bca0cc232d73b4cd8"
+    ),
+    "geometry_msgs/msg/WrenchStamped": (
+        "RIHS01_8dc3deaf06b2ab281f9f9a742a8961c328ca7cec16e3fd6586d3a5c83fa78f77"
+    ),
 }
 """The public Jazzy hashes of the standard types."""
 
@@ -98,8 +101,7 @@ def _rosbags_offered_qos(tmp: Path, version: Literal[8, 9]) -> dict[str, str]:
     with Writer(bag, version=version, storage_plugin=StoragePlugin.MCAP) as w:
         for topic, q in (("/a", qos(QosDurability.VOLATILE, 10)),
                          ("/tf_static", qos(QosDurability.TRANSIENT_LOCAL, 1))):  # fmt: skip
-            w.add_connection(topic, "std_msgs/msg/Empty", typestore=store,
-                             offered_qos_profiles=[q])  # fmt: skip
+            w.add_connection(topic, "std_msgs/msg/Empty", typestore=store, offered_qos_profiles=[q])
     (path,) = bag.glob("*.mcap")
     with path.open("rb") as f:
         summary = make_reader(f).get_summary()

@@ -258,8 +258,9 @@ def test_a_viewer_client_that_reads_nothing_does_not_slow_the_loop(
     viewer.signal(signal.SIGINT)
     assert viewer.wait() == 0, viewer.log()
     fig = json.loads(summary.read_text())
-    served = re.search(r"served (\d+) samples \((\d+) dropped, at most (\d+) queued\)",
-                       viewer.log())
+    served = re.search(
+        r"served (\d+) samples \((\d+) dropped, at most (\d+) queued\)", viewer.log()
+    )
     assert served is not None, viewer.log()
     published = RATE_HZ * stalled_s
     held = sum(len(p) for _, p in got)

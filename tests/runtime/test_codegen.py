@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 from pathlib import Path
 
@@ -37,3 +38,9 @@ def test_main_rewrites_only_the_block(tmp_path: Path, monkeypatch: pytest.Monkey
     assert target.read_text() == f"head\n{block}tail\n"
     target.write_text("no block\n")
     assert codegen.main() == 1 and target.read_text() == "no block\n"
+
+
+def test_the_bytes_literal_reads_back_and_is_double_quoted() -> None:
+    raw = bytes(range(256))
+    text = codegen._bytes_literal(raw)
+    assert text.startswith('b"') and ast.literal_eval(text) == raw

@@ -38,9 +38,9 @@ def _scenario(tmp_path: Path, table: str) -> Path:
         ("[ros2]\ndomain_id = true\n", "ros2.domain_id: expected an integer 0..232, got True"),
         ('[ros2]\nenabled = "yes"\n', "ros2.enabled: expected true or false, got 'yes'"),
         ("[ros2]\ndomain = 7\n", "ros2.domain: unknown key (expected one of enabled, domain_id)"),
-        ('ros2 = 7\n', "ros2: expected a table, got 7"),
+        ("ros2 = 7\n", "ros2: expected a table, got 7"),
     ],
-)  # fmt: skip
+)
 def test_a_bad_ros2_table_is_refused_naming_file_and_field(
     tmp_path: Path, table: str, needle: str
 ) -> None:
@@ -74,7 +74,7 @@ def test_the_table_reads_and_round_trips(tmp_path: Path) -> None:
         (("--ros2", "9"), None, "5", 9),  # a service started without a scenario
         ((), None, "5", None),
     ],
-)  # fmt: skip
+)
 def test_the_flag_overrides_the_file_which_overrides_the_environment(
     monkeypatch: pytest.MonkeyPatch, argv: tuple[str, ...], spec: Ros2Spec | None, env: str,
     want: int | None,
@@ -102,5 +102,5 @@ def test_ros2_from_dict_without_a_table_is_off() -> None:
 def test_the_gid_is_xxh3_128_low_then_high_little_endian() -> None:
     """xxHash's own test vector: XXH3_128bits of no input is high 0x99AA06D3014798D8, low
     0x6001C324468D497F."""
-    assert gid("") == bytes.fromhex("7f498d4624c30160" "d8984701d306aa99")
+    assert gid("") == bytes.fromhex("7f498d4624c30160d8984701d306aa99")
     assert len(gid("@ros2_lv/0/abc/0/1/MP/%/%hil%bluerov2/plant_service")) == 16

@@ -44,8 +44,16 @@ from runtime.session import (
 )
 
 SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "make-test-certs.sh"
-LEAVES = ("controller", "plant", "bridge", "recorder", "operator", "router", "unauthorised",
-          "intruder")
+LEAVES = (
+    "controller",
+    "plant",
+    "bridge",
+    "recorder",
+    "operator",
+    "router",
+    "unauthorised",
+    "intruder",
+)
 
 
 @pytest.fixture(scope="module")
@@ -87,8 +95,12 @@ def test_script_makes_a_ca_and_one_certificate_per_identity(certs: Path) -> None
                       *(str(_dir(certs, n) / f"{n}.pem") for n in LEAVES))  # fmt: skip
     ok = {line.split(":")[0] for line in verify.splitlines() if line.endswith(": OK")}
     assert ok == {str(_dir(certs, n) / f"{n}.pem") for n in LEAVES if n != "intruder"}
-    other = _openssl("verify", "-CAfile", str(certs / "private" / "other-ca" / "ca.pem"),
-                     str(certs / "intruder.pem"))
+    other = _openssl(
+        "verify",
+        "-CAfile",
+        str(certs / "private" / "other-ca" / "ca.pem"),
+        str(certs / "intruder.pem"),
+    )
     assert other.strip() == f"{certs / 'intruder.pem'}: OK"
 
 
@@ -143,7 +155,8 @@ def test_script_is_idempotent_and_remakes_what_is_missing(tmp_path: Path) -> Non
     assert (tmp_path / "ca.pem").read_bytes() == before["ca.pem"]
     sans = _openssl("x509", "-in", str(tmp_path / "plant.pem"), "-noout", "-ext", "subjectAltName")
     assert sans.split("\n")[1].strip() == (
-        "DNS:localhost, IP Address:127.0.0.1, IP Address:0:0:0:0:0:0:0:1, IP Address:10.1.2.3")
+        "DNS:localhost, IP Address:127.0.0.1, IP Address:0:0:0:0:0:0:0:1, IP Address:10.1.2.3"
+    )
 
 
 # --- flags and the profile -----------------------------------------------------------------------
@@ -248,8 +261,10 @@ def test_a_missing_certificate_file_is_named(certs: Path, tmp_path: Path, name: 
     with pytest.raises(ConfigError) as info:
         check_cert_files(SecureSettings(str(tmp_path), "controller"))
     assert str(info.value).startswith(f"--secure {tmp_path}: ")
-    assert f"{tmp_path / name} does not exist (make test certificates with: " \
-           f"scripts/make-test-certs.sh {tmp_path})" in str(info.value)
+    assert (
+        f"{tmp_path / name} does not exist (make test certificates with: "
+        f"scripts/make-test-certs.sh {tmp_path})" in str(info.value)
+    )
 
 
 def test_an_unusable_certificate_file_is_named(certs: Path, tmp_path: Path) -> None:
@@ -257,16 +272,20 @@ def test_an_unusable_certificate_file_is_named(certs: Path, tmp_path: Path) -> N
     (tmp_path / "plant.pem").mkdir()
     with pytest.raises(ConfigError) as info:
         check_cert_files(SecureSettings(str(tmp_path), "plant"))
-    assert str(info.value) == (f"--secure {tmp_path}: certificate of identity 'plant' "
-                               f"{tmp_path}/plant.pem is not a file (make test certificates with: "
-                               f"scripts/make-test-certs.sh {tmp_path})")
+    assert str(info.value) == (
+        f"--secure {tmp_path}: certificate of identity 'plant' "
+        f"{tmp_path}/plant.pem is not a file (make test certificates with: "
+        f"scripts/make-test-certs.sh {tmp_path})"
+    )
     (tmp_path / "plant.pem").rmdir()
     (tmp_path / "plant.pem").write_bytes((certs / "plant.pem").read_bytes())
     (tmp_path / "plant-key.pem").write_text("not a key\n")
     with pytest.raises(ConfigError) as info2:
         check_cert_files(SecureSettings(str(tmp_path), "plant"))
-    assert str(info2.value) == (f"--secure {tmp_path}: private key of identity 'plant' "
-                                f"{tmp_path}/plant-key.pem holds no PEM 'PRIVATE KEY' block")
+    assert str(info2.value) == (
+        f"--secure {tmp_path}: private key of identity 'plant' "
+        f"{tmp_path}/plant-key.pem holds no PEM 'PRIVATE KEY' block"
+    )
 
 
 def test_services_refuse_to_start_naming_the_missing_file(
@@ -311,12 +330,15 @@ def test_zenoh_config_holds_the_profile(certs: Path) -> None:
     assert (acl["enabled"], acl["default_permission"]) == (True, "deny")
     ours = access_control("v/v1")
     fields = ("id", "permission", "flows", "messages", "key_exprs")
-    assert [tuple(r[f] for f in fields) for r in acl["rules"]] == \
-           [tuple(r[f] for f in fields) for r in ours["rules"]]
-    assert [(x["id"], x["cert_common_names"]) for x in acl["subjects"]] == \
-           [(x["id"], x["cert_common_names"]) for x in ours["subjects"]]
-    assert [(x["rules"], x["subjects"]) for x in acl["policies"]] == \
-           [(x["rules"], x["subjects"]) for x in ours["policies"]]
+    assert [tuple(r[f] for f in fields) for r in acl["rules"]] == [
+        tuple(r[f] for f in fields) for r in ours["rules"]
+    ]
+    assert [(x["id"], x["cert_common_names"]) for x in acl["subjects"]] == [
+        (x["id"], x["cert_common_names"]) for x in ours["subjects"]
+    ]
+    assert [(x["rules"], x["subjects"]) for x in acl["policies"]] == [
+        (x["rules"], x["subjects"]) for x in ours["policies"]
+    ]
     assert get("transport/link/tx/lease") == 1000
 
 
@@ -331,8 +353,10 @@ def _who_may(acl: dict[str, Any], message: str, key: str) -> set[str]:
     for pol in acl["policies"]:
         for rid in pol["rules"]:
             r = rules[rid]
-            if r["flows"] == ["ingress"] and message in r["messages"] and any(
-                KeyExpr(k).includes(KeyExpr(key)) for k in r["key_exprs"]
+            if (
+                r["flows"] == ["ingress"]
+                and message in r["messages"]
+                and any(KeyExpr(k).includes(KeyExpr(key)) for k in r["key_exprs"])
             ):
                 for sid in pol["subjects"]:
                     who |= subjects[sid]
@@ -549,8 +573,12 @@ def test_a_peer_with_a_certificate_from_another_ca_cannot_connect(
         "--steps", "150"))  # fmt: skip
     operator.alive.wait("plant")
     # CN=controller, signed by another CA; it trusts the real CA, so only the services refuse it
-    intruder = secure_peer(certs, "intruder", keys,
-                           connect=(f"tls/127.0.0.1:{net.port}", f"tls/127.0.0.1:{plant_port}"))
+    intruder = secure_peer(
+        certs,
+        "intruder",
+        keys,
+        connect=(f"tls/127.0.0.1:{net.port}", f"tls/127.0.0.1:{plant_port}"),
+    )
     try:
         assert intruder.peers() == set()  # neither the rendezvous nor the plant took it
         assert plant.wait(60) == 0, plant.log()

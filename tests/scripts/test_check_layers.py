@@ -21,8 +21,7 @@ def _module() -> ModuleType:
 
 
 def test_the_tree_keeps_every_contract() -> None:
-    out = subprocess.run([sys.executable, str(SCRIPT)], capture_output=True, text=True,
-                         timeout=60)  # fmt: skip
+    out = subprocess.run([sys.executable, str(SCRIPT)], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert "contracts hold" in out.stdout
 
