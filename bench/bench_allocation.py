@@ -25,9 +25,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 from bridge.ardusub import Mixer, mix
 from bridge.joystick import rc_override_from_inputs
 from bridge.pilot_inverse import pilot_inputs_for_thrusts, realizable_forces
-from interfaces.allocation import Allocator, allocate
-from interfaces.t200 import t200_curve
-from interfaces.vehicle import load_vehicle
+from physics.allocation import Allocator, allocate
+from physics.t200 import t200_curve
+from physics.vehicle import load_vehicle
 
 
 def per_call_us(fn: Callable[[], object], calls: int, repeats: int) -> float:
@@ -88,6 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     m = max(n // 10, 10)
     for label, fs in (("realizable (shifted) thrusts", shifted), ("arbitrary thrusts", arbitrary)):
         it = iter(range(10**9))
+
         def inverse(fs: list[np.ndarray] = fs, it: Iterator[int] = it) -> object:
             return pilot_inputs_for_thrusts(fs[next(it) % 50], curve, mixer=mixer)
 
@@ -114,8 +115,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             sol = pilot_inputs_for_thrusts(f, curve, mixer=mixer)
             sat += bool(a.saturated.any())
             errs.append(float(np.linalg.norm(vehicle.B_config @ sol.forces - a.tau_achieved)))
-        print(f"  wrenches x{scale}: {sat}/50 saturate; |wrench through mixer - allocated|: "
-              f"median {statistics.median(errs):.2g}, max {max(errs):.2g} (N, N m)")
+        print(
+            f"  wrenches x{scale}: {sat}/50 saturate; |wrench through mixer - allocated|: "
+            f"median {statistics.median(errs):.2g}, max {max(errs):.2g} (N, N m)"
+        )
     return 0
 
 

@@ -12,11 +12,11 @@ from typing import Any
 from bridge.config import BridgeConfig, OutputMode, load_bridge_config
 from bridge.link import mavutil_v2
 from bridge.service import BridgeService, status_key
-from interfaces import cli, realtime
-from interfaces.cli import setup_logging, stop_on_signals
 from interfaces.errors import ConfigError
 from interfaces.keys import DEFAULT_NAMESPACE, Keys
-from interfaces.session import add_zenoh_arguments, open_session, settings_from_args, zenoh_config
+from runtime import cli, realtime
+from runtime.cli import setup_logging, stop_on_signals
+from runtime.session import add_zenoh_arguments, open_session, settings_from_args, zenoh_config
 
 log = logging.getLogger("mavlink-bridge")
 
@@ -72,8 +72,12 @@ def build_parser() -> argparse.ArgumentParser:
                    "driven, 1 it is refused; sends no actuator message, arms nothing")  # fmt: skip
     p.add_argument("-n", "--namespace", type=cli.namespace, default=DEFAULT_NAMESPACE,
                    help="key-expression namespace (default hil/bluerov2)")  # fmt: skip
-    p.add_argument("--summary", type=cli.nonempty, metavar="FILE.json",
-                   help="write the run's figures here at exit")
+    p.add_argument(
+        "--summary",
+        type=cli.nonempty,
+        metavar="FILE.json",
+        help="write the run's figures here at exit",
+    )
     p.add_argument("-v", "--verbose", action="store_true")
     add_zenoh_arguments(p)
     realtime.add_realtime_arguments(p)

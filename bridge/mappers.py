@@ -49,11 +49,11 @@ from bridge.pilot_inverse import (
 from bridge.vehicle_setup import (
     VehicleSetup,
 )
-from interfaces.allocation import Allocator, allocate
 from interfaces.arrays import Vec, Vec6, as_vector
 from interfaces.messages import ThrusterCommand
-from interfaces.t200 import PWM_NEUTRAL, T200Curve, t200_curve
-from interfaces.vehicle import VehicleParams
+from physics.allocation import Allocator, allocate
+from physics.t200 import PWM_NEUTRAL, T200Curve, t200_curve
+from physics.vehicle import VehicleParams
 
 __all__ = [
     "MAPPERS",
@@ -291,8 +291,10 @@ class PilotMapper(_Mapper):
         """The same mapper for a vehicle whose joystick gain is now ``gain`` (PilotGain)."""
         other = copy.copy(self)
         other._gain = min(max(float(gain), 0.1), 1.0)
-        other._encode = {PilotTransport.MANUAL_CONTROL: other._manual_control,
-                         PilotTransport.RC_OVERRIDE: other._rc_override}[self._transport]
+        other._encode = {
+            PilotTransport.MANUAL_CONTROL: other._manual_control,
+            PilotTransport.RC_OVERRIDE: other._rc_override,
+        }[self._transport]
         n = self._B.shape[1]
         other._neutral = other._build(np.zeros(6), np.zeros(6), (False,) * n, neutral=True)
         return other

@@ -77,8 +77,14 @@ def manual_control_frame(seq: int, system: int, component: int, target: int, x: 
                   component)  # fmt: skip
 
 
-def rc_channels_override_frame(seq: int, system: int, component: int, target_system: int,
-                               target_component: int, channels: tuple[int, ...]) -> bytes:
+def rc_channels_override_frame(
+    seq: int,
+    system: int,
+    component: int,
+    target_system: int,
+    target_component: int,
+    channels: tuple[int, ...],
+) -> bytes:
     """RC_CHANNELS_OVERRIDE of channels 1..18 (us) with sequence ``seq``."""
     c = channels
     payload = _RC_CHANNELS_OVERRIDE.pack(*c[:8], target_system, target_component, *c[8:18])

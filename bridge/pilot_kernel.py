@@ -30,10 +30,20 @@ from numba import njit
 
 from bridge.ardusub import PWM_RANGE, YAW
 from bridge.joystick import channel_offsets, manual_control_fields
-from interfaces.t200 import PWM_NEUTRAL
+from physics.t200 import PWM_NEUTRAL
 
-__all__ = ["EXACT", "GAUSS_NEWTON", "LONG_WALK", "NOT_EXACT", "WALK", "forward",
-           "manual_control_command", "nearest_outputs", "realize_inputs", "warm"]
+__all__ = [
+    "EXACT",
+    "GAUSS_NEWTON",
+    "LONG_WALK",
+    "NOT_EXACT",
+    "WALK",
+    "forward",
+    "manual_control_command",
+    "nearest_outputs",
+    "realize_inputs",
+    "warm",
+]
 
 F64 = npt.NDArray[np.float64]
 
@@ -249,7 +259,8 @@ def forward(sent: F64, vertical: F64, horizontal: F64, sense: F64, pwm_tab: F64,
         else:
             k = np.searchsorted(pwm_tab, p, side="right") - 1
             t = force_tab[k] + (force_tab[k + 1] - force_tab[k]) * (p - pwm_tab[k]) / (
-                pwm_tab[k + 1] - pwm_tab[k])
+                pwm_tab[k + 1] - pwm_tab[k]
+            )
         force[i] = sense[i] * t
     for r in range(B.shape[0]):
         s = 0.0

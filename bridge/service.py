@@ -30,7 +30,7 @@ so commands leave in the order they were decided.
 Time: everything runs on the injected monotonic Clock (never wall-clock time for decisions).
 
 One controller per namespace: only the wrenches of the source it follows are realised, by the
-rules of :mod:`interfaces.sources` (a source is live while its ``{ns}/alive/controller/<zid>``
+rules of :mod:`runtime.sources` (a source is live while its ``{ns}/alive/controller/<zid>``
 token is there); another source's are refused, counted under ``foreign_wrench_source`` and
 logged, and the summary names them (``wrench_sources``). Its own states carry its source id and
 it declares ``{ns}/alive/bridge/<zid>`` next to ``{ns}/alive/bridge``.
@@ -103,11 +103,11 @@ from bridge.vehicle_setup import (
     parameters_to_read,
     version_text,
 )
-from interfaces.clock import Clock, MonotonicClock
 from interfaces.errors import EncodingError
 from interfaces.keys import Keys, Role
 from interfaces.messages import unpack_wrench
-from interfaces.sources import SourceFollower, sample_source, source_info
+from runtime.clock import Clock, MonotonicClock
+from runtime.sources import SourceFollower, sample_source, source_info
 
 __all__ = [
     "BridgeService",
@@ -225,10 +225,12 @@ class BridgeService:
         # get to are dropped instead of queued (latency stays one mapping, not a growing backlog).
         self._wrench_sub = session.declare_subscriber(keys.wrench, zenoh.handlers.RingChannel(1))
         self._subs = [
-            liveliness.declare_subscriber(keys.alive(Role.CONTROLLER), self._on_controller,
-                                          history=True),
-            liveliness.declare_subscriber(f"{keys.alive(Role.CONTROLLER)}/*",
-                                          self._on_controller_source, history=True),
+            liveliness.declare_subscriber(
+                keys.alive(Role.CONTROLLER), self._on_controller, history=True
+            ),
+            liveliness.declare_subscriber(
+                f"{keys.alive(Role.CONTROLLER)}/*", self._on_controller_source, history=True
+            ),
         ]
         self._token: Any = None
 
@@ -618,7 +620,8 @@ class BridgeService:
                             "outputs stay neutral until it comes")  # fmt: skip
         keys = self.cfg.keys
         self._source_token = self._session.liveliness().declare_token(
-            keys.alive_source(Role.BRIDGE, self._session.zid()))
+            keys.alive_source(Role.BRIDGE, self._session.zid())
+        )
         self._token = self._session.liveliness().declare_token(keys.alive(Role.BRIDGE))
         log.info("ready: %s output at %g Hz, wrench timeout %g s%s", self.cfg.output.mode.value,
                  self.cfg.output.rate_hz, self.cfg.output.wrench_timeout,
@@ -645,16 +648,14 @@ class BridgeService:
         for attempt in range(mv.command_retries):
             with self._lock:
                 # a name this firmware lacks is never answered: those are asked once
-                missing = [k for k in (names if attempt == 0 else needed)
-                           if k not in self._params]  # fmt: skip
+                missing = [k for k in (names if attempt == 0 else needed) if k not in self._params]
                 target = self._target
             if not missing:
                 break
             for k in missing:
                 self._link.send_param_request(target, k)
             with self._lock:
-                self._wait(lambda: all(k in self._params for k in needed), mv.command_timeout,
-                           stop)  # fmt: skip
+                self._wait(lambda: all(k in self._params for k in needed), mv.command_timeout, stop)
         with self._lock:
             return version, dict(self._params)
 

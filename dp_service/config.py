@@ -2,7 +2,7 @@
 
 A ``ControllerConfig`` is built either from keyword arguments or from a TOML file
 (``dp_service/configs/bluerov2_heavy.toml`` documents the layout). The inertia matrix M comes from
-the vehicle description (``interfaces.vehicle``), so the plant and the controller share one source
+the vehicle description (``physics.vehicle``), so the plant and the controller share one source
 of truth, unless the file overrides it.
 
 Every guard is off unless configured; with none configured ``dp_service.controller.step`` is the
@@ -24,7 +24,7 @@ from dp_service.kernel import PARAMETERS
 from dp_service.predictor import MAX_PREDICTOR_DELAY_S
 from interfaces.arrays import Mat6, Vec, Vec6
 from interfaces.errors import ConfigError, load_toml
-from interfaces.vehicle import BUILTIN_VEHICLES, VehicleParams, load_vehicle, vehicle_path
+from physics.vehicle import BUILTIN_VEHICLES, VehicleParams, load_vehicle, vehicle_path
 
 __all__ = ["DEFAULT_CONFIG_PATH", "DEFAULT_ETA_E_MIN", "ControllerConfig"]
 
@@ -164,8 +164,11 @@ class ControllerConfig:
             err.fail("freeze_on_saturation", "true or false", repr(freeze_on_saturation))
         freeze = bool(freeze_on_saturation)
         if freeze and tmin is None:
-            err.fail("freeze_on_saturation",
-                     "tau limits (tau_min/tau_max or tau_limits) to freeze on", "no tau limits")
+            err.fail(
+                "freeze_on_saturation",
+                "tau limits (tau_min/tau_max or tau_limits) to freeze on",
+                "no tau limits",
+            )
         if (isinstance(eta_e_min, bool) or not isinstance(eta_e_min, int | float)
                 or not 0.0 < float(eta_e_min) < 1.0):  # fmt: skip
             err.fail("eta_e_min", "a number with 0 < eta_e_min < 1", repr(eta_e_min))

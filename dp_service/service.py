@@ -8,7 +8,7 @@ neutral or stopped (``ControllerLoop.on_bridge_status``). Those inputs take effe
 state, and each is published on ``{ns}/controller/input`` as it does (``DpService``).
 
 One plant per namespace: it follows one source of ``{ns}/state`` by the rules of
-:mod:`interfaces.sources`. A source is live while its ``{ns}/alive/plant/<zid>`` or
+:mod:`runtime.sources`. A source is live while its ``{ns}/alive/plant/<zid>`` or
 ``{ns}/alive/bridge/<zid>`` token is there. The first state's source is followed (if it is live,
 or if no source is live at all); another source's states are refused, counted under
 ``foreign_state_source`` in the status' reject counts and logged (its first state, then at most
@@ -43,9 +43,10 @@ from interfaces.messages import (
     VehicleState,
     Wrench,
 )
-from interfaces.ros2 import TYPE_HASHES, Ros2Node
-from interfaces.sources import SourceFollower, sample_source, source_info, token_zid
-from interfaces.throttle import ThrottledLog
+from interfaces.ros2 import TYPE_HASHES
+from runtime.ros2_node import Ros2Node
+from runtime.sources import SourceFollower, sample_source, source_info, token_zid
+from runtime.throttle import ThrottledLog
 
 __all__ = ["DpService", "DpServiceConfig"]
 
@@ -125,8 +126,7 @@ class DpService:
         self._wrench_pub = session.declare_publisher(keys.wrench, express=True, **reliable)
         self._wrench_source = source_info(self._wrench_pub)
         self._status_pub = session.declare_publisher(keys.controller_status, **reliable)
-        self._input_pub = session.declare_publisher(keys.controller_input, express=True,
-                                                    **reliable)  # fmt: skip
+        self._input_pub = session.declare_publisher(keys.controller_input, express=True, **reliable)
         queue = zenoh.handlers.RingChannel
         self._setpoints = session.declare_subscriber(keys.setpoint, queue(INPUT_QUEUE))
         self._reset_puts = session.declare_subscriber(keys.reset, queue(INPUT_QUEUE))
@@ -140,14 +140,16 @@ class DpService:
             self._reset_puts,
             self._bridge_statuses,
             session.liveliness().declare_subscriber(keys.alive_any, self._on_peer, history=True),
-            session.liveliness().declare_subscriber(keys.alive_sources, self._on_peer,
-                                                    history=True),
+            session.liveliness().declare_subscriber(
+                keys.alive_sources, self._on_peer, history=True
+            ),
         ]
         self._loop_live()
         self._queryable = session.declare_queryable(keys.reset, self._on_reset_query)
         # Declared last: once peers see the tokens, the subscriptions above are in place.
         self._source_token = session.liveliness().declare_token(
-            keys.alive_source(Role.CONTROLLER, session.zid()))
+            keys.alive_source(Role.CONTROLLER, session.zid())
+        )
         self._token = session.liveliness().declare_token(keys.alive(Role.CONTROLLER))
 
     def _ros2_node(self, session: Any, options: dict[str, Any]) -> Ros2Node:
@@ -311,8 +313,11 @@ class DpService:
                     self._refuse_state(source)
                     return
                 loop.on_new_source()
-                log.info("following the states of %s (%s)", source or "a source without id",
-                         "live" if self.sources.followed_live else "no liveliness token")
+                log.info(
+                    "following the states of %s (%s)",
+                    source or "a source without id",
+                    "live" if self.sources.followed_live else "no liveliness token",
+                )
             self._loop_live()
             self._collect_inputs()
             if self._pending:

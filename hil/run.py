@@ -29,8 +29,8 @@ from hil.metrics import RunMetrics
 from interfaces.errors import ConfigError, EncodingError
 from interfaces.keys import DEFAULT_NAMESPACE, Keys, Role
 from interfaces.messages import ControllerStatus, VehicleState
-from interfaces.scenario import Scenario
-from interfaces.session import SessionSettings, free_tcp_port, zenoh_config
+from physics.scenario import Scenario
+from runtime.session import SessionSettings, free_tcp_port, zenoh_config
 
 __all__ = ["RunFailed", "RunOptions", "RunResult", "run_scenario"]
 
@@ -153,7 +153,10 @@ class _Watcher:
         self._subs = [
             session.liveliness().declare_subscriber(keys.alive_any, self._on_alive, history=True),
             session.declare_subscriber(keys.state, self._on_state),
-            session.declare_subscriber(keys.controller_status, self._on_status,),
+            session.declare_subscriber(
+                keys.controller_status,
+                self._on_status,
+            ),
             session.declare_subscriber(keys.truth, self._on_truth),
         ]
         self._zenoh = zenoh
@@ -272,7 +275,7 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
     keys = Keys(opts.namespace)
     secure = None
     if opts.secure:
-        from interfaces.security import SecureSettings, check_cert_files
+        from runtime.security import SecureSettings, check_cert_files
 
         secure = SecureSettings(opts.secure, "operator", keys.namespace)
         check_cert_files(secure)
@@ -318,8 +321,10 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
             for c in children:
                 code = c.proc.poll()
                 if code is not None:
-                    msg = (f"{c.name} exited with code {code} before the run ended; "
-                           f"its log ({c.log_path}):\n{c.tail()}")
+                    msg = (
+                        f"{c.name} exited with code {code} before the run ended; "
+                        f"its log ({c.log_path}):\n{c.tail()}"
+                    )
                     raise RunFailed(msg)
 
         try:
@@ -342,14 +347,17 @@ def run_scenario(scenario: Scenario, options: RunOptions | None = None) -> RunRe
                             *to_recorder, *opts.extra_args.get("plant", [])], opts.secure),
                            opts.log_dir / f"{run_id}-plant-service.log")  # fmt: skip
             children.append(plant)
-            watcher.wait_alive({Role.CONTROLLER.value, Role.PLANT.value}, opts.startup_timeout,
-                               check)
+            watcher.wait_alive(
+                {Role.CONTROLLER.value, Role.PLANT.value}, opts.startup_timeout, check
+            )
             log.info("both services live on %s (rendezvous tcp/127.0.0.1:%d)", keys.namespace, port)
             _follow(scenario, watcher, plant, ctrl, opts.progress)
             code = plant.proc.wait()
             if code != 0:
-                msg = (f"plant-service exited with code {code}; "
-                       f"its log ({plant.log_path}):\n{plant.tail()}")
+                msg = (
+                    f"plant-service exited with code {code}; "
+                    f"its log ({plant.log_path}):\n{plant.tail()}"
+                )
                 raise RunFailed(msg)
             if ctrl.proc.poll() is not None:
                 check()
@@ -390,7 +398,7 @@ def recorder_priority_flags(scenario: Scenario) -> list[str]:
     """The recorder runs nicer than the loop in lockstep, where the loop waits for nothing but
     the CPU; in realtime at normal priority, so that it reads at once and never holds the
     publishers back (see ``recordings.recorder.LOCKSTEP_RECEIVE_NICE``)."""
-    from interfaces.scenario import Mode
+    from physics.scenario import Mode
     from recordings.recorder import LOCKSTEP_RECEIVE_NICE
 
     if scenario.mode is Mode.LOCKSTEP:
@@ -401,7 +409,7 @@ def recorder_priority_flags(scenario: Scenario) -> list[str]:
 def recorder_time_flags(scenario: Scenario) -> list[str]:
     """A lockstep run is recorded on its simulated time (log times, /clock); a realtime run on
     the receive time (see ``recordings.recorder``)."""
-    from interfaces.scenario import Mode
+    from physics.scenario import Mode
 
     return ["--sim-time"] if scenario.mode is Mode.LOCKSTEP else []
 

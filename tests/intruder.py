@@ -20,8 +20,8 @@ import time
 
 from interfaces.keys import Keys, Role
 from interfaces.messages import VehicleState, Wrench
-from interfaces.session import SessionSettings, zenoh_config
-from interfaces.sources import sample_source, source_info
+from runtime.session import SessionSettings, zenoh_config
+from runtime.sources import sample_source, source_info
 
 
 def main() -> int:
@@ -59,8 +59,7 @@ def main() -> int:
                 with lock:
                     if stopped[0]:
                         return
-                    pub.put(Wrench(stamp_ns=st.stamp_ns, tau=args.tau).to_bytes(),
-                            source_info=info)  # fmt: skip
+                    pub.put(Wrench(stamp_ns=st.stamp_ns, tau=args.tau).to_bytes(), source_info=info)
                     sent[0] += 1
 
         _sub = s.declare_subscriber(keys.state, on_state)

@@ -101,6 +101,9 @@ def test_the_link_sends_what_pymavlink_would(sign: bool) -> None:
         assert ours.frames == theirs.frames
         assert len(ours.frames) == 12
         assert (mav.seq, mav.total_packets_sent, mav.total_bytes_sent) == (
-            theirs_mav.seq, theirs_mav.total_packets_sent, theirs_mav.total_bytes_sent)
+            theirs_mav.seq,
+            theirs_mav.total_packets_sent,
+            theirs_mav.total_bytes_sent,
+        )
     finally:
         link.close()

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from interfaces.vehicle import vehicle_path
+from physics.vehicle import vehicle_path
 
 HEAVY = vehicle_path("bluerov2_heavy").read_text()
 
@@ -52,12 +52,14 @@ def test_dp_service_refuses_a_non_positive_definite_M(tmp_path: Path) -> None:
     rows = ",\n".join("[" + ", ".join("-1.0" if i == j else "0.0" for j in range(6)) + "]"
                       for i in range(6))  # fmt: skip
     bad = tmp_path / "ctrl.toml"
-    bad.write_text(f"M = [\n{rows}]\n"
-                   "[gains]\nK1 = 2.0\nK2 = 60.0\ngamma_theta = 0.2\ngamma_d = 20.0\n")
+    bad.write_text(
+        f"M = [\n{rows}]\n[gains]\nK1 = 2.0\nK2 = 60.0\ngamma_theta = 0.2\ngamma_d = 20.0\n"
+    )
     out = _run("dp_service", "--config", str(bad))
     assert out.returncode == 2
-    assert (str(bad) in out.stderr and "M" in out.stderr
-            and "positive definite" in out.stderr), out.stderr
+    assert str(bad) in out.stderr and "M" in out.stderr and "positive definite" in out.stderr, (
+        out.stderr
+    )
 
 
 def test_dp_service_refuses_a_negative_gain_naming_the_field(tmp_path: Path) -> None:
@@ -80,7 +82,7 @@ def test_hil_run_refuses_a_bad_scenario(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("module", ["hil run", "plant_service"])
 def test_a_bad_ros2_table_is_refused_at_start(tmp_path: Path, module: str) -> None:
-    from interfaces.scenario import scenario_path
+    from physics.scenario import scenario_path
 
     bad = tmp_path / "s.toml"
     bad.write_text(scenario_path("pitch90").read_text() + "\n[ros2]\ndomain_id = 300\n")

@@ -9,7 +9,7 @@ end, its late and zero-thrust periods. The recorded keys are reliable with conge
 BLOCK, so a recorder that stops reading could hold the publishers' puts back: the SIGSTOP case
 measures that the loop does not stall (the 1 s lease closes the link to the stopped recorder
 long before the publishers' queues and socket buffers fill at this traffic: 1 MiB each way,
-``interfaces.session.SOCKET_BUFFER_BYTES``; Linux's loopback defaults filled in about 0.6 s).
+``runtime.session.SOCKET_BUFFER_BYTES``; Linux's loopback defaults filled in about 0.6 s).
 Each test prints the figures it measured.
 """
 
@@ -28,7 +28,7 @@ import pytest
 from support import SLACK, Alive, Inbox, Net, Service, within
 
 from interfaces.messages import Setpoint, VehicleState, Wrench
-from interfaces.session import free_tcp_port
+from runtime.session import free_tcp_port
 
 pytestmark = pytest.mark.integration
 
@@ -229,15 +229,13 @@ def test_recorder_kill_9_leaves_the_loop_alone_and_a_new_recorder_rejoins(
     _assert_undisturbed(after, 2.5)
     assert not done and len(pub_t) >= 0.5 * RATE_HZ  # what was flushed is readable
     assert pub_t == sorted(pub_t)  # and has no holes
-    within("longest hole in the killed file", np.diff(pub_t).max() / 1e6, PERIOD_MS,
-           4 * PERIOD_MS)  # fmt: skip
+    within("longest hole in the killed file", np.diff(pub_t).max() / 1e6, PERIOD_MS, 4 * PERIOD_MS)
     assert lost_ms >= 0.0
     within("unflushed tail of the killed file", lost_ms, FLUSH_S * 1e3, 250.0)
     assert done2 and len(pub2) >= RATE_HZ  # the new recorder records the running loop
     assert np.median(periods2) == pytest.approx(PERIOD_MS, abs=SLACK * 0.5)
     # once it gets the stream, it gets all of it
-    within("longest stamp step the new recorder recorded", periods2.max(), PERIOD_MS,
-           4 * PERIOD_MS)  # fmt: skip
+    within("longest stamp step the new recorder recorded", periods2.max(), PERIOD_MS, 4 * PERIOD_MS)
     _assert_plant_steady(summary)
 
 

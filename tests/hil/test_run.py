@@ -15,14 +15,15 @@ import pytest
 from support import Alive
 
 from hil.run import RunOptions, run_scenario
-from interfaces.scenario import load_scenario
+from physics.scenario import load_scenario
 
 pytestmark = pytest.mark.integration
 
 
 def _opts(tmp_path: Path) -> RunOptions:
-    return RunOptions(port=0, namespace=f"test/t{uuid.uuid4().hex[:10]}", log_dir=tmp_path,
-                      recording=tmp_path)
+    return RunOptions(
+        port=0, namespace=f"test/t{uuid.uuid4().hex[:10]}", log_dir=tmp_path, recording=tmp_path
+    )
 
 
 def test_lockstep_pitch90_converges_across_processes(tmp_path: Path) -> None:
@@ -66,15 +67,16 @@ def _pids_with(text: str) -> list[int]:
     return pids
 
 
-@pytest.mark.parametrize(("victim", "name"), [("plant_service", "plant-service"),
-                                             ("dp_service", "dp-service")])
+@pytest.mark.parametrize(
+    ("victim", "name"), [("plant_service", "plant-service"), ("dp_service", "dp-service")]
+)
 def test_a_killed_service_makes_hil_run_fail_naming_it(
     victim: str, name: str, tmp_path: Path
 ) -> None:
     import zenoh
 
     from interfaces.keys import Keys
-    from interfaces.session import SessionSettings, free_tcp_port, zenoh_config
+    from runtime.session import SessionSettings, free_tcp_port, zenoh_config
 
     keys = Keys(f"test/t{uuid.uuid4().hex[:10]}")
     port = free_tcp_port()

@@ -21,7 +21,7 @@ import pytest
 from support import Alive, Net
 
 from interfaces.messages import ControllerStatus, Setpoint, ThrusterCommand, VehicleState, Wrench
-from interfaces.quaternion import quat_from_euler
+from physics.quaternion import quat_from_euler
 from recordings.channels import QOS_RELIABLE, QOS_TRANSIENT_LOCAL, RAW_SAMPLE, TYPE_HASHES
 from recordings.recorder import RecorderConfig, default_output
 
@@ -259,7 +259,7 @@ def test_each_sample_is_stored_as_received_and_decodes_independently(
         tr = t.transform.translation
         assert [tr.x, tr.y, tr.z] == st.eta[:3].tolist()
         assert [r.w, r.x, r.y, r.z] == st.eta[3:].tolist()
-    from interfaces.scenario import load_scenario
+    from physics.scenario import load_scenario
 
     sched = load_scenario("pitch90").setpoints[0].eta_d
     ((_, pub_t, m),) = d.on(ns + "/setpoint/scheduled")
@@ -307,7 +307,7 @@ def test_each_sample_is_stored_as_received_and_decodes_independently(
     assert run["git_commit"] == "unknown" or len(run["git_commit"]) == 40
     assert run["package_version"] == "0.1.0"
     from dp_service.configs import controller_config_path
-    from interfaces.scenario import scenario_path
+    from physics.scenario import scenario_path
 
     assert d.metadata["scenario"]["text"] == scenario_path("pitch90").read_text()
     cc = d.metadata["controller_config"]
@@ -555,7 +555,11 @@ def test_the_file_is_indexed_and_checksummed_as_the_mcap_spec_says(
         assert summary is not None and summary.statistics is not None
         st = summary.statistics
         assert (st.message_count, st.chunk_count, st.channel_count, st.metadata_count) == (
-            len(streamed), len(chunks), 4, 2)  # fmt: skip (run, rosbag2)
+            len(streamed),
+            len(chunks),
+            4,
+            2,
+        )  # fmt: skip (run, rosbag2)
         assert st.message_start_time == min(m[1] for m in streamed)
         assert st.message_end_time == max(m[1] for m in streamed)
         topics = {summary.channels[c].topic: n for c, n in st.channel_message_counts.items()}
@@ -621,7 +625,7 @@ def test_hil_run_makes_only_a_lockstep_run_s_recorder_nicer() -> None:
     import dataclasses
 
     from hil.run import recorder_priority_flags
-    from interfaces.scenario import Mode, load_scenario
+    from physics.scenario import Mode, load_scenario
 
     sc = load_scenario("pitch90")
     lockstep = dataclasses.replace(sc, mode=Mode.LOCKSTEP)
