@@ -536,8 +536,9 @@ def test_allowed_path_over_mutual_tls(
                                                   "--summary", str(summary)))  # fmt: skip
     assert plant.wait(60) == 0, plant.log()
     fig = json.loads(summary.read_text())
-    assert (fig["steps"], fig["wrenches"], fig["stale_wrenches"]) == (301, 300, 0)
-    assert fig["rejected_total"] == 0
+    # 300 steps answered; the answer to the last state (301) may come before the summary is out
+    assert (fig["steps"], fig["stale_wrenches"], fig["rejected_total"]) == (301, 0, 0)
+    assert fig["wrenches"] in (300, 301)
     # what the operator saw: every state of the plant (and its own 20) and each one's answer
     stamps = []
     while not wrenches.q.empty():
