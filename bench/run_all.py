@@ -33,10 +33,10 @@ from typing import Any
 HERE = Path(__file__).resolve().parent
 
 ORDER = ["controller", "plant", "closed_loop", "codecs", "allocation", "replay", "campaign",
-         "recorder", "bridge", "hil_loop", "flood"]  # fmt: skip
+         "mcap_writer", "recorder", "bridge", "hil_loop", "flood"]  # fmt: skip
 """Benchmark names (bench_<name>.py) in the order they run."""
 
-ANCHORED = ["hil_loop", "recorder", "flood", "replay", "bridge"]
+ANCHORED = ["hil_loop", "recorder", "mcap_writer", "flood", "replay", "bridge"]
 """The scripts that report rows for the table (in its order)."""
 
 QUICK = {
@@ -45,6 +45,7 @@ QUICK = {
     "flood": ["--seconds", "5", "--rounds", "1"],
     "campaign": ["--runs", "4", "--duration", "5", "--short-runs", "40"],
     "recorder": ["--runs", "2", "--duration", "3"],
+    "mcap_writer": ["--messages", "50000", "--rounds", "2"],
 }
 """Arguments that make the slow ones short, for --quick (figures then only indicative)."""
 
