@@ -6,10 +6,12 @@ import re
 import signal
 import subprocess
 import sys
+import time
 from typing import Any
 
 import numpy as np
 import pytest
+from support import deadline
 
 from dp_service.service import INPUT_QUEUE
 from interfaces.messages import (
@@ -103,7 +105,8 @@ def test_hil_setpoint_is_applied_at_the_next_state_and_acknowledged(
     # states until the command has its acknowledgement: the setpoint applies at one of them
     z1_by_step: dict[int, Any] = {}
     k = 0
-    while cli.poll() is None and k < 5000:
+    end = time.monotonic() + deadline(60)  # the command starts slowly on a loaded machine
+    while cli.poll() is None and time.monotonic() < end:
         pub.put(_state(k))
         _, st = status.wait_for(lambda m, n=k + 1: m.steps == n)
         z1_by_step[st.steps] = st.z1

@@ -165,9 +165,11 @@ def _assert_undisturbed(w: Window, seconds: float) -> None:
     assert w.span_ms >= 0.95 * seconds * 1e3
     assert w.n_states >= 0.95 * w.span_ms / PERIOD_MS  # every period had its state
     # the plant's puts were never held back: one period, and a busy machine's hiccup (a put
-    # held by a stopped reader lasts until the lease closes its link, 1 s)
+    # held by a stopped reader lasts until the lease closes its link, 1 s). Stamped by the
+    # plant as it publishes: a held put delays the next stamp. The gaps in this process's own
+    # receipt are not bounded (in Window.line): beside two busy processes this process alone
+    # was once starved for 790 ms while every stamp came on time.
     within("longest gap between state stamps", w.max_stamp_gap_ms, PERIOD_MS, 4 * PERIOD_MS)
-    within("longest gap between states received", w.max_rx_gap_ms, PERIOD_MS, 4 * PERIOD_MS)
     assert w.unanswered == 0, w.line()  # the controller answered every state
     # and the thrusters went to zero only if the machine starved the loop past the watchdog (a
     # put held back by a stopped reader would zero it for the rest of the fault)
