@@ -470,8 +470,11 @@ def _run_local(tasks: list[RunTask], workers: int, on_row: Callable[[dict[str, A
                 progress.note("  Ctrl-C: no new runs")
             else:
                 in_flight = sum(w.task is not None for w in pool.workers)
-                progress.note(f"  Ctrl-C: no new runs; waiting for the {in_flight} in flight "
-                              "(Ctrl-C again to stop them too)")  # fmt: skip
+                if in_flight:
+                    progress.note(f"  Ctrl-C: no new runs; waiting for the {in_flight} in flight "
+                                  "(Ctrl-C again to stop them too)")  # fmt: skip
+                else:  # those in flight all finished before it was seen
+                    progress.note("  Ctrl-C: no new runs (none in flight)")
         return out.interrupted
 
     if workers <= 1:

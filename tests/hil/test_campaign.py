@@ -222,7 +222,9 @@ def test_cli_writes_table_figure_failures_and_stops_cleanly_on_ctrl_c(
                  "2", "-o", str(out)])  # fmt: skip
     stderr, stdout = err.getvalue(), capsys.readouterr().out
     assert code == 130, stderr
-    assert re.search(r"Ctrl-C: no new runs; waiting for the [12] in flight", stderr), stderr
+    # the runs in flight when it is seen, or none: both may have finished by then
+    assert re.search(r"Ctrl-C: no new runs(; waiting for the [12] in flight| \(none in flight\))",
+                     stderr), stderr  # fmt: skip
     rows = pq.read_table(out / "results.parquet").to_pylist()
     assert 1 <= len(rows) < 400
     assert f"interrupted: {len(rows)} of 400 runs finished and are kept" in stderr
