@@ -1,7 +1,7 @@
 """The recorder's MCAP writer against the pinned ``mcap`` library's Writer, in the same run.
 
-Both write the same messages (VehicleState-sized CDR payloads on one channel, a wrench-sized
-one on a second, alternating) to a file in a temporary folder with the recorder's defaults:
+Both write the same messages (a VehicleState's CDR payload on one channel, a Wrench's on a
+second, alternating) to a file in a temporary folder with the recorder's defaults:
 chunks of 1 MiB, zstd. Printed: time per message of each (median of alternating rounds), their
 ratio private / library, and each file read back with the stock reader (every message there).
 ``mcap.writer.Writer`` is the anchor. The private writer exists for crash safety (the file
@@ -25,10 +25,11 @@ from pathlib import Path
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
+from interfaces.messages import VehicleState, Wrench
 from recordings.mcap_writer import McapWriter
 
-STATE = bytes(range(256))[:164]  # a VehicleState's CDR size
-WRENCH = bytes(range(256))[:68]
+STATE = VehicleState(stamp_ns=1, eta=[0.1, 0.2, 0.3, 1, 0, 0, 0], nu=[0.0] * 6).to_bytes()
+WRENCH = Wrench(stamp_ns=1, tau=[1.0] * 6).to_bytes()
 CHUNK = 1 << 20
 
 
